@@ -1,0 +1,197 @@
+"""Fully coupled native solver: ladder + coupling + beam as one exact modal system (no ngspice).
+
+The electrochemical network ``C_s dv/dt = -G_eff v + b V`` (:class:`pyactuator.ladder.MNA`)
+is diagonalised by the symmetric generalised eigenproblem ``G_eff phi = mu C_s phi``; the
+beam ``M a + (xi/rho A) M v' + K v = F_a kappa_a`` by ``K phi = omega^2 M phi`` (its damping
+is mass-proportional, so modal), each mode split into two first-order modes
+``-gamma +/- sqrt(gamma^2 - omega^2)``.  The one-way coupling (charge -> curvature ->
+force) makes the whole system block triangular; :func:`pyactuator.modal.diagonalise_cascade`
+makes it diagonal, and :class:`pyactuator.modal.ModalSystem` steps it exactly for
+piecewise-linear drives (first-order hold on a grid that contains every breakpoint of
+the waveform).
+
+Build one :class:`NativeSolver` per discretisation (eigendecompositions happen once) and
+call :meth:`NativeSolver.solve` for as many drives and time grids as needed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .errors import ParameterError, SimulationError
+from .modal import Block, ModalSystem, diagonalise_cascade
+from .model import ActuatorModel, Discretisation
+from .solution import Solution
+from .waveforms import Waveform
+
+__all__ = ["NativeSolver", "simulate_native", "merged_grid", "time_grid"]
+
+#: Field arrays are computed by default when cells x time samples is at most this.
+AUTO_FIELDS_LIMIT = 4_000_000
+
+
+def time_grid(duration_s: float, step_s: float) -> np.ndarray:
+    """Uniform output grid 0, step, ..., duration [s] (duration rounded to whole steps)."""
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise ParameterError(f"duration_s = {duration_s!r}: must be a finite number > 0")
+    if not (np.isfinite(step_s) and 0 < step_s <= duration_s):
+        raise ParameterError(f"step_s = {step_s!r}: must be > 0 and no longer than the duration {duration_s!r}")
+    n = int(round(duration_s / step_s))
+    return np.linspace(0.0, n * step_s, n + 1)
+
+
+def merged_grid(t_out: np.ndarray, breakpoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Union of output times and waveform breakpoints; returns (grid, index of each output)."""
+    t_out = np.asarray(t_out, dtype=float)
+    if t_out.ndim != 1 or t_out.size < 2:
+        raise ParameterError("time grid must be a 1-D array of at least 2 times")
+    if np.any(np.diff(t_out) <= 0):
+        raise ParameterError("time grid must be strictly increasing")
+    if t_out[0] < 0:
+        raise ParameterError(f"time grid starts at {t_out[0]!r} s; it must start at >= 0 (the rest state is at t = 0)")
+    bp = np.asarray(breakpoints, dtype=float)
+    bp = bp[(bp > 0) & (bp < t_out[-1])]
+    grid = np.unique(np.r_[0.0, t_out, bp])
+    # drop breakpoints closer than 1e-9 of the span to an existing point
+    tol = 1e-9 * t_out[-1]
+    keep = np.r_[True, np.diff(grid) > tol]
+    is_out = np.isin(grid, t_out)
+    keep |= is_out
+    grid = grid[keep]
+    idx = np.searchsorted(grid, t_out)
+    return grid, idx
+
+
+@dataclass
+class _Readout:
+    block: int
+    R: np.ndarray         # rows over the block's coordinates
+    D: np.ndarray         # coefficient of V per row
+
+
+class NativeSolver:
+    """Exact modal solver of one :class:`Discretisation` (linear models only)."""
+
+    def __init__(self, disc: Discretisation):
+        if not disc.model.is_linear:
+            raise SimulationError(
+                "the modal native solver is linear; effects "
+                + ", ".join(e.name for e in disc.model.effects if not e.linear)
+                + " need pyactuator.nonlinear.simulate_nonlinear")
+        self.disc = disc
+        t0 = time.perf_counter()
+        self._build()
+        self.setup_time_s = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ assembly
+    def _build(self) -> None:
+        from scipy.linalg import eigh
+
+        d = self.disc
+        mna = d.mna
+        mu, phi_e = eigh(mna.G_eff, np.diag(mna.C_s))
+        self.electrical_rates_1_s = mu
+        blocks = [Block(-mu.astype(complex), (phi_e.T @ mna.b_eff)[:, None].astype(complex), {})]
+        kappa_per_state = d.curvature_per_charge * d.charge_map          # (N, ns): kappa_a of cells
+        source_block, source_map = 0, kappa_per_state @ phi_e            # kappa_a from block-0 coords
+        readouts: dict[str, _Readout] = {}
+        ro = d.electrical_readouts()
+        for name, (R, D) in ro.items():
+            readouts[name] = _Readout(0, R @ phi_e, D)
+        n_cells = d.cells
+        tau = d.strain_lag_s
+        if tau is not None:
+            lag = Block(np.full(n_cells, -1.0 / tau, dtype=complex), np.zeros((n_cells, 1), complex),
+                        {0: (source_map / tau).astype(complex)})
+            blocks.append(lag)
+            source_block, source_map = 1, np.eye(n_cells)
+            readouts["kappa_1_m"] = _Readout(1, np.eye(n_cells), np.zeros(n_cells))
+        else:
+            readouts["kappa_1_m"] = _Readout(0, source_map, np.zeros(n_cells))
+        beam = d.beam
+        omega, phi_m = beam.modes
+        gamma = beam.decay_rate_1_s
+        root = np.sqrt(complex(1) * (gamma**2 - omega.astype(complex) ** 2))
+        lp, lm = -gamma + root, -gamma - root
+        gap = lp - lm
+        crit = np.abs(gap) < 1e-9 * np.maximum(np.abs(lp), 1.0)
+        if np.any(crit):  # critically damped mode: separate the double root slightly
+            root = np.where(crit, 1e-6 * omega, root)
+            lp, lm = -gamma + root, -gamma - root
+            gap = lp - lm
+        force = phi_m.T @ beam.active_force_operator @ d.beam_map @ source_map   # (nb, n_src)
+        G = np.vstack([force / gap[:, None], -force / gap[:, None]])
+        nb = omega.size
+        blocks.append(Block(np.r_[lp, lm], np.zeros((2 * nb, 1), complex), {source_block: G}))
+        mech = len(blocks) - 1
+        disp = np.vstack([np.zeros((1, 2 * nb)), np.hstack([phi_m, phi_m])])   # v_0 .. v_N
+        vel = np.vstack([np.zeros((1, 2 * nb)), np.hstack([phi_m * lp, phi_m * lm])])
+        readouts["v_m"] = _Readout(mech, disp.astype(complex), np.zeros(nb + 1))
+        readouts["vdot_m_s"] = _Readout(mech, vel, np.zeros(nb + 1))
+        readouts["tip_displacement_m"] = _Readout(mech, disp[-1:].astype(complex), np.zeros(1))
+        self.blocks = blocks
+        self.readouts = readouts
+        self.system: ModalSystem = diagonalise_cascade(blocks)
+        self.mechanical_omega_rad_s = omega
+
+    @cached_property
+    def _output_cache(self) -> dict:
+        return {}
+
+    def output_matrix(self, names: list[str]) -> tuple[np.ndarray, np.ndarray, list[slice]]:
+        """Stacked output matrix over the modes, feedthrough, and the row slice of each name."""
+        key = tuple(names)
+        if key not in self._output_cache:
+            rows, ds, slices, at = [], [], [], 0
+            for n in names:
+                r = self.readouts[n]
+                rows.append(self.system.readout(r.block, r.R))
+                ds.append(r.D)
+                slices.append(slice(at, at + r.R.shape[0]))
+                at += r.R.shape[0]
+            self._output_cache[key] = (np.vstack(rows), np.concatenate(ds), slices)
+        return self._output_cache[key]
+
+    # ------------------------------------------------------------------ solving
+    def response(self, wave: Waveform, t_s: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
+        """Named outputs on the times ``t_s`` (from rest at t = 0), without building a Solution.
+
+        This is the fast path used by fits: only the requested outputs are computed.
+        """
+        grid, idx = merged_grid(t_s, wave.breakpoints(float(np.max(t_s))))
+        V = wave(grid)
+        C, D, slices = self.output_matrix(names)
+        Y = self.system.simulate(grid, V[None, :], C)[:, idx] + D[:, None] * V[idx][None, :]
+        out = {n: Y[s] for n, s in zip(names, slices)}
+        out["voltage_V"] = V[idx]
+        return out
+
+    def solve(self, wave: Waveform, t_s: np.ndarray, fields: bool | str = "auto") -> Solution:
+        """Simulate from rest and return a :class:`Solution` on the times ``t_s`` [s].
+
+        ``fields``: True also computes the fields u, i, q (cells) and v (beam nodes) at
+        every time; False only the clamp current and tip displacement; "auto" computes
+        fields when cells x samples <= 4e6.
+        """
+        t_s = np.asarray(t_s, dtype=float)
+        if fields == "auto":
+            fields = self.disc.cells * t_s.size <= AUTO_FIELDS_LIMIT
+        names = ["current_A", "tip_displacement_m"]
+        if fields:
+            names += ["u_V", "i_A", "q_C", "v_m", "kappa_1_m"]
+        t0 = time.perf_counter()
+        out = self.response(wave, t_s, names)
+        return Solution.from_arrays(
+            self.disc, t_s, out, wave=wave, solver="native",
+            info={"setup_time_s": self.setup_time_s, "solve_time_s": time.perf_counter() - t0})
+
+
+def simulate_native(model: ActuatorModel, wave: Waveform, duration_s: float, step_s: float,
+                    cells: int = 10, layout: str = "centred", fields: bool | str = "auto") -> Solution:
+    """One-call native simulation on a uniform output grid."""
+    disc = model.discretise(cells, layout)
+    return NativeSolver(disc).solve(wave, time_grid(duration_s, step_s), fields=fields)

@@ -1,0 +1,412 @@
+"""SPICE backend on the ngspice shared library, through PySpice's ``NgSpiceShared``.
+
+The shared library holds global state, so one process has exactly one ngspice: this module keeps a
+single :class:`NgSpiceShared` instance (created by the first :class:`PySpiceBackend`) and every
+backend object uses it.  Each run loads the deck with ``ngSpice_Circ``, issues ``run``, copies the
+requested vectors of the current plot into numpy arrays, then removes the circuit and destroys all
+plots, so that hundreds of runs neither grow memory nor slow down.
+
+Quirks of PySpice 1.5 with ngspice >= 35 (Debian ships 39) handled here, without touching the
+installed packages:
+
+* Debian ships ``libngspice.so.0`` only; the library is looked up explicitly (argument,
+  ``NGSPICE_LIBRARY_PATH``, ``ctypes.util.find_library``, known paths).
+* "Unsupported Ngspice version 39" is dropped by a logging filter on PySpice's logger.
+* PySpice turns every stderr line (notes such as "dc value used for op instead of transient
+  time=0 value" or "Using SPARSE 1.3 as Direct Linear Solver") into ``NgSpiceCommandError``.  Our
+  subclass only collects output; failure is decided by :func:`~pyactuator.spice.common.find_error_lines`.
+* PySpice's ``_load_library`` calls ``ffi.cdef`` on a module-global FFI each time, which fails
+  the second time; ours declares the API once.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import locale
+import logging
+import os
+import threading
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from pyactuator.errors import NgspiceNotFoundError, ParameterError, SimulationError
+from pyactuator.spice.common import (
+    SCALE_NAMES,
+    SpiceBackend,
+    SpiceResult,
+    clean_output,
+    find_error_lines,
+    normalize_vectors,
+    prepare_deck,
+    simulation_error,
+)
+
+__all__ = ["PySpiceBackend", "find_ngspice_library"]
+
+_PYSPICE_LOGGER = "PySpice.Spice.NgSpice.Shared.NgSpiceShared"
+
+#: Where distributions put the library, tried after ``ctypes.util.find_library``.
+_KNOWN_LIBRARY_PATHS = (
+    "/usr/lib/x86_64-linux-gnu/libngspice.so.0",
+    "/usr/lib/aarch64-linux-gnu/libngspice.so.0",
+    "/usr/lib/x86_64-linux-gnu/libngspice.so",
+    "/usr/lib64/libngspice.so.0",
+    "/usr/lib/libngspice.so.0",
+    "/usr/lib/libngspice.so",
+    "/usr/local/lib/libngspice.so.0",
+    "/usr/local/lib/libngspice.so",
+    "/opt/homebrew/lib/libngspice.dylib",
+    "/usr/local/lib/libngspice.dylib",
+)
+
+# The process-wide ngspice: (instance, resolved library path), created on first use.
+_shared = None
+_shared_path: str | None = None
+_shared_broken: str | None = None  # set when ngspice asked to exit: it cannot be used any more
+_lock = threading.Lock()
+_owner: int | None = None  # thread id running a simulation, to refuse re-entrant calls
+
+
+class _DropUnsupportedVersion(logging.Filter):
+    """Drops PySpice's "Unsupported Ngspice version N" warning (we do not rely on its tables)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("Unsupported Ngspice version")
+
+
+def _install_log_filter() -> None:
+    logger = logging.getLogger(_PYSPICE_LOGGER)
+    if not any(isinstance(f, _DropUnsupportedVersion) for f in logger.filters):
+        logger.addFilter(_DropUnsupportedVersion())
+
+
+def find_ngspice_library() -> str | None:
+    """Locate the ngspice shared library.
+
+    Order: ``NGSPICE_LIBRARY_PATH`` (environment), ``ctypes.util.find_library("ngspice")``
+    (finds Debian's ``libngspice.so.0`` through ldconfig), then well-known paths.
+
+    Returns:
+        A path or soname that ``dlopen`` accepts, or ``None`` if nothing was found.
+    """
+    env = os.environ.get("NGSPICE_LIBRARY_PATH")
+    if env:
+        return env
+    found = ctypes.util.find_library("ngspice")
+    if found:
+        return found
+    for path in _KNOWN_LIBRARY_PATHS:
+        if os.path.exists(path):
+            return path
+    return None
+
+
+def _not_found(detail: str) -> NgspiceNotFoundError:
+    return NgspiceNotFoundError(
+        f"the ngspice shared library is not available ({detail}); "
+        f"{NgspiceNotFoundError.INSTALL_HINT}"
+    )
+
+
+def _make_shared_class():
+    """Build the NgSpiceShared subclass (imports PySpice, so only on first use)."""
+    try:
+        import PySpice.Spice.NgSpice.Shared as shared_module
+        from PySpice.Spice.NgSpice.Shared import NgSpiceShared, ffi
+    except ImportError as exc:  # pragma: no cover - PySpice is a dependency
+        raise SimulationError(f"PySpice is not installed: {exc}") from exc
+
+    class QuietNgSpiceShared(NgSpiceShared):
+        """NgSpiceShared that collects ngspice's output instead of treating stderr as errors."""
+
+        def __init__(self, library_path: str) -> None:
+            self._pa_library_path = library_path
+            self._pa_output: list[str] = []
+            self._pa_exit: tuple | None = None
+            super().__init__(ngspice_id=0, send_data=False, verbose=False)
+
+        @property
+        def library_path(self) -> str:  # overrides PySpice's LIBRARY_PATH template
+            return self._pa_library_path
+
+        def _load_library(self, verbose: bool) -> None:
+            # ngspice parses numbers with the C library: decimal point required.
+            locale.setlocale(locale.LC_NUMERIC, "C")
+            try:  # PySpice's own loader would cdef again and fail ("duplicate declaration")
+                ffi.typeof("pvector_info")
+            except Exception:
+                ffi.cdef((Path(shared_module.__file__).parent / "api.h").read_text())
+            self._ngspice_shared = ffi.dlopen(self._pa_library_path)
+
+        @staticmethod
+        def _send_char(message_c, ngspice_id, user_data):
+            try:
+                self = ffi.from_handle(user_data)
+                message = ffi.string(message_c).decode("utf-8", "replace")
+                prefix, _, content = message.partition(" ")
+                if prefix == "stderr":
+                    self._stderr.append(content)
+                elif prefix == "stdout":
+                    self._stdout.append(content)  # PySpice's exec_command reads it (version)
+                else:
+                    content = message
+                self._pa_output.append(content)
+            except Exception:  # never let an exception cross into C
+                pass
+            return 0
+
+        @staticmethod
+        def _send_stat(message_c, ngspice_id, user_data):
+            return 0
+
+        @staticmethod
+        def _exit(exit_status, immediate_unloading, quit_exit, ngspice_id, user_data):
+            try:
+                ffi.from_handle(user_data)._pa_exit = (exit_status, immediate_unloading, quit_exit)
+            except Exception:
+                pass
+            return exit_status
+
+        # -- thin wrappers over the C API, no error heuristics ------------------------------
+        def pa_command(self, command: str) -> int:
+            return self._ngspice_shared.ngSpice_Command(command.encode("ascii"))
+
+        def pa_circuit(self, lines: list[str]) -> int:
+            keep = [ffi.new("char[]", line.encode("utf-8")) for line in lines]
+            array = ffi.new("char *[]", keep + [ffi.NULL])
+            return self._ngspice_shared.ngSpice_Circ(array)
+
+        def pa_current_plot(self) -> str:
+            return ffi.string(self._ngspice_shared.ngSpice_CurPlot()).decode("utf-8", "replace")
+
+        def pa_vector_names(self, plot: str) -> list[str]:
+            array = self._ngspice_shared.ngSpice_AllVecs(plot.encode("utf-8"))
+            names, index = [], 0
+            while array != ffi.NULL and array[index] != ffi.NULL:
+                names.append(ffi.string(array[index]).decode("utf-8", "replace"))
+                index += 1
+            return names
+
+        def pa_vector(self, qualified_name: str) -> np.ndarray:
+            """Copy of a vector's data (float64 or complex128), owned by numpy."""
+            info = self._ngspice_shared.ngGet_Vec_Info(qualified_name.encode("utf-8"))
+            if info == ffi.NULL:
+                raise KeyError(qualified_name)
+            length = info.v_length
+            if length <= 0:
+                return np.empty(0)
+            if info.v_compdata != ffi.NULL:
+                buffer = ffi.buffer(info.v_compdata, length * 16)
+                return np.frombuffer(buffer, dtype=np.complex128).copy()
+            buffer = ffi.buffer(info.v_realdata, length * 8)
+            return np.frombuffer(buffer, dtype=np.float64).copy()
+
+        def pa_clear(self) -> None:
+            """Remove the circuit, destroy all plots and free ngspice's command history."""
+            self.pa_command("remcirc")
+            self.pa_command("destroy all")
+            self._ngspice_shared.ngSpice_Command(ffi.NULL)
+            self.clear_output()  # PySpice's own stdout/stderr lists
+
+    return QuietNgSpiceShared
+
+
+_shared_class = None
+
+
+def _get_shared(library_path: str | os.PathLike | None):
+    """Return the process-wide ngspice, loading it on first use.
+
+    Raises:
+        NgspiceNotFoundError: the library is missing or cannot be loaded.
+        ParameterError: ``library_path`` names a different library than the one already loaded.
+    """
+    global _shared, _shared_path, _shared_class
+    if library_path is not None:
+        requested = os.fspath(library_path)
+        if os.sep in requested and not os.path.exists(requested):
+            raise _not_found(f"no file {requested!r}")
+    else:
+        requested = None
+    with _lock:
+        if _shared is not None:
+            if requested is not None and not _same_library(requested, _shared_path):
+                raise ParameterError(
+                    f"library_path: ngspice is already loaded from {_shared_path!r} in this "
+                    f"process; one shared ngspice per process (asked for {requested!r})"
+                )
+            return _shared
+        path = requested or find_ngspice_library()
+        if path is None:
+            raise _not_found("libngspice not found by ctypes.util.find_library or in "
+                             "/usr/lib, /usr/local/lib; set NGSPICE_LIBRARY_PATH")
+        _install_log_filter()
+        if _shared_class is None:
+            _shared_class = _make_shared_class()
+        try:
+            instance = _shared_class(path)
+        except OSError as exc:
+            raise _not_found(f"cannot load {path!r}: {exc}") from exc
+        instance.pa_clear()
+        instance._pa_output = []
+        _shared, _shared_path = instance, path
+        return _shared
+
+
+def _same_library(a: str, b: str | None) -> bool:
+    if b is None:
+        return False
+    if a == b:
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+@contextmanager
+def _exclusive() -> Iterator[None]:
+    """Serialise runs; a re-entrant call from the same thread raises SimulationError."""
+    global _owner
+    me = threading.get_ident()
+    if _owner == me:
+        raise SimulationError(
+            "PySpiceBackend.run called re-entrantly (from inside a running simulation); "
+            "the ngspice shared library runs one simulation at a time"
+        )
+    with _lock:
+        _owner = me
+        try:
+            yield
+        finally:
+            _owner = None
+
+
+class PySpiceBackend(SpiceBackend):
+    """Runs decks in the ngspice shared library (``libngspice``) through PySpice.
+
+    Args:
+        library_path: path or soname of ``libngspice``; default: found automatically (see
+            :func:`find_ngspice_library`).  The library is loaded once per process; a later
+            backend asking for a different file raises ``ParameterError``.
+
+    Raises:
+        NgspiceNotFoundError: the library is missing or cannot be loaded (message has the
+            install hint).
+    """
+
+    name = "pyspice"
+
+    def __init__(self, library_path: str | os.PathLike | None = None) -> None:
+        self._ngspice = _get_shared(library_path)
+
+    @property
+    def library_path(self) -> str:
+        """The library this process's ngspice was loaded from."""
+        return _shared_path or ""
+
+    @property
+    def ngspice_version(self) -> int | None:
+        """ngspice's major version, e.g. 39."""
+        return self._ngspice.ngspice_version
+
+    def run(self, deck: str, vectors: Iterable[str]) -> SpiceResult:
+        """Simulate ``deck`` (see :meth:`SpiceBackend.run`) and return the requested vectors.
+
+        Raises:
+            ParameterError: malformed deck or vector name.
+            SimulationError: ngspice reported an error or a vector is missing; the message
+                quotes ngspice's error lines and its last output lines.
+        """
+        lines, analysis = prepare_deck(deck)
+        names = normalize_vectors(vectors)
+        with _exclusive():
+            if _shared_broken:
+                raise SimulationError(_shared_broken)
+            ng = self._ngspice
+            ng.pa_clear()  # in case an earlier run was interrupted
+            ng._pa_output = []
+            try:
+                return self._run_loaded(ng, lines, analysis, names)
+            finally:
+                if ng._pa_exit is None:
+                    ng.pa_clear()
+
+    def _run_loaded(self, ng, lines: list[str], analysis: str, names: list[str]) -> SpiceResult:
+        rc = ng.pa_circuit(lines + [".end", ""])  # ngspice wants an empty line after .end
+        self._check_exit(ng)
+        errors = find_error_lines(ng._pa_output)
+        if rc or errors:
+            raise simulation_error(
+                "ngspice could not load the deck", clean_output(ng._pa_output), errors
+            )
+        rc = ng.pa_command("run")
+        self._check_exit(ng)
+        output = clean_output(ng._pa_output)
+        errors = find_error_lines(output)
+        if rc or errors:
+            raise simulation_error("ngspice simulation failed", output, errors)
+        plot = ng.pa_current_plot()
+        if not plot.lower().startswith(analysis):
+            raise simulation_error(
+                f"ngspice produced no {analysis} plot (current plot {plot!r})", output
+            )
+        available = ng.pa_vector_names(plot)
+        by_lower = {name.lower(): name for name in available}
+        scale_name = SCALE_NAMES[analysis]
+        if scale_name not in by_lower:
+            raise simulation_error(f"ngspice plot {plot!r} has no {scale_name} vector", output)
+        scale = ng.pa_vector(f"{plot}.{by_lower[scale_name]}").real.astype(float)
+        data = {}
+        for name in names:
+            key = _plot_vector_name(name)
+            if key not in by_lower:
+                raise simulation_error(
+                    f"no vector {name!r} in the results; available: "
+                    + ", ".join(_user_vector_name(n) for n in available if n.lower() != scale_name),
+                    output,
+                )
+            values = ng.pa_vector(f"{plot}.{by_lower[key]}")
+            if analysis == "ac":
+                values = values.astype(np.complex128, copy=False)
+            elif np.iscomplexobj(values):
+                values = values.real.copy()
+            if values.shape != scale.shape:
+                raise simulation_error(
+                    f"vector {name!r} has {values.size} points, the scale {scale.size}", output
+                )
+            data[name] = values
+        return SpiceResult(scale, scale_name, data, output)
+
+    @staticmethod
+    def _check_exit(ng) -> None:
+        global _shared_broken
+        if ng._pa_exit is not None:
+            status = ng._pa_exit[0]
+            _shared_broken = (
+                f"the ngspice shared library requested exit (status {status}) and cannot be "
+                "used any more in this process; use the 'subprocess' backend or restart"
+            )
+            raise simulation_error(_shared_broken, clean_output(ng._pa_output))
+
+    def __repr__(self) -> str:
+        return f"PySpiceBackend(library_path={self.library_path!r})"
+
+
+def _plot_vector_name(name: str) -> str:
+    """``v(c0)`` -> ``c0``, ``i(vdrive)`` -> ``vdrive#branch`` (ngspice's names in a plot)."""
+    name = name.strip().lower()
+    inner = name[2:-1]
+    return inner + "#branch" if name.startswith("i(") else inner
+
+
+def _user_vector_name(name: str) -> str:
+    lower = name.lower()
+    if lower.endswith("#branch"):
+        return f"i({lower[:-7]})"
+    if "#" in lower or "@" in lower or lower.startswith("v-sweep"):
+        return lower
+    return f"v({lower})"
