@@ -146,6 +146,41 @@ class Discretisation:
         taus = [t for t in taus if t is not None]
         return taus[0] if taus else None
 
+    def state_space(self) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """Physical-coordinate state equations dx/dt = A x + B V of the linear model.
+
+        States, in order: the capacitor node voltages (``mna.state_nodes``) [V], the
+        strain-lag curvatures kappa_k [1/m] when ``strain_lag`` is active, the beam
+        displacements v_1 .. v_N [m] and velocities [m/s].  Returns (A, B, state names).
+        This is the system the native solver diagonalises (and the bond graph describes).
+        """
+        mna, beam = self.mna, self.beam
+        ns, nb, n = len(mna.state_nodes), beam.cells, self.cells
+        lag = self.strain_lag_s
+        nl = n if lag is not None else 0
+        size = ns + nl + 2 * nb
+        A = np.zeros((size, size))
+        B = np.zeros(size)
+        A[:ns, :ns] = -mna.G_eff / mna.C_s[:, None]
+        B[:ns] = mna.b_eff / mna.C_s
+        kappa_from_v = self.curvature_per_charge * self.charge_map          # (N, ns)
+        if lag is not None:
+            A[ns:ns + n, :ns] = kappa_from_v / lag
+            A[ns:ns + n, ns:ns + n] = -np.eye(n) / lag
+        iv, iw = ns + nl, ns + nl + nb
+        m = beam.mass_diagonal
+        force = beam.active_force_operator @ self.beam_map                 # (nb, N) per curvature
+        A[iv:iw, iw:] = np.eye(nb)
+        A[iw:, iv:iw] = -beam.stiffness / m[:, None]
+        A[iw:, iw:] = -2.0 * beam.decay_rate_1_s * np.eye(nb)
+        if lag is not None:
+            A[iw:, ns:ns + n] = force / m[:, None]
+        else:
+            A[iw:, :ns] = (force @ kappa_from_v) / m[:, None]
+        names = ([f"v({s})" for s in mna.state_nodes] + [f"kappa{k}" for k in range(nl)]
+                 + [f"v{j}" for j in range(1, nb + 1)] + [f"vdot{j}" for j in range(1, nb + 1)])
+        return A, B, names
+
     def electrical_readouts(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Linear maps (rows over state voltages, column over V) of the electrical outputs.
 

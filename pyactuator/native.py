@@ -96,47 +96,14 @@ class NativeSolver:
         mu, phi_e = eigh(mna.G_eff, np.diag(mna.C_s))
         self.electrical_rates_1_s = mu
         blocks = [Block(-mu.astype(complex), (phi_e.T @ mna.b_eff)[:, None].astype(complex), {})]
-        kappa_per_state = d.curvature_per_charge * d.charge_map          # (N, ns): kappa_a of cells
-        source_block, source_map = 0, kappa_per_state @ phi_e            # kappa_a from block-0 coords
-        readouts: dict[str, _Readout] = {}
-        ro = d.electrical_readouts()
-        for name, (R, D) in ro.items():
-            readouts[name] = _Readout(0, R @ phi_e, D)
-        n_cells = d.cells
-        tau = d.strain_lag_s
-        if tau is not None:
-            lag = Block(np.full(n_cells, -1.0 / tau, dtype=complex), np.zeros((n_cells, 1), complex),
-                        {0: (source_map / tau).astype(complex)})
-            blocks.append(lag)
-            source_block, source_map = 1, np.eye(n_cells)
-            readouts["kappa_1_m"] = _Readout(1, np.eye(n_cells), np.zeros(n_cells))
-        else:
-            readouts["kappa_1_m"] = _Readout(0, source_map, np.zeros(n_cells))
-        beam = d.beam
-        omega, phi_m = beam.modes
-        gamma = beam.decay_rate_1_s
-        root = np.sqrt(complex(1) * (gamma**2 - omega.astype(complex) ** 2))
-        lp, lm = -gamma + root, -gamma - root
-        gap = lp - lm
-        crit = np.abs(gap) < 1e-9 * np.maximum(np.abs(lp), 1.0)
-        if np.any(crit):  # critically damped mode: separate the double root slightly
-            root = np.where(crit, 1e-6 * omega, root)
-            lp, lm = -gamma + root, -gamma - root
-            gap = lp - lm
-        force = phi_m.T @ beam.active_force_operator @ d.beam_map @ source_map   # (nb, n_src)
-        G = np.vstack([force / gap[:, None], -force / gap[:, None]])
-        nb = omega.size
-        blocks.append(Block(np.r_[lp, lm], np.zeros((2 * nb, 1), complex), {source_block: G}))
-        mech = len(blocks) - 1
-        disp = np.vstack([np.zeros((1, 2 * nb)), np.hstack([phi_m, phi_m])])   # v_0 .. v_N
-        vel = np.vstack([np.zeros((1, 2 * nb)), np.hstack([phi_m * lp, phi_m * lm])])
-        readouts["v_m"] = _Readout(mech, disp.astype(complex), np.zeros(nb + 1))
-        readouts["vdot_m_s"] = _Readout(mech, vel, np.zeros(nb + 1))
-        readouts["tip_displacement_m"] = _Readout(mech, disp[-1:].astype(complex), np.zeros(1))
-        self.blocks = blocks
-        self.readouts = readouts
-        self.system: ModalSystem = diagonalise_cascade(blocks)
-        self.mechanical_omega_rad_s = omega
+        readouts = {name: _Readout(0, R @ phi_e, D) for name, (R, D) in d.electrical_readouts().items()}
+        readouts["state_V"] = _Readout(0, phi_e, np.zeros(len(mna.state_nodes)))
+        charge_from_block0 = d.charge_map @ phi_e                       # q (N) from block-0 coords
+        mech_blocks, mech_readouts = mechanical_blocks(d, source=(0, charge_from_block0), first=1)
+        self.blocks = blocks + mech_blocks
+        self.readouts = {**readouts, **mech_readouts}
+        self.system: ModalSystem = diagonalise_cascade(self.blocks)
+        self.mechanical_omega_rad_s = d.beam.modes[0]
 
     @cached_property
     def _output_cache(self) -> dict:
@@ -182,12 +149,67 @@ class NativeSolver:
             fields = self.disc.cells * t_s.size <= AUTO_FIELDS_LIMIT
         names = ["current_A", "tip_displacement_m"]
         if fields:
-            names += ["u_V", "i_A", "q_C", "v_m", "kappa_1_m"]
+            names += ["u_V", "i_A", "q_C", "v_m", "kappa_1_m", "vdot_m_s", "state_V"]
         t0 = time.perf_counter()
         out = self.response(wave, t_s, names)
         return Solution.from_arrays(
             self.disc, t_s, out, wave=wave, solver="native",
             info={"setup_time_s": self.setup_time_s, "solve_time_s": time.perf_counter() - t0})
+
+
+def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | None, first: int
+                      ) -> tuple[list[Block], dict[str, "_Readout"]]:
+    """Blocks of the charge -> curvature -> beam chain, numbered from ``first``.
+
+    ``source = (block, Q)`` feeds the cell charges q = Q z_block from an earlier block (the
+    native solver); ``source = None`` makes q the system input (co-simulation, where ngspice
+    supplies q(t)).  Returns the blocks and the readouts ``kappa_1_m`` (active curvature of
+    each cell), ``v_m`` (v_0 .. v_N), ``vdot_m_s`` and ``tip_displacement_m``.
+    """
+    n = disc.cells
+    c = disc.curvature_per_charge
+    readouts: dict[str, _Readout] = {}
+    blocks: list[Block] = []
+
+    def fed(matrix: np.ndarray) -> tuple[np.ndarray, dict]:
+        """(input matrix, couplings) of a block whose drive is ``matrix @ q``."""
+        if source is None:
+            return matrix.astype(complex), {}
+        blk, Q = source
+        return np.zeros((matrix.shape[0], 1), complex), {blk: (matrix @ Q).astype(complex)}
+
+    tau = disc.strain_lag_s
+    if tau is not None:
+        B, cpl = fed(np.eye(n) * (c / tau))
+        blocks.append(Block(np.full(n, -1.0 / tau, dtype=complex), B, cpl))
+        lag_index = first
+        readouts["kappa_1_m"] = _Readout(lag_index, np.eye(n), np.zeros(n))
+    beam = disc.beam
+    omega, phi_m = beam.modes
+    gamma = beam.decay_rate_1_s
+    root = np.sqrt(gamma**2 - omega.astype(complex) ** 2)
+    crit = np.abs(root) < 1e-9 * np.maximum(omega, 1.0)
+    root = np.where(crit, 1e-6 * omega, root)  # critically damped: split the double root slightly
+    lp, lm = -gamma + root, -gamma - root
+    gap = (lp - lm)[:, None]
+    force_per_kappa = phi_m.T @ beam.active_force_operator @ disc.beam_map       # (nb, N)
+    nb = omega.size
+    if tau is not None:
+        G = force_per_kappa.astype(complex)
+        blocks.append(Block(np.r_[lp, lm], np.zeros((2 * nb, blocks[0].B.shape[1]), complex),
+                            {lag_index: np.vstack([G / gap, -G / gap])}))
+    else:
+        B, cpl = fed(np.vstack([force_per_kappa / gap, -force_per_kappa / gap]) * c)
+        blocks.append(Block(np.r_[lp, lm], B, cpl))
+        if source is not None:  # (in co-simulation kappa_a = c q is computed from ngspice's q)
+            readouts["kappa_1_m"] = _Readout(source[0], c * source[1], np.zeros(n))
+    mech = first + len(blocks) - 1
+    disp = np.vstack([np.zeros((1, 2 * nb)), np.hstack([phi_m, phi_m])]).astype(complex)
+    vel = np.vstack([np.zeros((1, 2 * nb)), np.hstack([phi_m * lp, phi_m * lm])])
+    readouts["v_m"] = _Readout(mech, disp, np.zeros(nb + 1))
+    readouts["vdot_m_s"] = _Readout(mech, vel, np.zeros(nb + 1))
+    readouts["tip_displacement_m"] = _Readout(mech, disp[-1:], np.zeros(1))
+    return blocks, readouts
 
 
 def simulate_native(model: ActuatorModel, wave: Waveform, duration_s: float, step_s: float,

@@ -17,6 +17,8 @@ attribute                     shape    meaning
 ``q_C``                       (N, T)   cell charge q(x, t) [C]
 ``v_m``                       (N+1, T) transverse displacement v(x, t) [m]
 ``kappa_1_m``                 (N, T)   active (free) curvature of each cell [1/m]
+``vdot_m_s``                  (N+1, T) transverse velocity dv/dt [m/s]
+``state_V``                   (S, T)   voltage of every capacitor node (``disc.mna.state_nodes``) [V]
 ``psi_rad``, ``M_N_m``        (N+1, T) slope and bending moment (derived from v and kappa)
 ``F_N``                       (N, T)   shear force at cell centres (derived)
 ============================  =======  ================================================
@@ -38,7 +40,7 @@ from .errors import ParameterError
 
 __all__ = ["Solution", "write_signal_csv"]
 
-_FIELDS = ("u_V", "i_A", "q_C", "v_m", "kappa_1_m")
+_FIELDS = ("u_V", "i_A", "q_C", "v_m", "kappa_1_m", "vdot_m_s", "state_V")
 
 
 @dataclass
@@ -56,10 +58,14 @@ class Solution:
     q_C: np.ndarray | None = None
     v_m: np.ndarray | None = None
     kappa_1_m: np.ndarray | None = None
+    vdot_m_s: np.ndarray | None = None
+    state_V: np.ndarray | None = None
     bending_stiffness_N_m2: float = float("nan")
     solver: str = ""
     meta: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    #: The discretisation that produced this solution (not saved to files).
+    disc: Any = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_arrays(cls, disc, t_s: np.ndarray, out: dict, wave=None, solver: str = "",
@@ -76,9 +82,10 @@ class Solution:
         }
         if wave is not None:
             meta["drive"] = wave.describe()
-        v_m = out.get("v_m")
+        v_m, vdot = out.get("v_m"), out.get("vdot_m_s")
         if v_m is not None and disc.beam.cells != disc.cells:  # 1-cell circuit on a 2-segment beam
             v_m = v_m[[0, -1]]
+            vdot = None if vdot is None else vdot[[0, -1]]
         return cls(
             t_s=np.asarray(t_s, dtype=float),
             voltage_V=np.asarray(out["voltage_V"], dtype=float),
@@ -87,9 +94,9 @@ class Solution:
             x_cells_m=disc.circuit.x_cells_m,
             x_nodes_m=np.arange(disc.cells + 1) * disc.circuit.dx_m,
             u_V=out.get("u_V"), i_A=out.get("i_A"), q_C=out.get("q_C"), v_m=v_m,
-            kappa_1_m=out.get("kappa_1_m"),
+            kappa_1_m=out.get("kappa_1_m"), vdot_m_s=vdot, state_V=out.get("state_V"),
             bending_stiffness_N_m2=disc.beam.bending_stiffness_N_m2,
-            solver=solver, meta=meta, info=dict(info or {}),
+            solver=solver, meta=meta, info=dict(info or {}), disc=disc,
         )
 
     # ------------------------------------------------------------------ derived fields

@@ -37,7 +37,8 @@ _END_RE = re.compile(r"^\s*\.end\s*$", re.IGNORECASE)
 # transient time=0 value", gmin/source stepping chatter, and a recovered "singular matrix"
 # warning) is informational: ngspice 39 recovers from those and produces valid data.
 _FATAL_PATTERNS = (
-    re.compile(r"^\s*error\b", re.IGNORECASE),  # "Error on line 4 ...", "Error: circuit not parsed."
+    # "Error on line 4 or its substitute:", "Error: circuit not parsed.", ...
+    re.compile(r"^\s*error\b", re.IGNORECASE),
     re.compile(r"simulation\(s\) aborted", re.IGNORECASE),
     re.compile(r"timestep too small", re.IGNORECASE),
     re.compile(r"simulation interrupted due to error", re.IGNORECASE),

@@ -14,7 +14,8 @@ installed packages:
 * "Unsupported Ngspice version 39" is dropped by a logging filter on PySpice's logger.
 * PySpice turns every stderr line (notes such as "dc value used for op instead of transient
   time=0 value" or "Using SPARSE 1.3 as Direct Linear Solver") into ``NgSpiceCommandError``.  Our
-  subclass only collects output; failure is decided by :func:`~pyactuator.spice.common.find_error_lines`.
+  subclass only collects output; failure is decided by
+  :func:`pyactuator.spice.common.find_error_lines`.
 * PySpice's ``_load_library`` calls ``ffi.cdef`` on a module-global FFI each time, which fails
   the second time; ours declares the API once.
 """
@@ -64,9 +65,11 @@ _KNOWN_LIBRARY_PATHS = (
 
 # The process-wide ngspice: (instance, resolved library path), created on first use.
 _shared = None
-_shared_path: str | None = None
+_shared_path: str | None = None  # the name it was loaded by
+_shared_file: str | None = None  # the real file
 _shared_broken: str | None = None  # set when ngspice asked to exit: it cannot be used any more
-_lock = threading.Lock()
+_load_lock = threading.Lock()  # guards creating the instance
+_run_lock = threading.Lock()  # one simulation at a time
 _owner: int | None = None  # thread id running a simulation, to refuse re-entrant calls
 
 
@@ -224,18 +227,18 @@ def _get_shared(library_path: str | os.PathLike | None):
         NgspiceNotFoundError: the library is missing or cannot be loaded.
         ParameterError: ``library_path`` names a different library than the one already loaded.
     """
-    global _shared, _shared_path, _shared_class
+    global _shared, _shared_path, _shared_file, _shared_class
     if library_path is not None:
         requested = os.fspath(library_path)
         if os.sep in requested and not os.path.exists(requested):
             raise _not_found(f"no file {requested!r}")
     else:
         requested = None
-    with _lock:
+    with _load_lock:
         if _shared is not None:
-            if requested is not None and not _same_library(requested, _shared_path):
+            if requested is not None and not _same_library(requested, _shared_path, _shared_file):
                 raise ParameterError(
-                    f"library_path: ngspice is already loaded from {_shared_path!r} in this "
+                    f"library_path: ngspice is already loaded from {_shared_file!r} in this "
                     f"process; one shared ngspice per process (asked for {requested!r})"
                 )
             return _shared
@@ -252,19 +255,32 @@ def _get_shared(library_path: str | os.PathLike | None):
             raise _not_found(f"cannot load {path!r}: {exc}") from exc
         instance.pa_clear()
         instance._pa_output = []
-        _shared, _shared_path = instance, path
+        _shared, _shared_path, _shared_file = instance, path, _loaded_file(path)
         return _shared
 
 
-def _same_library(a: str, b: str | None) -> bool:
-    if b is None:
-        return False
-    if a == b:
-        return True
+def _loaded_file(name: str) -> str:
+    """The real file behind a loaded library name (a soname is looked up in /proc/self/maps)."""
+    if os.sep in name and os.path.exists(name):
+        return os.path.realpath(name)
+    stem = os.path.basename(name).split(".so")[0].split(".dylib")[0]
     try:
-        return os.path.samefile(a, b)
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
+            for line in maps:
+                path = line.split()[-1] if line.strip() else ""
+                if path.startswith("/") and os.path.basename(path).startswith(stem + "."):
+                    return os.path.realpath(path)
     except OSError:
-        return False
+        pass
+    return name
+
+
+def _same_library(requested: str, loaded_name: str | None, loaded_file: str | None) -> bool:
+    if requested in (loaded_name, loaded_file):
+        return True
+    if os.sep not in requested:  # a soname such as "libngspice.so.0"
+        return bool(loaded_file) and os.path.basename(loaded_file).startswith(requested)
+    return os.path.realpath(requested) == loaded_file
 
 
 @contextmanager
@@ -277,7 +293,7 @@ def _exclusive() -> Iterator[None]:
             "PySpiceBackend.run called re-entrantly (from inside a running simulation); "
             "the ngspice shared library runs one simulation at a time"
         )
-    with _lock:
+    with _run_lock:
         _owner = me
         try:
             yield
@@ -305,8 +321,8 @@ class PySpiceBackend(SpiceBackend):
 
     @property
     def library_path(self) -> str:
-        """The library this process's ngspice was loaded from."""
-        return _shared_path or ""
+        """The file this process's ngspice shared library was loaded from."""
+        return _shared_file or _shared_path or ""
 
     @property
     def ngspice_version(self) -> int | None:

@@ -67,7 +67,9 @@ class SubprocessBackend(SpiceBackend):
                 f"{NgspiceNotFoundError.INSTALL_HINT}"
             )
         if timeout is not None and not (isinstance(timeout, (int, float)) and timeout > 0):
-            raise ParameterError(f"timeout: must be a positive number of seconds or None, not {timeout!r}")
+            raise ParameterError(
+                f"timeout: must be a positive number of seconds or None, not {timeout!r}"
+            )
         self.executable = found
         self.timeout = timeout
 
@@ -163,7 +165,7 @@ def read_raw(content: bytes) -> tuple[str, list[str], np.ndarray]:
     marker = b"Binary:\n"
     end = content.find(marker)
     if end < 0:
-        raise SimulationError("ngspice raw file: no 'Binary:' section (ascii raw files unsupported)")
+        raise SimulationError("ngspice raw file: no 'Binary:' section (ascii is not supported)")
     header = content[:end].decode("utf-8", "replace").splitlines()
     fields: dict[str, str] = {}
     variables: list[str] = []

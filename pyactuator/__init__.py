@@ -1,0 +1,33 @@
+"""pyactuator: ionic polymer (PEDOT / PEO-NBR) trilayer bending actuators.
+
+Data flows one way: parameters -> model (physics + effects) -> discretisation -> solver
+backend (ngspice co-simulation or native) -> solution -> analyses -> plots / CLI.
+
+Quickstart::
+
+    import pyactuator as pa
+    sim = pa.Simulation(pa.preset("paper-9375x2000x200"))
+    sol = sim.solve(pa.SquareWave(1.5, 0.1), duration_s=20)
+    print(sol.tip_displacement_m.max())
+
+Importing pyactuator is light: it imports neither matplotlib nor PySpice.
+"""
+
+from .errors import (FitError, MeasurementError, NgspiceNotFoundError, ParameterError,
+                     PyActuatorError, SimulationError)
+from .model import ActuatorModel, Discretisation
+from .parameters import (ActuatorParameters, Coupling, Electrochemical, Geometry, Mechanical,
+                         load_parameters, preset, preset_names, save_parameters)
+from .simulation import Simulation
+from .solution import Solution
+from .waveforms import PiecewiseLinear, SineWave, SquareWave, StepWave
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ActuatorModel", "ActuatorParameters", "Coupling", "Discretisation", "Electrochemical",
+    "FitError", "Geometry", "MeasurementError", "Mechanical", "NgspiceNotFoundError",
+    "ParameterError", "PiecewiseLinear", "PyActuatorError", "Simulation", "SimulationError",
+    "SineWave", "Solution", "SquareWave", "StepWave", "load_parameters", "preset",
+    "preset_names", "save_parameters",
+]

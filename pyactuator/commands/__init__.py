@@ -1,0 +1,5 @@
+"""CLI command modules; each provides ``register(subparsers)``."""
+
+from . import simulate
+
+COMMAND_MODULES = [simulate]

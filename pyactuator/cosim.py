@@ -1,0 +1,103 @@
+"""Co-simulation: ngspice solves the ladder, the cell charges then drive the beam.
+
+1. The circuit of the discretisation is written as a transient deck
+   (:func:`pyactuator.netlist.transient_deck`) and run by an ngspice backend
+   (:mod:`pyactuator.spice`), which returns the capacitor node voltages on ngspice's own,
+   adaptive time points (dense right after every switch).
+2. Cell charges q_k = sum C v(c_k) on those points are carried onto the beam **without
+   resampling**: the beam's modal equations are integrated exactly for a charge that is
+   linear between ngspice's points (first-order hold on the union of ngspice's points and
+   the requested output times), so the sharp transients after a switch are kept.
+3. Electrical outputs (clamp current, u, i, q) are interpolated linearly from ngspice's
+   points onto the output times.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .model import ActuatorModel, Discretisation
+from .modal import diagonalise_cascade
+from .native import AUTO_FIELDS_LIMIT, mechanical_blocks, time_grid
+from .netlist import DEFAULT_OPTIONS, transient_deck
+from .solution import Solution
+from .waveforms import Waveform
+
+__all__ = ["CoSimulation", "simulate_cosim"]
+
+
+class CoSimulation:
+    """ngspice electrochemistry + exact modal beam for one discretisation."""
+
+    def __init__(self, disc: Discretisation, backend: str = "pyspice", options: str = DEFAULT_OPTIONS):
+        from .spice import get_backend
+
+        self.disc = disc
+        self.backend = get_backend(backend) if isinstance(backend, str) else backend
+        self.options = options
+        blocks, self._mech_readouts = mechanical_blocks(disc, source=None, first=0)
+        self._mech = diagonalise_cascade(blocks)
+
+    def solve(self, wave: Waveform, t_s: np.ndarray, fields: bool | str = "auto",
+              max_step_s: float | None = None) -> Solution:
+        """Run ngspice then the beam; outputs on ``t_s`` (uniform grid from 0 expected)."""
+        d = self.disc
+        t_s = np.asarray(t_s, dtype=float)
+        if fields == "auto":
+            fields = d.cells * t_s.size <= AUTO_FIELDS_LIMIT
+        duration = float(t_s[-1])
+        step = float(np.min(np.diff(t_s)))
+        deck = transient_deck(d.circuit, wave, duration, step, self.options, max_step_s)
+        mna = d.mna
+        vectors = ["i(vdrive)"] + [f"v({n})" for n in mna.state_nodes]
+        t0 = time.perf_counter()
+        res = self.backend.run(deck, vectors)
+        t_spice = time.perf_counter() - t0
+        t_sp = np.asarray(res.scale, dtype=float)
+        keep = np.r_[True, np.diff(t_sp) > 0]
+        t_sp = t_sp[keep]
+        Vs = np.vstack([np.asarray(res[f"v({n})"], dtype=float)[keep] for n in mna.state_nodes])
+        current_sp = -np.asarray(res["i(vdrive)"], dtype=float)[keep]
+        if t_sp[0] > 0:  # the rest state at t = 0 (all capacitors at 0 V, uic)
+            R, D = d.electrical_readouts()["current_A"]
+            t_sp = np.r_[0.0, t_sp]
+            Vs = np.hstack([np.zeros((Vs.shape[0], 1)), Vs])
+            current_sp = np.r_[float(D[0] * wave(0.0)), current_sp]
+        V_sp = wave(t_sp)
+
+        def on_output(y: np.ndarray) -> np.ndarray:
+            return np.vstack([np.interp(t_s, t_sp, row) for row in np.atleast_2d(y)])
+
+        out = {"voltage_V": wave(t_s), "current_A": on_output(current_sp)[0]}
+        q_sp = d.charge_map @ Vs
+        # beam: exact modal response to q linear between ngspice's points
+        grid = np.unique(np.r_[t_sp, t_s])
+        q_grid = np.vstack([np.interp(grid, t_sp, row) for row in q_sp])
+        names = ["tip_displacement_m"] + (["v_m", "vdot_m_s"] if fields else [])
+        C = np.vstack([self._mech.readout(self._mech_readouts[n].block, self._mech_readouts[n].R) for n in names])
+        Y = self._mech.simulate(grid, q_grid, C)[:, np.searchsorted(grid, t_s)]
+        out["tip_displacement_m"] = Y[0]
+        if fields:
+            nv = d.beam.cells + 1
+            out["v_m"], out["vdot_m_s"] = Y[1:1 + nv], Y[1 + nv:]
+            out["state_V"] = on_output(Vs)
+            ro = d.electrical_readouts()
+            for name in ("u_V", "i_A", "q_C"):
+                R, D = ro[name]
+                out[name] = on_output(R @ Vs + D[:, None] * V_sp[None, :])
+            out["kappa_1_m"] = d.curvature_per_charge * out["q_C"] if d.strain_lag_s is None else None
+            if out["kappa_1_m"] is None:
+                C_k = self._mech.readout(self._mech_readouts["kappa_1_m"].block, self._mech_readouts["kappa_1_m"].R)
+                out["kappa_1_m"] = self._mech.simulate(grid, q_grid, C_k)[:, np.searchsorted(grid, t_s)]
+        info = {"spice_time_s": t_spice, "spice_points": int(t_sp.size), "backend": self.backend.name}
+        return Solution.from_arrays(d, t_s, out, wave=wave, solver=f"ngspice-{self.backend.name}", info=info)
+
+
+def simulate_cosim(model: ActuatorModel, wave: Waveform, duration_s: float, step_s: float,
+                   cells: int = 10, layout: str = "centred", backend: str = "pyspice",
+                   fields: bool | str = "auto") -> Solution:
+    """One-call co-simulation on a uniform output grid."""
+    disc = model.discretise(cells, layout)
+    return CoSimulation(disc, backend).solve(wave, time_grid(duration_s, step_s), fields=fields)

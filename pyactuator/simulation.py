@@ -1,0 +1,79 @@
+"""The facade: ``Simulation(params).solve(wave, duration_s)`` in one line.
+
+It builds the model, the discretisation and the chosen solver lazily and caches them, so
+repeated solves with other drives reuse the factorisations.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+
+from .errors import ParameterError
+from .model import ActuatorModel
+from .parameters import ActuatorParameters
+from .solution import Solution
+from .waveforms import Waveform
+
+__all__ = ["Simulation", "SOLVERS"]
+
+SOLVERS = ("native", "ngspice")
+
+
+class Simulation:
+    """Simulate one actuator.
+
+    Parameters
+    ----------
+    params : ActuatorParameters
+    cells : int
+        Number of finite-difference cells N (default 10, as in the paper).
+    solver : "native" (exact modal, default) or "ngspice" (co-simulation).
+    effects : names of physical effects to add (see ``pyactuator.effects.registry()``).
+    coupling : "curvature" (default, mesh independent) or "paper" (literal eq. 2.13).
+    layout : "centred" (default, O(1/N^2)) or "forward" (the paper's forward difference).
+    backend : ngspice backend for solver="ngspice": "pyspice" (default) or "subprocess".
+    """
+
+    def __init__(self, params: ActuatorParameters, cells: int = 10, solver: str = "native",
+                 effects=(), coupling: str = "curvature", layout: str = "centred",
+                 backend: str = "pyspice"):
+        if solver not in SOLVERS:
+            raise ParameterError(f"solver = {solver!r}: unknown; allowed: {', '.join(SOLVERS)}")
+        self.model = ActuatorModel(params, tuple(effects), coupling)
+        self.cells = cells
+        self.solver_name = solver
+        self.layout = layout
+        self.backend = backend
+
+    @cached_property
+    def discretisation(self):
+        """The N-cell discretisation (built on first use)."""
+        return self.model.discretise(self.cells, self.layout)
+
+    @cached_property
+    def solver(self):
+        """The solver object (built on first use)."""
+        if self.solver_name == "ngspice":
+            from .cosim import CoSimulation
+
+            return CoSimulation(self.discretisation, self.backend)
+        if not self.model.is_linear:
+            from .nonlinear import NonlinearSolver
+
+            return NonlinearSolver(self.discretisation)
+        from .native import NativeSolver
+
+        return NativeSolver(self.discretisation)
+
+    def solve(self, wave: Waveform, duration_s: float | None = None, step_s: float = 1e-3,
+              t_s: np.ndarray | None = None, fields: bool | str = "auto") -> Solution:
+        """Simulate ``wave`` from rest on a uniform grid (or on the times ``t_s``)."""
+        from .native import time_grid
+
+        if t_s is None:
+            if duration_s is None:
+                raise ParameterError("give duration_s (and step_s) or t_s")
+            t_s = time_grid(duration_s, step_s)
+        return self.solver.solve(wave, np.asarray(t_s, dtype=float), fields=fields)
