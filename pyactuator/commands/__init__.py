@@ -1,5 +1,5 @@
 """CLI command modules; each provides ``register(subparsers)``."""
 
-from . import simulate
+from . import simulate, validate
 
-COMMAND_MODULES = [simulate]
+COMMAND_MODULES = [simulate, validate]
