@@ -302,12 +302,12 @@ class ActuatorParameters:
             for key in table:
                 if key not in keys:
                     raise ParameterError(_unknown_key_message(key, keys, f"{where}[{sec}] "))
+            values = {k: _check(k, table[k], f"{where}[{sec}] ") for k in table}
             for key in keys:
                 if key not in table and key not in OPTIONAL_KEYS:
                     raise ParameterError(
                         f"{where}[{sec}] missing required key {key} ({_RULE_TEXT[_RULES[key]]})"
                     )
-            values = {k: _check(k, table[k], f"{where}[{sec}] ") for k in table}
             try:
                 built[sec] = sec_cls(**values)
             except ParameterError as exc:
