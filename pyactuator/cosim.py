@@ -20,7 +20,7 @@ import numpy as np
 
 from .model import ActuatorModel, Discretisation
 from .modal import diagonalise_cascade
-from .native import AUTO_FIELDS_LIMIT, mechanical_blocks, time_grid
+from .native import AUTO_FIELDS_LIMIT, deflection_readout_plan, mechanical_blocks, time_grid
 from .netlist import DEFAULT_OPTIONS, transient_deck
 from .solution import Solution
 from .waveforms import Waveform
@@ -71,22 +71,24 @@ class CoSimulation:
             return np.vstack([np.interp(t_s, t_sp, row) for row in np.atleast_2d(y)])
 
         out = {"voltage_V": wave(t_s), "current_A": on_output(current_sp)[0]}
-        q_sp = d.charge_map @ Vs
+        q_sp = d.cell_charges(Vs)   # Q(v) of each strain capacitor (non-linear ones included)
         # beam: exact modal response to q linear between ngspice's points
         grid = np.unique(np.r_[t_sp, t_s])
         q_grid = np.vstack([np.interp(grid, t_sp, row) for row in q_sp])
-        names = ["tip_displacement_m"] + (["v_m", "vdot_m_s"] if fields else [])
-        C = np.vstack([self._mech.readout(self._mech_readouts[n].block, self._mech_readouts[n].R) for n in names])
-        Y = self._mech.simulate(grid, q_grid, C)[:, np.searchsorted(grid, t_s)]
-        out["tip_displacement_m"] = Y[0]
+        names, finish = deflection_readout_plan(d, ["tip_displacement_m"] + (["v_m", "vdot_m_s"] if fields else []))
+        Cs = [self._mech.readout(self._mech_readouts[n].block, self._mech_readouts[n].R) for n in names]
+        Y = self._mech.simulate(grid, q_grid, np.vstack(Cs))[:, np.searchsorted(grid, t_s)]
+        rows = np.cumsum([0] + [c.shape[0] for c in Cs])
+        mech = finish({n: Y[a:b] for n, a, b in zip(names, rows[:-1], rows[1:])})
+        out["tip_displacement_m"] = mech["tip_displacement_m"][0]
         if fields:
-            nv = d.beam.cells + 1
-            out["v_m"], out["vdot_m_s"] = Y[1:1 + nv], Y[1 + nv:]
+            out["v_m"], out["vdot_m_s"] = mech["v_m"], mech["vdot_m_s"]
             out["state_V"] = on_output(Vs)
             ro = d.electrical_readouts()
-            for name in ("u_V", "i_A", "q_C"):
+            for name in ("u_V", "i_A"):
                 R, D = ro[name]
                 out[name] = on_output(R @ Vs + D[:, None] * V_sp[None, :])
+            out["q_C"] = on_output(q_sp)
             out["kappa_1_m"] = d.curvature_per_charge * out["q_C"] if d.strain_lag_s is None else None
             if out["kappa_1_m"] is None:
                 C_k = self._mech.readout(self._mech_readouts["kappa_1_m"].block, self._mech_readouts["kappa_1_m"].R)

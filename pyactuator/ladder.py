@@ -32,6 +32,7 @@ is the paper's forward difference, a full resistor before every cell: error R / 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -69,6 +70,12 @@ class Capacitor:
 
     ``strain`` marks capacitors whose charge is ion transfer that strains the electrode
     (it is summed into the cell charge that drives the beam).
+
+    ``voltage_coefficients`` ``(a_1, a_2, ...)`` [1/V, 1/V^2, ...] make it non-linear: the
+    differential capacitance is C(v) = C_F (1 + a_1 v + a_2 v^2 + ...) and the charge
+    Q(v) = C_F (v + a_1 v^2 / 2 + a_2 v^3 / 3 + ...) (the ``nonlinear_capacitance`` effect).
+    Empty (the default) is the linear capacitor; the linearised circuit (``mna``) always
+    uses C_F, the capacitance at 0 V.
     """
 
     name: str
@@ -76,6 +83,38 @@ class Capacitor:
     C_F: float
     cell: int | None = None
     strain: bool = True
+    voltage_coefficients: tuple[float, ...] = ()
+
+    @property
+    def is_linear(self) -> bool:
+        """True when the capacitance does not depend on the voltage."""
+        return not any(self.voltage_coefficients)
+
+    def capacitance_F_at(self, v_V: np.ndarray | float) -> np.ndarray:
+        """Differential capacitance dQ/dv [F] at the voltage ``v_V``."""
+        v = np.asarray(v_V, dtype=float)
+        poly = np.zeros_like(v)
+        for a in reversed(self.voltage_coefficients):
+            poly = (poly + a) * v
+        return self.C_F * (1.0 + poly)
+
+    def charge_C_at(self, v_V: np.ndarray | float) -> np.ndarray:
+        """Charge Q(v) [C] at the voltage ``v_V`` (Q(0) = 0)."""
+        v = np.asarray(v_V, dtype=float)
+        poly = np.zeros_like(v)
+        for k in range(len(self.voltage_coefficients), 0, -1):
+            poly = (poly + self.voltage_coefficients[k - 1] / (k + 1)) * v
+        return self.C_F * (1.0 + poly) * v
+
+    def spice_line(self) -> str:
+        """The SPICE element line (a behavioural ``C='expression'`` capacitor when non-linear)."""
+        if self.is_linear:
+            return f"{self.name} {self.node} {GROUND} {float(self.C_F)!r} ic=0"
+        v = f"v({self.node})"
+        poly = ""
+        for a in reversed(self.voltage_coefficients):
+            poly = f"({float(a)!r}{(' + ' + poly) if poly else ''})*{v}"
+        return f"{self.name} {self.node} {GROUND} C='{float(self.C_F)!r}*(1 + {poly})'"
 
 
 @dataclass
@@ -111,11 +150,40 @@ class Circuit:
         self.resistors.append(Resistor(name, n1, n2, float(R_ohm), cell, entry))
 
     def add_capacitor(self, name: str, node: str, C_F: float, cell: int | None = None,
-                      strain: bool = True) -> None:
-        """Add a capacitor from ``node`` to ground."""
+                      strain: bool = True, voltage_coefficients: tuple[float, ...] = ()) -> None:
+        """Add a capacitor from ``node`` to ground (see :class:`Capacitor` for the arguments)."""
         if not C_F > 0:
             raise ParameterError(f"capacitor {name}: C = {C_F!r} F must be > 0")
-        self.capacitors.append(Capacitor(name, node, float(C_F), cell, strain))
+        coeffs = tuple(float(a) for a in voltage_coefficients)
+        if not all(math.isfinite(a) for a in coeffs):
+            raise ParameterError(f"capacitor {name}: voltage coefficients {coeffs!r} must be finite")
+        self.capacitors.append(Capacitor(name, node, float(C_F), cell, strain, coeffs))
+
+    def replace_capacitor(self, name: str, **changes) -> None:
+        """Replace the fields of capacitor ``name`` (e.g. ``voltage_coefficients=(0, beta)``)."""
+        for i, c in enumerate(self.capacitors):
+            if c.name == name:
+                self.capacitors[i] = dataclasses.replace(c, **changes)
+                return
+        raise ParameterError(f"capacitor {name!r}: not in the circuit; have "
+                             + ", ".join(c.name for c in self.capacitors))
+
+    def resistor(self, name: str) -> Resistor:
+        """The resistor called ``name``."""
+        for r in self.resistors:
+            if r.name == name:
+                return r
+        raise ParameterError(f"resistor {name!r}: not in the circuit; have "
+                             + ", ".join(r.name for r in self.resistors))
+
+    def shunt_node(self, cell: int) -> str:
+        """Node ``m{k}`` of cell ``cell``: where R_cc, R_EHM (and any parallel branch) start."""
+        return self.resistor(f"Re{cell}").n1
+
+    @property
+    def is_linear(self) -> bool:
+        """True when every element is linear (no voltage-dependent capacitor)."""
+        return all(c.is_linear for c in self.capacitors)
 
     def nodes(self) -> list[str]:
         """All node names except ground and the clamp, in first-use order."""

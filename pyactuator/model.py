@@ -18,6 +18,7 @@ Coupling readings (DESIGN.md section 2):
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Sequence
@@ -68,17 +69,43 @@ class ActuatorModel:
 
     @property
     def is_linear(self) -> bool:
-        """True when every active effect keeps the model linear."""
+        """True when every active effect keeps the response linear in the drive."""
         return all(e.linear for e in self.effects)
 
+    @property
+    def has_linear_dynamics(self) -> bool:
+        """True when the state equations stay linear (the exact modal solver applies).
+
+        Differs from :attr:`is_linear` for output non-linearities (``large_deflection``).
+        """
+        return all(e.has_linear_dynamics for e in self.effects)
+
+    @cached_property
+    def effective_params(self) -> ActuatorParameters:
+        """The base parameters after every effect's ``modify_params`` hook (base-key effects)."""
+        p = self.params
+        for eff in self.effects:
+            p = eff.modify_params(p)
+        for eff in self.effects:   # validate every effect's own parameters early
+            eff.values(p)
+        return p
+
     def discretise(self, cells: int, layout: str = "centred") -> "Discretisation":
-        """Discretise into ``cells`` cells with ``layout`` ('centred' or 'forward')."""
+        """Discretise into ``cells`` cells with ``layout`` ('centred' or 'forward').
+
+        Applies the effects' hooks in order: ``modify_params`` (see :attr:`effective_params`),
+        ``modify_circuit`` on the ladder, ``modify_beam`` on the beam.
+        """
         if layout not in LAYOUTS:
             raise ParameterError(f"layout = {layout!r}: unknown; allowed: {', '.join(LAYOUTS)}")
-        ckt = build_circuit(self.params, cells, layout)
+        params = self.effective_params
+        ckt = build_circuit(params, cells, layout)
         for eff in self.effects:
-            eff.modify_circuit(ckt, self.params)
-        return Discretisation(self, ckt, Beam(self.params.geometry, self.params.mechanical, max(int(cells), 2)))
+            eff.modify_circuit(ckt, params)
+        beam = Beam(params.geometry, params.mechanical, max(int(cells), 2))
+        for eff in self.effects:
+            beam = eff.modify_beam(beam, params)
+        return Discretisation(self, ckt, beam)
 
 
 @dataclass
@@ -101,8 +128,32 @@ class Discretisation:
 
     @property
     def params(self) -> ActuatorParameters:
-        """The parameter set."""
-        return self.model.params
+        """The parameter set the discretisation was built from (after the effects' ``modify_params``)."""
+        return self.model.effective_params
+
+    # ------------------------------------------------------------------ non-linear pieces
+    @cached_property
+    def deflection_effect(self):
+        """The active effect that transforms the beam deflection (large deflection), or None."""
+        for e in self.model.effects:
+            if e.transforms_deflection:
+                return e
+        return None
+
+    @cached_property
+    def nonlinear_capacitors(self) -> list:
+        """The circuit's voltage-dependent capacitors, as (capacitor, state index) pairs."""
+        col = {n: i for i, n in enumerate(self.mna.state_nodes)}
+        return [(c, col[c.node]) for c in self.circuit.capacitors if not c.is_linear]
+
+    def cell_charges(self, state_V: np.ndarray) -> np.ndarray:
+        """Cell strain charges q_k [C] (N, ...) from capacitor node voltages (ns, ...), non-linear capacitors included."""
+        Vs = np.asarray(state_V, dtype=float)
+        q = np.tensordot(self.charge_map, Vs, axes=1)
+        for c, i in self.nonlinear_capacitors:
+            if c.strain and c.cell is not None:
+                q[c.cell] += c.charge_C_at(Vs[i]) - c.C_F * Vs[i]
+        return q
 
     @cached_property
     def mna(self) -> MNA:
@@ -151,11 +202,24 @@ class Discretisation:
 
         States, in order: the capacitor node voltages (``mna.state_nodes``) [V], the
         strain-lag curvatures kappa_k [1/m] when ``strain_lag`` is active, the beam
-        displacements v_1 .. v_N [m] and velocities [m/s].  Returns (A, B, state names).
-        This is the system the native solver diagonalises (and the bond graph describes).
+        DOFs (v_1 .. v_N [m]; for a Timoshenko beam also psi_1 .. psi_N [rad]) and their
+        velocities.  Returns (A, B, state names).  This is the system the native solver
+        diagonalises (and the bond graph describes); non-linear capacitors enter with
+        their capacitance at 0 V.
+        """
+        A, B, names, _ = self.state_space_charge_form()
+        return A, B, names
+
+    def state_space_charge_form(self) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
+        """``(A, B, names, E)``: :meth:`state_space` plus the charge input matrix E.
+
+        The states after the electrical ones depend on the capacitor voltages only through
+        the cell charges: ``A[:, :ns] = E @ charge_map`` on those rows (E is zero on the
+        electrical rows), so with non-linear capacitors ``dx/dt = A_x x + E q(v) + B V``
+        where A_x is A without those columns.  Used by :mod:`pyactuator.nonlinear`.
         """
         mna, beam = self.mna, self.beam
-        ns, nb, n = len(mna.state_nodes), beam.cells, self.cells
+        ns, nb, n = len(mna.state_nodes), beam_dofs(beam), self.cells
         lag = self.strain_lag_s
         nl = n if lag is not None else 0
         size = ns + nl + 2 * nb
@@ -164,7 +228,9 @@ class Discretisation:
         A[:ns, :ns] = -mna.G_eff / mna.C_s[:, None]
         B[:ns] = mna.b_eff / mna.C_s
         kappa_from_v = self.curvature_per_charge * self.charge_map          # (N, ns)
+        E = np.zeros((size, n))
         if lag is not None:
+            E[ns:ns + n] = self.curvature_per_charge * np.eye(n) / lag
             A[ns:ns + n, :ns] = kappa_from_v / lag
             A[ns:ns + n, ns:ns + n] = -np.eye(n) / lag
         iv, iw = ns + nl, ns + nl + nb
@@ -176,10 +242,12 @@ class Discretisation:
         if lag is not None:
             A[iw:, ns:ns + n] = force / m[:, None]
         else:
+            E[iw:] = force * self.curvature_per_charge / m[:, None]
             A[iw:, :ns] = (force @ kappa_from_v) / m[:, None]
+        dofs = beam_dof_names(beam)
         names = ([f"v({s})" for s in mna.state_nodes] + [f"kappa{k}" for k in range(nl)]
-                 + [f"v{j}" for j in range(1, nb + 1)] + [f"vdot{j}" for j in range(1, nb + 1)])
-        return A, B, names
+                 + dofs + [re.sub(r"^([A-Za-z_]+)", r"\1dot", d) for d in dofs])
+        return A, B, names, E
 
     def electrical_readouts(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Linear maps (rows over state voltages, column over V) of the electrical outputs.
@@ -211,6 +279,47 @@ class Discretisation:
             "i_A": (along, along_v),
             "q_C": (self.charge_map, np.zeros(self.cells)),
         }
+
+
+def fd_slope_matrix(cells: int, dx_m: float) -> np.ndarray:
+    """(N+1, N+1): slope at nodes 0 .. N from v_0 .. v_N (0 at the clamp, central inside,
+    second-order one-sided at the tip), the same rule as ``Solution.psi_rad``."""
+    n = int(cells)
+    S = np.zeros((n + 1, n + 1))
+    for j in range(1, n):
+        S[j, j - 1], S[j, j + 1] = -0.5 / dx_m, 0.5 / dx_m
+    if n >= 2:
+        S[n, n], S[n, n - 1], S[n, n - 2] = 1.5 / dx_m, -2.0 / dx_m, 0.5 / dx_m
+    else:
+        S[n, n], S[n, n - 1] = 1.0 / dx_m, -1.0 / dx_m
+    return S
+
+
+def beam_dofs(beam) -> int:
+    """Number of DOFs of a beam discretisation (N for Euler-Bernoulli, 2N for Timoshenko)."""
+    return int(np.asarray(beam.mass_diagonal).size)
+
+
+def beam_dof_names(beam) -> list[str]:
+    """Names of a beam's DOFs (``beam.dof_names``, or v1 .. vN for :class:`Beam`)."""
+    names = getattr(beam, "dof_names", None)
+    return list(names) if names is not None else [f"v{j}" for j in range(1, beam.cells + 1)]
+
+
+def beam_displacement_operator(beam) -> np.ndarray:
+    """(N+1, DOFs): transverse displacement v_0 .. v_N from a beam's DOF vector."""
+    op = getattr(beam, "displacement_operator", None)
+    if op is not None:
+        return np.asarray(op)
+    return np.vstack([np.zeros((1, beam.cells)), np.eye(beam.cells)])
+
+
+def beam_slope_operator(beam) -> np.ndarray:
+    """(N+1, DOFs): centreline slope dv/dx at the nodes from a beam's DOF vector."""
+    op = getattr(beam, "slope_operator", None)
+    if op is not None:
+        return np.asarray(op)
+    return fd_slope_matrix(beam.cells, beam.dx_m) @ beam_displacement_operator(beam)
 
 
 def resolve_cells(cells: int | Sequence[int]) -> int:

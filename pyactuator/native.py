@@ -24,11 +24,12 @@ import numpy as np
 
 from .errors import ParameterError, SimulationError
 from .modal import Block, ModalSystem, diagonalise_cascade
-from .model import ActuatorModel, Discretisation
+from .model import ActuatorModel, Discretisation, beam_displacement_operator, beam_slope_operator
 from .solution import Solution
 from .waveforms import Waveform
 
-__all__ = ["NativeSolver", "simulate_native", "merged_grid", "time_grid"]
+__all__ = ["NativeSolver", "simulate_native", "merged_grid", "time_grid", "mechanical_blocks",
+           "deflection_readout_plan", "DEFLECTION_OUTPUTS"]
 
 #: Field arrays are computed by default when cells x time samples is at most this.
 AUTO_FIELDS_LIMIT = 4_000_000
@@ -77,11 +78,11 @@ class NativeSolver:
     """Exact modal solver of one :class:`Discretisation` (linear models only)."""
 
     def __init__(self, disc: Discretisation):
-        if not disc.model.is_linear:
+        if not (disc.model.has_linear_dynamics and disc.circuit.is_linear):
             raise SimulationError(
-                "the modal native solver is linear; effects "
-                + ", ".join(e.name for e in disc.model.effects if not e.linear)
-                + " need pyactuator.nonlinear.simulate_nonlinear")
+                "the modal native solver needs linear state equations; effects "
+                + ", ".join(e.name for e in disc.model.effects if not e.has_linear_dynamics)
+                + " need pyactuator.nonlinear.NonlinearSolver (Simulation picks it automatically)")
         self.disc = disc
         t0 = time.perf_counter()
         self._build()
@@ -131,9 +132,10 @@ class NativeSolver:
         """
         grid, idx = merged_grid(t_s, wave.breakpoints(float(np.max(t_s))))
         V = wave(grid)
-        C, D, slices = self.output_matrix(names)
+        inner, finish = deflection_readout_plan(self.disc, names)
+        C, D, slices = self.output_matrix(inner)
         Y = self.system.simulate(grid, V[None, :], C)[:, idx] + D[:, None] * V[idx][None, :]
-        out = {n: Y[s] for n, s in zip(names, slices)}
+        out = finish({n: Y[s] for n, s in zip(inner, slices)})
         out["voltage_V"] = V[idx]
         return out
 
@@ -204,12 +206,52 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
         if source is not None:  # (in co-simulation kappa_a = c q is computed from ngspice's q)
             readouts["kappa_1_m"] = _Readout(source[0], c * source[1], np.zeros(n))
     mech = first + len(blocks) - 1
-    disp = np.vstack([np.zeros((1, 2 * nb)), np.hstack([phi_m, phi_m])]).astype(complex)
-    vel = np.vstack([np.zeros((1, 2 * nb)), np.hstack([phi_m * lp, phi_m * lm])])
-    readouts["v_m"] = _Readout(mech, disp, np.zeros(nb + 1))
-    readouts["vdot_m_s"] = _Readout(mech, vel, np.zeros(nb + 1))
+    P = beam_displacement_operator(beam)                  # (N+1, DOFs) v_0 .. v_N
+    Sl = beam_slope_operator(beam)                        # (N+1, DOFs) dv/dx at the nodes
+    disp = np.hstack([P @ phi_m, P @ phi_m]).astype(complex)
+    vel = np.hstack([P @ phi_m * lp, P @ phi_m * lm])
+    nv = P.shape[0]
+    readouts["v_m"] = _Readout(mech, disp, np.zeros(nv))
+    readouts["vdot_m_s"] = _Readout(mech, vel, np.zeros(nv))
     readouts["tip_displacement_m"] = _Readout(mech, disp[-1:], np.zeros(1))
+    readouts["slope_rad"] = _Readout(mech, np.hstack([Sl @ phi_m, Sl @ phi_m]).astype(complex), np.zeros(nv))
+    readouts["slope_rate_rad_s"] = _Readout(mech, np.hstack([Sl @ phi_m * lp, Sl @ phi_m * lm]), np.zeros(nv))
     return blocks, readouts
+
+
+#: Readouts of the beam that an output non-linearity (``transform_deflection``) replaces.
+DEFLECTION_OUTPUTS = ("tip_displacement_m", "v_m", "vdot_m_s")
+
+
+def deflection_readout_plan(disc: Discretisation, names: list[str]):
+    """(inner names, finish) for outputs ``names`` under an active deflection transform.
+
+    Without such an effect: ``(names, identity)``.  With one (large deflection), the beam
+    outputs of ``names`` are replaced by the linear slope field (and its rate when
+    ``vdot_m_s`` is wanted), and ``finish(out)`` turns them into the transformed
+    ``v_m`` / ``vdot_m_s`` / ``tip_displacement_m`` with the effect's hook.  Both solver
+    backends and the non-linear solver use this, so they apply the same readout.
+    """
+    eff = disc.deflection_effect
+    wanted = [n for n in names if n in DEFLECTION_OUTPUTS]
+    if eff is None or not wanted:
+        return list(names), (lambda out: out)
+    rate = "vdot_m_s" in wanted
+    inner = [n for n in names if n not in DEFLECTION_OUTPUTS] + ["slope_rad"] + (["slope_rate_rad_s"] if rate else [])
+
+    def finish(out: dict) -> dict:
+        slope = out.pop("slope_rad")
+        slope_rate = out.pop("slope_rate_rad_s") if rate else None
+        v, vdot = eff.transform_deflection(disc.beam, slope, slope_rate)
+        if "v_m" in wanted:
+            out["v_m"] = v
+        if rate:
+            out["vdot_m_s"] = vdot
+        if "tip_displacement_m" in wanted:
+            out["tip_displacement_m"] = v[-1:]
+        return out
+
+    return inner, finish
 
 
 def simulate_native(model: ActuatorModel, wave: Waveform, duration_s: float, step_s: float,

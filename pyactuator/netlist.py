@@ -36,7 +36,7 @@ def _num(x: float) -> str:
 def element_lines(ckt: Circuit) -> list[str]:
     """The circuit's passive elements, one SPICE line each (no source, no analysis)."""
     lines = [f"{r.name} {r.n1} {r.n2} {_num(r.R_ohm)}" for r in ckt.resistors]
-    lines += [f"{c.name} {c.node} {GROUND} {_num(c.C_F)} ic=0" for c in ckt.capacitors]
+    lines += [c.spice_line() for c in ckt.capacitors]
     return lines
 
 
@@ -44,9 +44,21 @@ def charge_expressions(ckt: Circuit) -> list[str]:
     """ngspice vector expression of each cell's charge q_k [C] (strain capacitors only)."""
     out = []
     for k in range(ckt.cells):
-        terms = [f"{_num(c.C_F)}*v({c.node})" for c in ckt.capacitors if c.cell == k and c.strain]
+        terms = [_charge_expression(c) for c in ckt.capacitors if c.cell == k and c.strain]
         out.append(" + ".join(terms) if terms else "0")
     return out
+
+
+def _charge_expression(c) -> str:
+    """ngspice expression of a capacitor's charge Q(v) (see ``Capacitor.charge_C_at``)."""
+    v = f"v({c.node})"
+    if c.is_linear:
+        return f"{_num(c.C_F)}*{v}"
+    poly = ""
+    for k in range(len(c.voltage_coefficients), 0, -1):
+        a = c.voltage_coefficients[k - 1] / (k + 1)
+        poly = f"({_num(a)}{(' + ' + poly) if poly else ''})*{v}"
+    return f"{_num(c.C_F)}*(1 + {poly})*{v}"
 
 
 def _header(ckt: Circuit, extra: str) -> list[str]:

@@ -1,5 +1,5 @@
 """CLI command modules; each provides ``register(subparsers)``."""
 
-from . import simulate, validate
+from . import fit, identify, simulate, validate
 
-COMMAND_MODULES = [simulate, validate]
+COMMAND_MODULES = [simulate, validate, identify, fit]

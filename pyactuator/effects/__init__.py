@@ -1,16 +1,52 @@
 """Physical effects: small registered objects that both solver backends understand.
 
-An effect has a stable ``name``, a docstring with its physics, its extra parameters
-(:class:`EffectParameter`: SI unit in the name, default, bounds) and hooks that change the
-model where the effect lives:
+An effect has a stable ``name``, a docstring with its physics and reference, its parameters
+(:class:`EffectParameter`: SI unit in the name, default, bounds, meaning), a ``signature``
+(one sentence: what it looks like in the residuals of a fit, for the diagnose engine) and
+hooks that change the model where the effect lives.  Every hook has a do-nothing default,
+so an effect overrides only what it needs:
 
-* ``modify_circuit(circuit, params)``: add or change elements of the ladder (seen by the
-  ngspice netlist and by the native solver alike, since both are built from the circuit);
-* ``strain_lag_time_s(params)``: a first-order lag between cell charge and strain.
+=================================  ===========================================================
+hook                               what it changes (who calls it)
+=================================  ===========================================================
+``modify_params(params)``          the base parameters (``base_keys`` effects; default: sets
+                                   every base key to the effect's value). ``ActuatorModel``
+``modify_circuit(circuit, p)``     elements of the ladder; seen by the ngspice netlist and by
+                                   the native / non-linear solvers alike. ``discretise``
+``strain_lag_time_s(p)``           a first-order lag between cell charge and strain [s].
+                                   ``Discretisation.state_space``, ``mechanical_blocks``
+``modify_beam(beam, p)``           the beam discretisation (e.g. Timoshenko); the result must
+                                   offer the :class:`pyactuator.beam.Beam` interface.
+``transform_deflection(...)``      an output non-linearity of the beam readout (large
+                                   deflection): transverse position from the linear slope.
+=================================  ===========================================================
+
+Non-linear circuit elements need no hook of their own: a capacitor added or changed by
+``modify_circuit`` may carry ``voltage_coefficients`` (C(v) = C_F (1 + a_1 v + a_2 v^2 + ...)),
+which ngspice receives as a behavioural capacitor and :mod:`pyactuator.nonlinear` integrates.
+
+Flags: ``linear`` says whether the response stays linear in the drive (superposition
+holds); ``linear_dynamics`` (default: same as ``linear``) whether the *state equations* stay
+linear, so the exact modal solver applies (``large_deflection`` is linear in its dynamics,
+non-linear only in its readout).
+
+**Parameter values.**  ``effect.values(params)`` gives the value of each parameter:
+
+1. ``params.effects[name][param]`` when given (this is what a fit frees, e.g.
+   ``"leakage.leakage_resistance_ohm"``, through ``params.with_effect_parameters``);
+2. for a parameter that is a base key (``base_keys``, e.g. ``leakage_resistance_ohm``): the
+   base value when it is *set*, i.e. differs from its "off" value (inf for leakage, 0 for
+   sheet and contact resistance; :data:`pyactuator.parameters.OPTIONAL_KEYS`);
+3. the effect's default, :meth:`Effect.defaults` (which may depend on the other parameters,
+   e.g. leakage defaults to 10 x the through resistance).
+
+Without the effect the base key's own value applies, as before.  With the effect active,
+:meth:`Effect.modify_params` writes the value of step 1-3 into the base key, so the
+circuit, the netlist and every solver see the same number.
 
 Register a new effect with the :func:`register` decorator (duplicates are refused), or
-through the ``pyactuator.effects`` entry-point group of an installed package.  Parameters
-are read from ``params.effects[name]`` and fall back to the effect's defaults.
+through the ``pyactuator.effects`` entry-point group of an installed package
+(``[project.entry-points."pyactuator.effects"] my_effect = "my_pkg.module:MyEffect"``).
 """
 
 from __future__ import annotations
@@ -21,12 +57,21 @@ from typing import ClassVar, Iterable
 
 from ..errors import ParameterError
 
-__all__ = ["Effect", "EffectParameter", "register", "registry", "get_effect", "resolve_effects"]
+__all__ = ["Effect", "EffectParameter", "register", "registry", "get_effect", "resolve_effects",
+           "ENTRY_POINT_GROUP"]
+
+#: Entry-point group read by :func:`registry`.
+ENTRY_POINT_GROUP = "pyactuator.effects"
 
 
 @dataclass(frozen=True)
 class EffectParameter:
-    """One parameter of an effect: name (with SI unit), starting value, bounds, meaning."""
+    """One parameter of an effect: name (with SI unit), starting value, bounds, meaning.
+
+    ``default`` is the value for the paper's 9375 um sample; an effect whose default depends
+    on the other parameters overrides :meth:`Effect.defaults`.  ``log_scale`` tells a fit to
+    work on log(value) (positive quantities spanning decades).
+    """
 
     name: str
     default: float
@@ -35,44 +80,126 @@ class EffectParameter:
     doc: str = ""
     log_scale: bool = True
 
+    def __post_init__(self) -> None:
+        if not self.name.isidentifier():
+            raise ParameterError(f"effect parameter {self.name!r}: must be an identifier with its SI unit")
+        if not (self.lower <= self.default <= self.upper):
+            raise ParameterError(f"effect parameter {self.name}: default {self.default!r} outside "
+                                 f"[{self.lower!r}, {self.upper!r}]")
+        if self.log_scale and not self.lower > 0:
+            raise ParameterError(f"effect parameter {self.name}: log_scale needs lower > 0")
+
 
 class Effect:
-    """Base class of physical effects; subclasses set ``name`` and ``parameters``."""
+    """Base class of physical effects; subclasses set ``name`` and ``parameters``.
+
+    See the module docstring for the hooks, flags and how parameter values are resolved.
+    Instances are stateless: every hook receives the parameters it needs.
+    """
 
     name: ClassVar[str] = ""
     parameters: ClassVar[tuple[EffectParameter, ...]] = ()
+    #: The response is linear in the drive (superposition holds).
     linear: ClassVar[bool] = True
-    #: Base-parameter keys (flat TOML keys) that this effect turns on, when it is expressed
-    #: by a base parameter instead of extra ones (leakage, surface resistance, contact).
+    #: The state equations are linear (the exact modal solver applies); None = ``linear``.
+    linear_dynamics: ClassVar[bool | None] = None
+    #: Base-parameter keys (flat TOML keys) that this effect sets, when it is expressed by a
+    #: base parameter instead of extra ones (leakage, surface resistance, contact).  Each must
+    #: also be the name of one of ``parameters``.
     base_keys: ClassVar[tuple[str, ...]] = ()
-    #: Words that describe what the effect looks like in a residual (for diagnose).
+    #: One sentence: what the effect looks like in a residual (for diagnose).
     signature: ClassVar[str] = ""
 
+    # ------------------------------------------------------------------ parameters
+    @property
+    def has_linear_dynamics(self) -> bool:
+        """True when the state equations stay linear with this effect."""
+        return self.linear if self.linear_dynamics is None else bool(self.linear_dynamics)
+
+    def parameter(self, name: str) -> EffectParameter:
+        """The :class:`EffectParameter` called ``name``."""
+        for p in self.parameters:
+            if p.name == name:
+                return p
+        raise ParameterError(f"effect {self.name!r} has no parameter {name!r}; allowed: "
+                             + ", ".join(p.name for p in self.parameters))
+
+    def defaults(self, params) -> dict[str, float]:
+        """Default value of each parameter for ``params`` (override for parameter-dependent defaults)."""
+        return {p.name: p.default for p in self.parameters}
+
     def values(self, params) -> dict[str, float]:
-        """This effect's parameter values in ``params`` (defaults where absent)."""
+        """This effect's parameter values in ``params`` (resolution order in the module doc)."""
         given = dict(params.effects.get(self.name, {}))
         unknown = set(given) - {p.name for p in self.parameters}
         if unknown:
             raise ParameterError(
                 f"[effects.{self.name}] unknown key(s) {sorted(unknown)}; allowed: "
                 + ", ".join(p.name for p in self.parameters))
+        defaults = None
         out = {}
         for p in self.parameters:
-            v = float(given.get(p.name, p.default))
-            if not (p.lower <= v <= p.upper) or math.isnan(v):
-                raise ParameterError(f"[effects.{self.name}] {p.name} = {v!r}: must be in [{p.lower}, {p.upper}]")
+            if p.name in given:
+                v, src = float(given[p.name]), f"[effects.{self.name}] {p.name}"
+            elif p.name in self.base_keys and _base_is_set(params, p.name):
+                v, src = float(params.flat()[p.name]), f"{p.name} (base value, effect {self.name} active)"
+            else:
+                defaults = self.defaults(params) if defaults is None else defaults
+                v, src = float(defaults[p.name]), f"[effects.{self.name}] {p.name} (default)"
+            if math.isnan(v) or not (p.lower <= v <= p.upper):
+                raise ParameterError(f"{src} = {v!r}: must be in [{p.lower!r}, {p.upper!r}]")
             out[p.name] = v
         return out
 
+    # ------------------------------------------------------------------ hooks
+    def modify_params(self, params):
+        """Hook: the base parameters seen by the model (default: set each base key to its value)."""
+        if not self.base_keys:
+            return params
+        vals = self.values(params)
+        return params.replace(**{k: vals[k] for k in self.base_keys})
+
     def modify_circuit(self, circuit, params) -> None:  # noqa: D401 - hook
-        """Hook: change the ladder (default: nothing)."""
+        """Hook: change the ladder in place (default: nothing)."""
 
     def strain_lag_time_s(self, params) -> float | None:
         """Hook: time constant of a charge-to-strain lag [s] (default: None)."""
         return None
 
+    def modify_beam(self, beam, params):
+        """Hook: return the beam discretisation to use (default: ``beam`` unchanged).
+
+        The result must offer the interface of :class:`pyactuator.beam.Beam` that the solvers
+        use: ``cells``, ``dx_m``, ``modes`` (mass-normalised), ``mass_diagonal``,
+        ``stiffness``, ``active_force_operator``, ``decay_rate_1_s``,
+        ``displacement_operator``, ``slope_operator``, ``dof_names``,
+        ``bending_stiffness_N_m2``.
+        """
+        return beam
+
+    #: True for effects that implement :meth:`transform_deflection`.
+    transforms_deflection: ClassVar[bool] = False
+
+    def transform_deflection(self, beam, slope_rad, slope_rate_rad_s=None):
+        """Hook (output non-linearity): transverse position from the linear beam's slope.
+
+        ``slope_rad`` (N+1, T) is the linear beam's centreline slope dv/dx at its nodes
+        (``beam.slope_operator`` applied to the DOFs), ``slope_rate_rad_s`` its time
+        derivative or None.  Returns ``(v_m, vdot_m_s)`` at the nodes (vdot None when the
+        rate is None).  Only effects with ``transforms_deflection = True`` are asked.
+        """
+        raise NotImplementedError
+
     def __repr__(self) -> str:
         return f"<effect {self.name}>"
+
+
+def _base_is_set(params, key: str) -> bool:
+    from ..parameters import OPTIONAL_KEYS
+
+    value = params.flat()[key]
+    off = OPTIONAL_KEYS.get(key)
+    return off is None or value != off
 
 
 _REGISTRY: dict[str, type[Effect]] = {}
@@ -80,26 +207,51 @@ _ENTRY_POINTS_LOADED = False
 
 
 def register(cls: type[Effect]) -> type[Effect]:
-    """Class decorator: add an effect to the registry under ``cls.name``."""
+    """Class decorator: add an effect to the registry under ``cls.name``.
+
+    Refuses a name that is not an identifier, a name already registered by another class,
+    and base keys that are not parameters of the effect.
+    """
+    if not (isinstance(cls, type) and issubclass(cls, Effect)):
+        raise ParameterError(f"register: {cls!r} is not a subclass of pyactuator.effects.Effect")
     if not cls.name or not cls.name.isidentifier():
         raise ParameterError(f"effect class {cls.__name__}: name {cls.name!r} must be an identifier")
     if cls.name in _REGISTRY and _REGISTRY[cls.name] is not cls:
-        raise ParameterError(f"effect {cls.name!r} is already registered by {_REGISTRY[cls.name].__module__}")
+        raise ParameterError(f"effect {cls.name!r} is already registered by "
+                             f"{_REGISTRY[cls.name].__module__}.{_REGISTRY[cls.name].__qualname__}")
+    names = [p.name for p in cls.parameters]
+    if len(set(names)) != len(names):
+        raise ParameterError(f"effect {cls.name!r}: duplicate parameter names {names}")
+    missing = [k for k in cls.base_keys if k not in names]
+    if missing:
+        raise ParameterError(f"effect {cls.name!r}: base keys {missing} must also be parameters of the effect")
     _REGISTRY[cls.name] = cls
     return cls
+
+
+def unregister(name: str) -> None:
+    """Remove an effect from the registry (for tests and interactive sessions)."""
+    _REGISTRY.pop(name, None)
 
 
 def _load_entry_points() -> None:
     global _ENTRY_POINTS_LOADED
     if _ENTRY_POINTS_LOADED:
         return
-    _ENTRY_POINTS_LOADED = True
     from importlib.metadata import entry_points
 
-    for ep in entry_points(group="pyactuator.effects"):
-        cls = ep.load()
-        if cls.name not in _REGISTRY:
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            cls = ep.load()
+        except Exception as exc:  # report which plug-in broke, never swallow it
+            raise ParameterError(f"entry point {ep.name} = {ep.value!r} (group {ENTRY_POINT_GROUP}) "
+                                 f"failed to load: {type(exc).__name__}: {exc}") from exc
+        if not (isinstance(cls, type) and issubclass(cls, Effect)):
+            raise ParameterError(f"entry point {ep.name} = {ep.value!r} (group {ENTRY_POINT_GROUP}): "
+                                 f"{cls!r} is not a subclass of pyactuator.effects.Effect")
+        if _REGISTRY.get(cls.name) is not cls:
             register(cls)
+    _ENTRY_POINTS_LOADED = True
 
 
 def registry() -> dict[str, type[Effect]]:
@@ -120,12 +272,19 @@ def get_effect(name: str) -> Effect:
 
 def resolve_effects(effects: Iterable) -> list[Effect]:
     """Turn names or Effect objects into a list of Effect instances (no duplicates)."""
+    if isinstance(effects, (str, Effect)):
+        effects = [effects]
     out: list[Effect] = []
     for e in effects:
+        if isinstance(e, type) and issubclass(e, Effect):
+            e = e()
         eff = get_effect(e) if isinstance(e, str) else e
         if not isinstance(eff, Effect):
             raise ParameterError(f"effect {e!r}: not an effect name or Effect instance")
         if any(o.name == eff.name for o in out):
             raise ParameterError(f"effect {eff.name!r} given twice")
         out.append(eff)
+    deflect = [e.name for e in out if e.transforms_deflection]
+    if len(deflect) > 1:
+        raise ParameterError(f"effects {deflect} all transform the beam deflection; at most one may")
     return out

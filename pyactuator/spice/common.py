@@ -173,6 +173,15 @@ def prepare_deck(deck: str) -> tuple[list[str], str]:
     return lines, analyses[0]
 
 
+def save_lines(names: list[str], per_line: int = 100) -> list[str]:
+    """``.save`` lines for the requested vectors, so that ngspice stores only those.
+
+    Without them ngspice keeps every node voltage and branch current of the run in memory
+    (for a 1000-cell ladder, three times the requested data).
+    """
+    return [".save " + " ".join(names[k:k + per_line]) for k in range(0, len(names), per_line)]
+
+
 def normalize_vectors(vectors: Iterable[str]) -> list[str]:
     """Check the requested vector names; returns them stripped, in order, without duplicates.
 

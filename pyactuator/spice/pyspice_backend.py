@@ -42,6 +42,7 @@ from pyactuator.spice.common import (
     find_error_lines,
     normalize_vectors,
     prepare_deck,
+    save_lines,
     simulation_error,
 )
 
@@ -352,7 +353,7 @@ class PySpiceBackend(SpiceBackend):
                     ng.pa_clear()
 
     def _run_loaded(self, ng, lines: list[str], analysis: str, names: list[str]) -> SpiceResult:
-        rc = ng.pa_circuit(lines + [".end", ""])  # ngspice wants an empty line after .end
+        rc = ng.pa_circuit(lines + save_lines(names) + [".end", ""])  # an empty line after .end
         self._check_exit(ng)
         errors = find_error_lines(ng._pa_output)
         if rc or errors:

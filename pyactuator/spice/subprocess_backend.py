@@ -36,6 +36,7 @@ from pyactuator.spice.common import (
     find_error_lines,
     normalize_vectors,
     prepare_deck,
+    save_lines,
     simulation_error,
 )
 
@@ -89,7 +90,9 @@ class SubprocessBackend(SpiceBackend):
             "set filetype=binary",
             "set noaskquit",
             "run",
-            f"write {_RAW_NAME} " + " ".join(name.lower() for name in names),
+            # ngspice's `write` takes a limited number of arguments: one file per chunk
+            *(f"write {_chunk_name(k)} " + " ".join(n.lower() for n in names[k:k + _WRITE_CHUNK])
+              for k in range(0, len(names), _WRITE_CHUNK)),
             "quit 0",
             ".endc",
             ".end",
@@ -100,7 +103,7 @@ class SubprocessBackend(SpiceBackend):
         env.setdefault("NGSPICE_INPUT_DIR", os.getcwd())
         with tempfile.TemporaryDirectory(prefix="pyactuator-ngspice-") as tmp:
             work = Path(tmp)
-            (work / _DECK_NAME).write_text("\n".join(lines + control), encoding="utf-8")
+            (work / _DECK_NAME).write_text("\n".join(lines + save_lines(names) + control), encoding="utf-8")
             try:
                 proc = subprocess.run(
                     [self.executable, "-b", _DECK_NAME],
@@ -127,10 +130,15 @@ class SubprocessBackend(SpiceBackend):
                 raise simulation_error(
                     f"ngspice simulation failed (exit status {proc.returncode})", output, errors
                 )
-            raw_path = work / _RAW_NAME
-            if not raw_path.exists():
-                raise simulation_error("ngspice wrote no results", output)
-            scale_name, variables, data = read_raw(raw_path.read_bytes())
+            parts = []
+            for k in range(0, len(names), _WRITE_CHUNK):
+                raw_path = work / _chunk_name(k)
+                if not raw_path.exists():
+                    raise simulation_error("ngspice wrote no results", output)
+                parts.append(read_raw(raw_path.read_bytes()))
+            scale_name = parts[0][0]
+            variables = parts[0][1] + [v for part in parts[1:] for v in part[1][1:]]
+            data = np.hstack([parts[0][2]] + [part[2][:, 1:] for part in parts[1:]])
 
         expected = SCALE_NAMES[analysis]
         if scale_name != expected:
@@ -148,8 +156,15 @@ class SubprocessBackend(SpiceBackend):
         scale = data[:, 0].real.astype(float)
         return SpiceResult(scale, scale_name, vectors_out, output)
 
-    def __repr__(self) -> str:
+    def __repr__(self) -> str:  # noqa: D105
         return f"SubprocessBackend(executable={self.executable!r}, timeout={self.timeout!r})"
+
+
+_WRITE_CHUNK = 200
+
+
+def _chunk_name(start: int) -> str:
+    return _RAW_NAME if start == 0 else f"result{start}.raw"
 
 
 def read_raw(content: bytes) -> tuple[str, list[str], np.ndarray]:

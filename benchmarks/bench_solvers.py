@@ -1,0 +1,76 @@
+"""Native solver vs co-simulation vs a straightforward scipy solve_ivp (BDF) of the same equations.
+
+The paper's case (+/-1.5 V, 0.1 Hz, 20 s, 1 ms output step; sheet resistance 20 ohm/sq) for
+N = 10, 100, 1000. Native times include building the solver (eigendecompositions); "native
+outputs" computes only what a fit needs (clamp current, tip displacement). solve_ivp
+integrates dx/dt = A x + B V(t) (``Discretisation.state_space``) piecewise between the drive's
+breakpoints with the constant Jacobian A, rtol 1e-6; it is skipped for N = 1000 (dense
+3000 x 3000 Jacobian). Peak memory is measured with tracemalloc (numpy allocations) for the
+native outputs-only run.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import tracemalloc
+
+import numpy as np
+
+from pyactuator.cosim import CoSimulation
+from pyactuator.model import ActuatorModel
+from pyactuator.native import NativeSolver, time_grid
+from pyactuator.parameters import preset
+from pyactuator.waveforms import SquareWave
+
+
+def solve_ivp_reference(disc, wave, t):
+    from scipy.integrate import solve_ivp
+
+    A, B, _ = disc.state_space()
+    x = np.zeros(A.shape[0])
+    bps = np.unique(np.r_[wave.breakpoints(t[-1]), t[-1]])
+    out = np.zeros((A.shape[0], t.size))
+    for a, b in zip(bps[:-1], bps[1:]):
+        sel = (t >= a) & (t <= b)
+        r = solve_ivp(lambda s, y: A @ y + B * wave(s), (a, b), x, method="BDF", jac=A,
+                      t_eval=t[sel], rtol=1e-6, atol=1e-12)
+        if sel.any():
+            out[:, sel] = r.y
+        x = r.y[:, -1] if r.t[-1] == b else solve_ivp(lambda s, y: A @ y + B * wave(s), (a, b), x,
+                                                        method="BDF", jac=A, rtol=1e-6, atol=1e-12).y[:, -1]
+    return out
+
+
+def timed(fn):
+    t0 = time.perf_counter()
+    r = fn()
+    return time.perf_counter() - t0, r
+
+
+def main() -> int:
+    params = preset("paper-9375x2000x200").replace(sheet_resistance_ohm_sq=20.0)
+    wave = SquareWave(1.5, 0.1)
+    t = time_grid(20.0, 1e-3)
+    print(f"{'N':>5s} {'native':>9s} {'native outputs':>15s} {'cosim':>8s} {'solve_ivp':>10s} "
+          f"{'cosim/native':>13s} {'ivp/native':>11s} {'us per N*step':>14s} {'peak MB':>8s}")
+    per = []
+    for n in (10, 100, 1000):
+        disc = ActuatorModel(params).discretise(n)
+        t_native, _ = timed(lambda: NativeSolver(disc).solve(wave, t, fields=n <= 100))
+        tracemalloc.start()
+        t_out, _ = timed(lambda: NativeSolver(disc).response(wave, t, ["current_A", "tip_displacement_m"]))
+        peak = tracemalloc.get_traced_memory()[1] / 2**20
+        tracemalloc.stop()
+        t_cosim, _ = timed(lambda: CoSimulation(disc).solve(wave, t, fields=False))
+        t_ivp = timed(lambda: solve_ivp_reference(disc, wave, t))[0] if n <= 100 else float("nan")
+        us = t_out / (n * t.size) * 1e6
+        per.append(us)
+        print(f"{n:5d} {t_native:8.3f}s {t_out:14.3f}s {t_cosim:7.2f}s {t_ivp:9.2f}s "
+              f"{t_cosim / t_out:13.1f} {t_ivp / t_out:11.1f} {us:14.4f} {peak:8.1f}", flush=True)
+    print("ratios use the native outputs-only time (what fits call); us per N*step should not grow with N")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,368 @@
+"""Non-linear solver path: the physical state equations integrated with a stiff ODE solver.
+
+Start from the linear physical state equations of the discretisation
+(:meth:`pyactuator.model.Discretisation.state_space_charge_form`),
+
+    C_s dv/dt = -G_eff v + b V,      dx_m/dt = A_m x_m + E q(v),
+
+(v the capacitor node voltages, x_m the lag curvatures and beam DOFs / velocities, q the
+cell strain charges) and put back the non-linear terms of the active effects:
+
+* voltage-dependent capacitors (``nonlinear_capacitance``, or any effect that gives a
+  capacitor ``voltage_coefficients``): C_s becomes C(v) = C_s + sum_k P_k v^k per node, so
+  dv/dt = (-G_eff v + b V) / C(v), and the strain charge is q(v) = S v + sum_k Q_k v^(k+1);
+* output non-linearities (``large_deflection``) are applied to the beam readout, exactly as
+  in the modal solvers (:func:`pyactuator.native.deflection_readout_plan`).
+
+The resistive network stays linear, so the clamp current and the fields u, i are the same
+linear maps of v and V as in the linear model.
+
+Integration: :func:`scipy.integrate.solve_ivp` (``Radau`` by default: L-stable, which the
+lightly damped high beam modes need; ``BDF`` is available), analytic Jacobian (dense for
+small systems, scipy.sparse CSC above ``SPARSE_MIN_STATES`` states), piecewise between the
+drive's breakpoints (the solver restarts at every kink or jump of the drive, which is
+linear in between), ``max_step`` equal to the output step for a window after each
+breakpoint (the fast electrical and mechanical transients), free afterwards, ``t_eval``
+on the output grid.  Tolerances are relative (``rtol``) with absolute tolerances scaled by
+each state's natural magnitude (drive amplitude, the static curvature and deflection it
+produces), so they mean the same for every sample size.
+
+When the state equations are linear (no non-linear effect, or only an output
+non-linearity) ``method="auto"`` uses the exact modal :class:`pyactuator.native.NativeSolver`
+instead; ``method="ivp"`` forces the integration (used to validate it: it reproduces the
+modal solver to about 1e-7 of the peak).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .errors import ParameterError, SimulationError
+from .model import ActuatorModel, Discretisation, beam_displacement_operator, beam_dofs, beam_slope_operator
+from .native import AUTO_FIELDS_LIMIT, DEFLECTION_OUTPUTS, NativeSolver, deflection_readout_plan, time_grid
+from .solution import Solution
+from .waveforms import Waveform
+
+__all__ = ["NonlinearSolver", "simulate_nonlinear", "METHODS", "INTEGRATORS", "SPARSE_MIN_STATES"]
+
+METHODS = ("auto", "ivp")
+INTEGRATORS = ("Radau", "BDF")
+#: From this many states on, the Jacobian is handed to the integrator as scipy.sparse CSC.
+SPARSE_MIN_STATES = 150
+#: More breakpoints than this are not restarted at individually (measured drives): the
+#: integration runs through them with max_step no longer than their spacing.
+MAX_RESTARTS = 2000
+
+_OUTPUTS = ("current_A", "tip_displacement_m", "u_V", "i_A", "q_C", "v_m", "vdot_m_s", "kappa_1_m",
+            "state_V", "slope_rad", "slope_rate_rad_s")
+
+
+class NonlinearSolver:
+    """Stiff ODE solver of a :class:`Discretisation` with non-linear effects.
+
+    Same interface as :class:`pyactuator.native.NativeSolver`: :meth:`solve` returns a
+    :class:`Solution`, :meth:`response` a dict of named outputs (rows, T).
+
+    Parameters
+    ----------
+    disc : the discretisation.
+    method : "auto" (modal solver when the state equations are linear) or "ivp" (always
+        integrate).
+    integrator : "Radau" (default) or "BDF" (scipy.integrate.solve_ivp methods).
+    rtol : relative tolerance; absolute tolerances are ``rtol`` times each state's scale.
+    window_steps : after each breakpoint, max_step = output step for this many output steps
+        (at least 10 / gamma of the beam).
+    """
+
+    def __init__(self, disc: Discretisation, method: str = "auto", integrator: str = "Radau",
+                 rtol: float = 1e-8, window_steps: int = 50):
+        if method not in METHODS:
+            raise ParameterError(f"method = {method!r}: unknown; allowed: {', '.join(METHODS)}")
+        if integrator not in INTEGRATORS:
+            raise ParameterError(f"integrator = {integrator!r}: unknown; allowed: {', '.join(INTEGRATORS)}")
+        if not (np.isfinite(rtol) and 1e-13 <= rtol <= 1e-2):
+            raise ParameterError(f"rtol = {rtol!r}: must be in [1e-13, 1e-2]")
+        if int(window_steps) < 1:
+            raise ParameterError(f"window_steps = {window_steps!r}: must be >= 1")
+        self.disc = disc
+        self.method = method
+        self.integrator = integrator
+        self.rtol = float(rtol)
+        self.window_steps = int(window_steps)
+        t0 = time.perf_counter()
+        self.linear_dynamics = disc.model.has_linear_dynamics and disc.circuit.is_linear
+        self._modal = NativeSolver(disc) if (method == "auto" and self.linear_dynamics) else None
+        if self._modal is None:
+            self._build()
+        self.setup_time_s = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ assembly
+    def _build(self) -> None:
+        d = self.disc
+        mna = d.mna
+        A, B, names, E = d.state_space_charge_form()
+        ns, n = len(mna.state_nodes), d.cells
+        self.state_names = names
+        self.ns = ns
+        self.size = A.shape[0]
+        self.A_ee = A[:ns, :ns].copy()
+        self.B_e = B[:ns].copy()
+        self.A_mm = A[ns:, ns:].copy()
+        self.E_m = E[ns:].copy()
+        if np.any(B[ns:]):
+            raise SimulationError("internal: the drive must enter the electrical states only")
+        self.C_s = mna.C_s.copy()
+        self.S = d.charge_map.copy()
+        # non-linear capacitors: C(v) = C_s + sum_k Pc[:, k-1] v^k; q_nl = sum_k Pq[k-1] @ v^(k+1)
+        K = max([len(c.voltage_coefficients) for c, _ in d.nonlinear_capacitors] + [0])
+        self.Pc = np.zeros((ns, K))
+        self.Pq = np.zeros((K, n, ns))
+        for c, i in d.nonlinear_capacitors:
+            for k, a in enumerate(c.voltage_coefficients, start=1):
+                self.Pc[i, k - 1] += c.C_F * a
+                if c.strain and c.cell is not None:
+                    self.Pq[k - 1, c.cell, i] += c.C_F * a / (k + 1)
+        self.K = K
+        self.sparse = self.size >= SPARSE_MIN_STATES
+        J0 = np.zeros((self.size, self.size))
+        J0[ns:, ns:] = self.A_mm
+        self._J0 = J0
+        self._EmS = self.E_m @ self.S
+        # readout maps
+        ro = d.electrical_readouts()
+        self._electrical = {k: ro[k] for k in ("current_A", "u_V", "i_A")}
+        nl = n if d.strain_lag_s is not None else 0
+        dofs = beam_dofs(d.beam)
+        self._i_lag = slice(ns, ns + nl)
+        self._i_q = slice(ns + nl, ns + nl + dofs)
+        self._i_w = slice(ns + nl + dofs, ns + nl + 2 * dofs)
+        self._disp = beam_displacement_operator(d.beam)
+        self._slope = beam_slope_operator(d.beam)
+
+    # ------------------------------------------------------------------ equations
+    def _capacitance(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(C(v), dC/dv) per state node [F], [F/V]."""
+        C = self.C_s.copy()
+        dC = np.zeros_like(C)
+        p = np.ones_like(v)
+        for k in range(1, self.K + 1):
+            dC += k * self.Pc[:, k - 1] * p
+            p = p * v
+            C += self.Pc[:, k - 1] * p
+        return C, dC
+
+    def _charges(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q (N,), dq/dv (N, ns)) cell strain charges and their Jacobian."""
+        q = self.S @ v
+        dq = self.S.copy()
+        p = v.copy()
+        for k in range(1, self.K + 1):
+            dq += (k + 1) * self.Pq[k - 1] * p[None, :]
+            p = p * v
+            q += self.Pq[k - 1] @ p
+        return q, dq
+
+    def _check_capacitance(self, C: np.ndarray, v: np.ndarray) -> None:
+        if np.any(C <= 0):
+            i = int(np.argmin(C))
+            raise SimulationError(
+                f"capacitance of node {self.disc.mna.state_nodes[i]} became {C[i]:.3g} F at "
+                f"v = {v[i]:.4g} V: the capacitance law must stay positive over the voltages reached "
+                "(e.g. nonlinear_capacitance beta_1_V2 >= -1 / v_max^2)")
+
+    def rhs(self, t: float, x: np.ndarray, V: float) -> np.ndarray:
+        """dx/dt at state ``x`` for the drive voltage ``V`` [V]."""
+        ns = self.ns
+        v = x[:ns]
+        out = np.empty_like(x)
+        g = self.A_ee @ v + self.B_e * V
+        if self.K:
+            C, _ = self._capacitance(v)
+            self._check_capacitance(C, v)
+            out[:ns] = g * (self.C_s / C)
+            q, _ = self._charges(v)
+        else:
+            out[:ns] = g
+            q = self.S @ v
+        out[ns:] = self.A_mm @ x[ns:] + self.E_m @ q
+        return out
+
+    def jacobian(self, t: float, x: np.ndarray, V: float):
+        """Analytic d(rhs)/dx (dense, or CSC for large systems)."""
+        ns = self.ns
+        J = self._J0.copy()
+        if self.K:
+            v = x[:ns]
+            C, dC = self._capacitance(v)
+            r = self.C_s / C
+            g = self.A_ee @ v + self.B_e * V
+            J[:ns, :ns] = r[:, None] * self.A_ee
+            J[np.arange(ns), np.arange(ns)] += -g * self.C_s * dC / C**2
+            _, dq = self._charges(v)
+            J[ns:, :ns] = self.E_m @ dq
+        else:
+            J[:ns, :ns] = self.A_ee
+            J[ns:, :ns] = self._EmS
+        if self.sparse:
+            import scipy.sparse as sp
+
+            return sp.csc_matrix(J)
+        return J
+
+    def _scales(self, wave: Waveform, T: float) -> np.ndarray:
+        """Natural magnitude of each state (for absolute tolerances)."""
+        d = self.disc
+        tp = np.linspace(0.0, T, 2001)
+        bp = wave.breakpoints(T)
+        Vmax = float(max(np.max(np.abs(wave(np.r_[tp, bp]))), 1e-3))
+        scale = np.empty(self.size)
+        scale[:self.ns] = Vmax
+        q_cell = d.params.electrochemical.capacitance_F / d.cells * Vmax
+        kappa = abs(d.curvature_per_charge) * q_cell
+        L = d.params.geometry.length_m
+        scale[self._i_lag] = kappa
+        names = self.state_names[self._i_q]
+        disp = np.array([kappa * L if n.startswith("psi") else 0.5 * kappa * L**2 for n in names])
+        omega1 = float(d.beam.modes[0][0])
+        scale[self._i_q] = disp
+        scale[self._i_w] = disp * max(omega1, d.beam.decay_rate_1_s)
+        return np.maximum(scale, 1e-300)
+
+    # ------------------------------------------------------------------ integration
+    def integrate(self, wave: Waveform, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+        """States on the times ``t_s`` from rest at t = 0: (X (states, T), V (T,), info)."""
+        from scipy.integrate import solve_ivp
+
+        t_s = np.asarray(t_s, dtype=float)
+        if t_s.ndim != 1 or t_s.size < 2 or np.any(np.diff(t_s) <= 0) or t_s[0] < 0:
+            raise ParameterError("time grid must be a strictly increasing 1-D array of >= 2 times starting at >= 0")
+        T = float(t_s[-1])
+        dt_out = float(np.min(np.diff(t_s)))
+        exact_pwl = type(wave).breakpoints is Waveform.breakpoints
+        bp = np.asarray(wave.breakpoints(T), dtype=float)
+        bp = np.unique(np.r_[0.0, bp[(bp > 0) & (bp < T)], T])
+        bp = bp[np.r_[True, np.diff(bp) > 1e-9 * T]]
+        if bp[-1] != T:
+            bp[-1] = T
+        if exact_pwl:
+            tp, vp = wave.pwl(T)
+            vfun = (lambda t: float(np.interp(t, tp, vp)))
+        else:
+            vfun = (lambda t: float(wave(t)))
+        restart_limit = bp.size - 1 <= MAX_RESTARTS
+        if not restart_limit:
+            max_step_all = float(np.min(np.diff(bp)))
+            bp = np.array([0.0, T])
+        gamma = float(self.disc.beam.decay_rate_1_s)
+        window = max(self.window_steps * dt_out, 10.0 / gamma if gamma > 0 else 0.0)
+        scale = self._scales(wave, T)
+        atol = self.rtol * scale
+        X = np.zeros((self.size, t_s.size))
+        x = np.zeros(self.size)
+        stats = {"nfev": 0, "njev": 0, "nlu": 0, "segments": 0}
+        for a, b in zip(bp[:-1], bp[1:]):
+            pieces = [(a, min(b, a + window), dt_out)]
+            if a + window < b:
+                pieces.append((a + window, b, np.inf))
+            if not restart_limit:
+                pieces = [(a, b, max_step_all)]
+            if exact_pwl and restart_limit:   # linear drive on the segment: evaluate it exactly
+                va, vb = float(np.interp(a, tp, vp)), float(np.interp(b, tp, vp))
+                slope = (vb - va) / (b - a)
+                seg_v = (lambda t, va=va, slope=slope, a=a: va + slope * (t - a))
+            else:
+                seg_v = vfun
+            for lo, hi, max_step in pieces:
+                sel = np.flatnonzero((t_s >= lo) & (t_s <= hi))
+                te = t_s[sel]
+                if te.size == 0 or te[-1] != hi:
+                    te = np.r_[te, hi]          # the end state starts the next piece
+                res = solve_ivp(lambda t, y: self.rhs(t, y, seg_v(t)), (lo, hi), x, method=self.integrator,
+                                t_eval=te, rtol=self.rtol, atol=atol,
+                                jac=lambda t, y: self.jacobian(t, y, seg_v(t)), max_step=max_step,
+                                first_step=min(dt_out, hi - lo) * 1e-3)
+                if not res.success:
+                    raise SimulationError(f"non-linear integration failed on [{lo:.6g}, {hi:.6g}] s: {res.message}")
+                X[:, sel] = res.y[:, :sel.size]
+                x = res.y[:, -1]
+                for k in ("nfev", "njev", "nlu"):
+                    stats[k] += int(getattr(res, k))
+                stats["segments"] += 1
+        V = np.interp(t_s, tp, vp) if exact_pwl else np.asarray(wave(t_s), dtype=float)
+        return X, V, stats
+
+    def _readouts(self, X: np.ndarray, V: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
+        d = self.disc
+        Vs = X[:self.ns]
+        out: dict[str, np.ndarray] = {}
+        q = None
+        for n in names:
+            if n in self._electrical:
+                R, D = self._electrical[n]
+                out[n] = R @ Vs + D[:, None] * V[None, :]
+            elif n == "state_V":
+                out[n] = Vs.copy()
+            elif n == "q_C":
+                q = d.cell_charges(Vs) if q is None else q
+                out[n] = q
+            elif n == "kappa_1_m":
+                if d.strain_lag_s is not None:
+                    out[n] = X[self._i_lag].copy()
+                else:
+                    q = d.cell_charges(Vs) if q is None else q
+                    out[n] = d.curvature_per_charge * q
+            elif n == "v_m":
+                out[n] = self._disp @ X[self._i_q]
+            elif n == "tip_displacement_m":
+                out[n] = self._disp[-1:] @ X[self._i_q]
+            elif n == "vdot_m_s":
+                out[n] = self._disp @ X[self._i_w]
+            elif n == "slope_rad":
+                out[n] = self._slope @ X[self._i_q]
+            elif n == "slope_rate_rad_s":
+                out[n] = self._slope @ X[self._i_w]
+            else:
+                raise ParameterError(f"output {n!r}: unknown; allowed: {', '.join(_OUTPUTS[:9])}")
+        return out
+
+    # ------------------------------------------------------------------ public API
+    def response(self, wave: Waveform, t_s: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
+        """Named outputs on the times ``t_s`` (from rest at t = 0), rows x T, plus ``voltage_V``."""
+        if self._modal is not None:
+            return self._modal.response(wave, t_s, names)
+        t_s = np.asarray(t_s, dtype=float)
+        X, V, stats = self.integrate(wave, t_s)
+        self.last_stats = stats
+        inner, finish = deflection_readout_plan(self.disc, list(names))
+        out = finish(self._readouts(X, V, inner))
+        out["voltage_V"] = V
+        return out
+
+    def solve(self, wave: Waveform, t_s: np.ndarray, fields: bool | str = "auto") -> Solution:
+        """Simulate from rest and return a :class:`Solution` on the times ``t_s`` [s]."""
+        if self._modal is not None:
+            sol = self._modal.solve(wave, t_s, fields)
+            sol.info["method"] = "modal (linear state equations)"
+            return sol
+        t_s = np.asarray(t_s, dtype=float)
+        if fields == "auto":
+            fields = self.disc.cells * t_s.size <= AUTO_FIELDS_LIMIT
+        names = ["current_A", "tip_displacement_m"]
+        if fields:
+            names += ["u_V", "i_A", "q_C", "v_m", "kappa_1_m", "vdot_m_s", "state_V"]
+        t0 = time.perf_counter()
+        out = self.response(wave, t_s, names)
+        info = {"setup_time_s": self.setup_time_s, "solve_time_s": time.perf_counter() - t0,
+                "integrator": self.integrator, "rtol": self.rtol, **self.last_stats}
+        return Solution.from_arrays(self.disc, t_s, out, wave=wave, solver=f"nonlinear-{self.integrator.lower()}",
+                                    info=info)
+
+
+def simulate_nonlinear(model: ActuatorModel, wave: Waveform, duration_s: float, step_s: float,
+                       cells: int = 10, layout: str = "centred", fields: bool | str = "auto",
+                       **options) -> Solution:
+    """One-call non-linear simulation on a uniform output grid (``options`` go to NonlinearSolver)."""
+    disc = model.discretise(cells, layout)
+    return NonlinearSolver(disc, **options).solve(wave, time_grid(duration_s, step_s), fields=fields)
