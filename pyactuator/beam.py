@@ -126,10 +126,17 @@ class Beam:
     @cached_property
     def modes(self) -> tuple[np.ndarray, np.ndarray]:
         """(omega [rad/s], Phi) with K Phi = M Phi omega^2 and Phi^T M Phi = I."""
-        from scipy.linalg import eigh
+        from scipy.linalg import eig_banded
 
-        w2, phi = eigh(self.stiffness, np.diag(self.mass_diagonal))
-        return np.sqrt(np.maximum(w2, 0.0)), phi
+        # M is diagonal: K~ = M^-1/2 K M^-1/2 is symmetric pentadiagonal -> banded solver
+        s = 1.0 / np.sqrt(self.mass_diagonal)
+        Kt = self.stiffness * s[:, None] * s[None, :]
+        n = self.cells
+        band = np.zeros((3, n))
+        for d in range(3):
+            band[d, : n - d] = np.diagonal(Kt, -d)
+        w2, psi = eig_banded(band, lower=True)
+        return np.sqrt(np.maximum(w2, 0.0)), psi * s[:, None]
 
     def natural_frequencies_Hz(self, count: int = 3) -> np.ndarray:
         """The lowest ``count`` undamped natural frequencies [Hz]."""

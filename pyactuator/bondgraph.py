@@ -337,12 +337,18 @@ class BondGraph:
     def junction_power_residuals(self, z: np.ndarray, u: np.ndarray, eq: StateEquations | None = None
                                  ) -> np.ndarray:
         """Net power into every junction, TF and GY (should be 0) [W], (elements x T)."""
+        from scipy.sparse import csr_matrix
+
         e, f = self.bond_variables(z, u, eq)
-        out = []
+        rows, cols, vals = [], [], []
+        r = 0
         for el in self.elements.values():
             if el.kind in ("0", "1", "TF", "GY"):
-                out.append(sum(s * e[b.index] * f[b.index] for b, s in self.bonds_at(el.name)))
-        return np.array(out) if out else np.zeros((0, np.atleast_2d(z).shape[1]))
+                for b, s in self.bonds_at(el.name):
+                    rows.append(r); cols.append(b.index); vals.append(float(s))
+                r += 1
+        inc = csr_matrix((vals, (rows, cols)), shape=(r, len(self.bonds)))
+        return inc @ (e * f)
 
     # ------------------------------------------------------------------ causality (SCAP)
     def assign_causality(self) -> dict:

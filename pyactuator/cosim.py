@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from ._threads import single_blas_thread
 from .model import ActuatorModel, Discretisation
 from .modal import diagonalise_cascade
 from .native import AUTO_FIELDS_LIMIT, deflection_readout_plan, mechanical_blocks, time_grid
@@ -37,8 +38,9 @@ class CoSimulation:
         self.disc = disc
         self.backend = get_backend(backend) if isinstance(backend, str) else backend
         self.options = options
-        blocks, self._mech_readouts = mechanical_blocks(disc, source=None, first=0)
-        self._mech = diagonalise_cascade(blocks)
+        with single_blas_thread():
+            blocks, self._mech_readouts = mechanical_blocks(disc, source=None, first=0)
+            self._mech = diagonalise_cascade(blocks)
 
     def solve(self, wave: Waveform, t_s: np.ndarray, fields: bool | str = "auto",
               max_step_s: float | None = None) -> Solution:
@@ -48,7 +50,9 @@ class CoSimulation:
         if fields == "auto":
             fields = d.cells * t_s.size <= AUTO_FIELDS_LIMIT
         duration = float(t_s[-1])
-        step = float(np.min(np.diff(t_s)))
+        # 12 significant digits: a step like 9.999999999998899e-05 (np.diff of a uniform grid)
+        # makes ngspice 39 step over the PWL breakpoints, 1e-4 does not
+        step = float(f"{float(np.min(np.diff(t_s))):.12g}")
         deck = transient_deck(d.circuit, wave, duration, step, self.options, max_step_s)
         mna = d.mna
         vectors = ["i(vdrive)"] + [f"v({n})" for n in mna.state_nodes]

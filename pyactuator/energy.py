@@ -700,9 +700,127 @@ def _step_classes(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return classes, inv
 
 
-def _exact_energies(pm: PowerModel, names: list[str], X: np.ndarray, V: np.ndarray, t: np.ndarray
-                    ) -> dict[str, np.ndarray]:
-    """Exact interval energies (T-1,) of the summed products ``names`` (Van Loan)."""
+def _quadratic_integrals(Abar: np.ndarray, Qs: dict[str, np.ndarray], Z: np.ndarray, h: np.ndarray
+                         ) -> dict[str, np.ndarray]:
+    """``int_0^h_n z^T Q z`` along ``dz/dt = Abar z`` from each column z_n of Z, for every Q.
+
+    ``W(h) = int_0^h e^{Abar^T s} Q e^{Abar s} ds`` from a Taylor series on h / 2^k and k
+    doublings ``W(2h) = W(h) + e^{Abar^T h} W(h) e^{Abar h}`` (plain matrix products), after a
+    diagonal similarity that scales z to the data and balances Abar (small norm, few doublings).
+    One W per distinct step length.
+    """
+    from scipy.linalg import matrix_balance
+
+    n = Abar.shape[0]
+    s = np.max(np.abs(Z), axis=1)
+    s[s == 0] = 1.0
+    _, (d, _) = matrix_balance(Abar * s[None, :] / s[:, None], permute=False, separate=True)
+    s = s * d
+    Zh = Z / s[:, None]
+    Ah = Abar * s[None, :] / s[:, None]
+    AhT = Ah.T
+    Qn = {}
+    for name, Q in Qs.items():
+        Qh = Q * s[:, None] * s[None, :]
+        qn = float(np.max(np.abs(Qh)))
+        Qn[name] = (Qh / qn if qn > 0 else Qh, qn)
+    classes, inv = _step_classes(h)
+    out = {name: np.zeros(h.size) for name in Qs}
+    norm = float(np.max(np.sum(np.abs(Ah), axis=1)))
+    for c in range(classes.size):
+        sel = np.flatnonzero(inv == c)
+        hc = h[sel[0]]
+        k = max(0, int(math.ceil(math.log2(max(norm * hc, 1e-300) / 0.25))))
+        h0 = hc / 2.0 ** k
+        Phi = np.eye(n)
+        term = np.eye(n)
+        for m in range(1, 18):
+            term = term @ Ah * (h0 / m)
+            Phi = Phi + term
+        Ws = {}
+        for name, (Qh, qn) in Qn.items():
+            Cm = Qh.copy()
+            W = Cm * h0
+            fac = h0
+            for m in range(1, 18):
+                Cm = AhT @ Cm + Cm @ Ah
+                fac = fac * h0 / (m + 1)
+                W = W + Cm * fac
+            Ws[name] = W
+        P = Phi
+        for _ in range(k):
+            for name in Ws:
+                Ws[name] = Ws[name] + P.T @ Ws[name] @ P
+            P = P @ P
+        z = Zh[:, sel]
+        for name, (Qh, qn) in Qn.items():
+            W = 0.5 * (Ws[name] + Ws[name].T)
+            out[name][sel] = qn * np.einsum("it,it->t", W @ z, z)
+    return out
+
+
+def _exact_energies(pm: PowerModel, names: list[str], X: np.ndarray, V: np.ndarray, t: np.ndarray,
+                    method: str = "doubling") -> dict[str, np.ndarray]:
+    """Exact interval energies (T-1,) of the summed products ``names`` along the model's trajectory.
+
+    On each interval ``z = [x; V; dV/dt]`` obeys ``dz/dt = Abar z`` (the state equations with
+    V linear), so the energy is ``z_n^T W(h) z_n`` with ``W(h) = int_0^h e^{Abar^T s} Q
+    e^{Abar s} ds`` (Van Loan's integral): ``method="doubling"`` (:func:`_quadratic_integrals`)
+    or ``"vanloan"`` (block exponential ``expm([[-Abar^T, Q], [0, Abar]] h)``, a slower check).
+    """
+    if method == "vanloan":
+        return _vanloan_energies(pm, names, X, V, t)
+    h, slope = _interval_data(t, V)
+    n = pm.nx + 2
+    Z = np.vstack([X[:, :-1], V[None, :-1], slope[None, :]])            # (n, T-1)
+    Abar = np.zeros((n, n))
+    Abar[:pm.nx, :pm.nx] = pm.A
+    Abar[:pm.nx, pm.nx] = pm.B
+    Abar[pm.nx, pm.nx + 1] = 1.0
+    L = pm.fields(np.eye(pm.nx + 1))
+    Qs = {}
+    for name in names:
+        Q = np.zeros((n, n))
+        Q[:pm.nx + 1, :pm.nx + 1] = pm.quadratic_form(name, L)
+        Qs[name] = Q
+    return _quadratic_integrals(Abar, Qs, Z, h)
+
+
+def _charge_driven_mechanical_energies(pm: PowerModel, X: np.ndarray, kappa_a: np.ndarray, t: np.ndarray
+                                       ) -> dict[str, np.ndarray]:
+    """Exact interval energies of ``m_in`` and ``m_diss`` for the beam driven by the active
+    curvature linear between samples (MSe port): the co-simulation's own construction, where
+    the beam is solved exactly for ngspice's charge, not for the model's electrical trajectory.
+    """
+    if pm.port != "mse":
+        raise ParameterError("the charge-driven mechanical integration is for the MSe port")
+    nb, N = pm.nb, pm.N
+    h = np.diff(t)
+    ka = np.asarray(kappa_a, dtype=float)
+    kslope = np.diff(ka, axis=1) / h[None, :]
+    Z = np.vstack([X[pm.sv, :-1], X[pm.svd, :-1], ka[:, :-1], kslope])
+    n = 2 * nb + 2 * N
+    iv, ivd, ik, iks = slice(0, nb), slice(nb, 2 * nb), slice(2 * nb, 2 * nb + N), slice(2 * nb + N, n)
+    Abar = np.zeros((n, n))
+    Abar[iv, ivd] = np.eye(nb)
+    Abar[ivd, iv] = -pm.K.toarray() / pm.mass[:, None]
+    Abar[ivd, ivd] = -2.0 * pm.gamma * np.eye(nb)
+    Abar[ivd, ik] = pm.Fa.toarray() / pm.mass[:, None]
+    Abar[ik, iks] = np.eye(N)
+    La = np.zeros((nb, n))
+    La[:, ik] = pm.EI * pm.Pp.toarray()                 # active moment at the curvature nodes
+    Lb = np.zeros((nb, n))
+    Lb[:, ivd] = pm.D.toarray()                         # curvature rate
+    Qin = La.T @ ((pm.dx * pm.wts)[:, None] * Lb)
+    Lv = np.zeros((nb, n))
+    Lv[:, ivd] = np.eye(nb)
+    Qd = Lv.T @ ((2.0 * pm.gamma * pm.mass)[:, None] * Lv)
+    return _quadratic_integrals(Abar, {"m_in": 0.5 * (Qin + Qin.T), "m_diss": Qd}, Z, h)
+
+
+def _vanloan_energies(pm: PowerModel, names: list[str], X: np.ndarray, V: np.ndarray, t: np.ndarray
+                      ) -> dict[str, np.ndarray]:
+    """Exact interval energies by Van Loan's block exponential ``expm([[-A^T, Q], [0, A]] h)``."""
     from scipy.linalg import expm
 
     h, slope = _interval_data(t, V)
@@ -760,7 +878,7 @@ def _cumulative(e: np.ndarray) -> np.ndarray:
 
 
 def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
-            junctions: bool | str = "auto") -> EnergyAnalysis:
+            junctions: bool | str = "auto", mechanical_drive: str = "auto") -> EnergyAnalysis:
     """Power bookkeeping of a Solution computed with fields (see the module doc for formulas).
 
     Parameters
@@ -771,6 +889,11 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
     wave : the drive, optional: when given, the grid is checked to contain its breakpoints.
     junctions : also evaluate every bond of the bond graph and the power sum at every
         junction (``balance["junction_max_W"]``); "auto" does it up to 50 cells.
+    mechanical_drive : for ``integration="exact"``, what drives the beam between samples:
+        "model" (the model's own electrical trajectory from each sample's state: exact for
+        the native and TF solvers) or "charge" (the active curvature of the solution, linear
+        between samples: the co-simulation's construction, where ngspice supplies the charge);
+        "auto" picks "charge" for ngspice solutions, "model" otherwise.
     """
     t0 = time.perf_counter()
     disc = sol.disc
@@ -814,6 +937,10 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
     cell_dx = {k: np.empty((r, T)) for k, r in (("e_diss", N), ("m_diss", nb))}
     cell_dV = {k: np.empty((r, T)) for k, r in (("e_diss", N), ("m_diss", nb))}
     clamp_current = np.empty(T)
+    if integration == "auto":
+        classes, _ = _step_classes(h)
+        integration = "exact" if (pm.nx <= _EXACT_MAX_STATES and classes.size <= _EXACT_MAX_CLASSES) else "hermite"
+    need_derivatives = integration == "hermite"
     chunk = max(16, int(_CHUNK_ELEMENTS // max(pm.nx, 1)))
     for a in range(0, T, chunk):
         b = min(T, a + chunk)
@@ -825,11 +952,12 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
         for k in per_elem:
             P = pm.value(F, k)
             totals[k][a:b] = P.sum(axis=0)
-            dx_ = pm.derivative(F, Fd, k)
-            aa, bb, wt = prods[k]
-            dV_ = wt[:, None] * (FV[aa] * F[bb] + F[aa] * FV[bb])
-            dtot_x[k][a:b] = dx_.sum(axis=0)
-            dtot_V[k][a:b] = dV_.sum(axis=0)
+            if need_derivatives or k in ("e_diss", "m_diss"):
+                dx_ = pm.derivative(F, Fd, k)
+                aa, bb, wt = prods[k]
+                dV_ = wt[:, None] * (FV[aa] * F[bb] + F[aa] * FV[bb])
+                dtot_x[k][a:b] = dx_.sum(axis=0)
+                dtot_V[k][a:b] = dV_.sum(axis=0)
             if k == "e_diss":
                 maps["e_diss"][:, a:b] = pm.alloc_R @ P
                 cell_P[k][:, a:b] = pm.alloc_R @ P
@@ -864,13 +992,16 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
     t_fields = time.perf_counter() - t0
 
     # ------------------------------------------------------------ time integration
-    if integration == "auto":
-        classes, _ = _step_classes(h)
-        integration = "exact" if (pm.nx <= _EXACT_MAX_STATES and classes.size <= _EXACT_MAX_CLASSES) else "hermite"
     integ_names = ["e_in", "e_diss", "e_to_mech", "m_in", "m_diss"]
+    if mechanical_drive == "auto":
+        mechanical_drive = "charge" if (port == "mse" and str(sol.solver).startswith("ngspice")) else "model"
+    if mechanical_drive not in ("model", "charge"):
+        raise ParameterError(f"mechanical_drive = {mechanical_drive!r}: unknown; allowed: auto, model, charge")
     if integration == "exact":
         ex = _exact_energies(pm, [k for k in integ_names if not (k == "e_to_mech" and port == "mse")], X, V, t)
         ex.setdefault("e_to_mech", np.zeros(T - 1))
+        if mechanical_drive == "charge":
+            ex.update(_charge_driven_mechanical_energies(pm, X, sol.kappa_1_m, t))
     elif integration == "hermite":
         ex = {k: _hermite(totals[k][None], dtot_x[k][None], dtot_V[k][None], h, slope)[0] for k in integ_names}
     else:
@@ -941,6 +1072,7 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
     meta["sheet_resistance_ohm_sq"] = disc.params.electrochemical.sheet_resistance_ohm_sq
     meta["duration_s"] = float(t[-1] - t[0])
     meta["samples"] = int(T)
+    balance["mechanical_drive"] = mechanical_drive
     timing = {"fields_s": t_fields, "total_s": time.perf_counter() - t0}
     return EnergyAnalysis(
         t_s=t, voltage_V=V, port=port, x_cells_m=disc.circuit.x_cells_m, x_boundaries_m=pm.x_boundaries_m,

@@ -13,10 +13,18 @@ displacement match one or several measurements at once::
 How it works (each choice is documented where it is made):
 
 * Model: ``NativeSolver(model.with_params(p).discretise(cells)).response(meas.drive(),
-  meas.t_s, ...)`` for every measurement, one discretisation per parameter vector.  The
-  drive is the measured voltage, linear between samples; the actuator is at rest at
-  t = 0 of each file (a file starting later has its first voltage held from t = 0; a
-  non-zero first voltage is a step at t = 0; negative times are refused).
+  meas.t_s, ...)`` for every measurement, one discretisation per parameter vector (a model
+  with non-linear effects uses :class:`pyactuator.nonlinear.NonlinearSolver`, same API,
+  slower).
+* Initial state and drive: the actuator is at rest at t = 0 of each file, whose time
+  axis is used as is (a file starting later has its first voltage held from t = 0; a
+  non-zero first voltage is a step from 0 V at t = 0; negative times are refused).  The
+  drive is the measured voltage, linear between samples: a square wave that switches inside a sample
+  interval dt is read as a ramp over that interval, centred half a sample from the true
+  switch when the source switches at a sample instant.  That shifts the fitted R, C and
+  alpha by a relative amount of order dt / (R C) (measured: 0.2-0.6 % for dt = 10 ms and
+  R C = 1.35 s, 0.05 % for dt = 1 ms); sample faster, or record the drive's switch
+  instants, when that matters.
 * Residuals: (model - data) / sigma for every finite sample of every channel of every
   measurement, jointly; NaN samples are skipped.  sigma is each channel's noise,
   given in ``weights`` or estimated from the data by
@@ -24,12 +32,15 @@ How it works (each choice is documented where it is made):
   1e-9 of the channel's range so that noise-free synthetic data stay usable.
 * Parameters: fitted as x = ln(p / p_start) (log space), with default bounds
   [1e-3, 1e3] x p_start, intersected with an effect parameter's own [lower, upper];
-  an effect parameter with ``log_scale=False`` is fitted linearly,
-  x = (p - p_start) / scale.  ``bounds={name: (lo, hi)}`` overrides.
+  an effect parameter with ``log_scale=False``, or a parameter given bounds that include
+  0, is fitted linearly, x = (p - p_start) / scale.  ``bounds={name: (lo, hi)}``
+  overrides the defaults; a start of 0 or inf (sheet resistance, leakage) needs either
+  ``start`` or such bounds, and a start that lies on a given bound is moved to the
+  middle of the bounds (geometric middle in log space).
 * Optimiser: :func:`scipy.optimize.least_squares` (trust-region reflective) with a
   forward-difference Jacobian in x (step ``diff_step``, relative for log parameters).
-  The strain-to-charge ratio alpha enters the linear model as a pure scale factor of
-  every displacement, so its Jacobian column is exact and costs no model evaluation.
+  The strain-to-charge ratio alpha enters a linear model as a pure scale factor of every
+  displacement, so its Jacobian column is exact and costs no model evaluation.
 * Uncertainties: covariance (J^T J)^-1 s^2 with s^2 = chi^2 / (n - k) the reduced
   chi-square, from the SVD of J; standard uncertainties sigma_p = p sigma_x (log) and the
   correlation matrix.  Warnings: relative uncertainty above 50 %, |correlation| above
@@ -103,12 +114,15 @@ class FreeParameter:
     scale: float = 1.0
 
     def to_x(self, value: float) -> float:
+        """Optimiser coordinate of a parameter value."""
         return math.log(value / self.start) if self.log else (value - self.start) / self.scale
 
     def from_x(self, x: float) -> float:
+        """Parameter value (SI) of an optimiser coordinate."""
         return self.start * math.exp(x) if self.log else self.start + self.scale * x
 
     def dvalue_dx(self, x: float) -> float:
+        """d value / d x at x (propagates uncertainties)."""
         return self.from_x(x) if self.log else self.scale
 
 
@@ -183,6 +197,10 @@ def _resolve_free(model: ActuatorModel, free: Sequence[str], bounds: Mapping | N
                 lo = value / DEFAULT_BOUND_FACTOR
         if not (lo <= value <= hi):
             raise FitError(f"free parameter {name!r}: start {value!r} is outside its bounds [{lo!r}, {hi!r}]")
+        if value in (lo, hi) and user is not None:
+            # a start on a bound (e.g. a sheet resistance of 0 with bounds (0, 200)) gives the
+            # optimiser a one-sided, often degenerate Jacobian: start in the middle instead
+            value = math.sqrt(lo * hi) if (log and lo > 0) else 0.5 * (lo + hi)
         scale = 1.0
         if not log:
             scale = abs(value) if value != 0 else (hi - lo) / 10.0
@@ -369,7 +387,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
     ----------
     measurements : one :class:`Measurement` or a list (fitted together).
     model : :class:`ActuatorModel` (or an :class:`ActuatorParameters`, no effects); its
-        parameters are the start values.  Must be linear (native solver).
+        parameters are the start values.
     free : parameter names: flat keys of :class:`ActuatorParameters` or ``effect.param``
         for an effect of the model (a comma-separated string is accepted).
     cells : finite-difference cells N of the model.
@@ -400,9 +418,13 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
         raise ParameterError("fit_model: no measurement given")
     if isinstance(model, ActuatorParameters):
         model = ActuatorModel(model)
-    if not model.is_linear:
-        raise FitError("fit_model uses the linear native solver; the model's effects "
-                       + ", ".join(e.name for e in model.effects if not e.linear) + " are non-linear")
+    if model.is_linear:
+        solver_class = NativeSolver
+    else:
+        try:
+            from .nonlinear import NonlinearSolver as solver_class
+        except ImportError as exc:  # pragma: no cover - the non-linear solver ships with the package
+            raise FitError(f"the model's non-linear effects need pyactuator.nonlinear ({exc})") from None
     if isinstance(free, str):
         free = free.split(",")
     fps = _resolve_free(model, list(free), bounds, start)
@@ -417,6 +439,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
 
     # ------------------------------------------------------------ data set-up (once)
     setups = []
+    setup_notes: list[str] = []
     for j, m in enumerate(meas):
         where = m.source or f"measurement {j}"
         drive = m.drive()
@@ -427,6 +450,8 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
             if missing and len(meas) == 1:
                 raise MeasurementError(f"{where}: no data for channel(s) {', '.join(missing)}; present: "
                                        f"{', '.join(avail) or 'none'}")
+            if missing:
+                setup_notes.append(f"{where} has no {', '.join(missing)}: fitted on {', '.join(use) or 'nothing'}")
         if not use:
             raise MeasurementError(f"{where}: nothing to fit (no current or displacement samples)")
         data, sig, masks = {}, {}, {}
@@ -463,9 +488,10 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
     lower = np.array([f.to_x(f.lower) for f in fps])
     upper = np.array([f.to_x(f.upper) for f in fps])
     x0 = np.zeros(k) if all(f.log for f in fps) else np.array([f.to_x(f.start) for f in fps])
-    alpha_idx = next((i for i, f in enumerate(fps) if f.name == _ALPHA and f.log), None)
+    # every displacement of the linear model is proportional to alpha (c = kappa_a / q is)
+    alpha_idx = next((i for i, f in enumerate(fps) if f.name == _ALPHA and f.log), None) if model.is_linear else None
 
-    state: dict[str, Any] = {"nfev": 0, "njev": 0, "best_cost": math.inf, "best_x": x0.copy(), "cache": None,
+    state: dict[str, Any] = {"nfev": 0, "njev": 0, "best_cost": math.inf, "best_x": x0.copy(), "best": None, "cache": None,
                              "jac": None, "bad": 0, "budget": max_nfev}
 
     def values_of(x):
@@ -478,7 +504,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
         state["nfev"] += 1
         try:
             p = _apply(model.params, fps, values_of(x))
-            solver = NativeSolver(model.with_params(p).discretise(cells, layout))
+            solver = solver_class(model.with_params(p).discretise(cells, layout))
             outs = []
             for s in setups:
                 r = solver.response(s["drive"], s["meas"].t_s, s["names"])
@@ -527,7 +553,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
             outs = None
         cost = 0.5 * float(r @ r)
         if outs is not None and cost < state["best_cost"]:
-            state["best_cost"], state["best_x"] = cost, x.copy()
+            state["best_cost"], state["best_x"], state["best"] = cost, x.copy(), (r, outs)
         if progress is not None:
             progress({"nfev": state["nfev"], "cost": cost, "best_cost": state["best_cost"],
                       "values": dict(zip(names, values_of(x))), "elapsed_s": time.perf_counter() - t_start})
@@ -598,14 +624,13 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
 
     # ------------------------------------------------------------ at the best point
     xb = state["best_x"]
-    warnings: list[str] = []
+    warnings: list[str] = list(setup_notes)
     if state["bad"]:
         warnings.append(f"{state['bad']} trial parameter set(s) could not be simulated (invalid combination) and "
                         "were rejected")
     state["budget"] = math.inf       # the final evaluations below are always allowed
-    c = state["cache"]
-    if c is not None and np.array_equal(c[0], xb) and c[2] is not None:
-        rb, outs_b = c[1], c[2]
+    if state.get("best") is not None and np.array_equal(state["best_x"], xb):
+        rb, outs_b = state["best"]
     else:
         rb, outs_b = evaluate_quiet(xb)
     J = None
@@ -641,7 +666,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
         corr[~np.isfinite(corr)] = math.nan
         np.fill_diagonal(corr, 1.0)
         for i, f in enumerate(fps):
-            unc[f.name] = abs(f.dvalue_dx(xb[i])) * sx[i]
+            unc[f.name] = float(abs(f.dvalue_dx(xb[i])) * sx[i])
         if not good.all():
             involved = [names[i] for i in range(k) if np.any(np.abs(null[:, i]) > 1e-3)]
             warnings.append("the Jacobian is rank-deficient: the data carry no information on "

@@ -228,6 +228,7 @@ class RCSegment:
         return self.amplitude_A * np.exp(-(np.asarray(t_s) - self.t_switch_s) / self.time_constant_s) + self.offset_A
 
     def to_dict(self) -> dict:
+        """JSON-ready dict (inf / NaN written as null)."""
         return _jsonable({k: v for k, v in self.__dict__.items() if not k.startswith("_")})
 
 
@@ -264,6 +265,7 @@ class RCResult:
         return out
 
     def to_dict(self) -> dict:
+        """JSON-ready dict (inf / NaN written as null)."""
         d = {k: v for k, v in self.__dict__.items() if k not in ("segments", "measurement")}
         d["method"] = "rc"
         d["parameters"] = self.parameters()
@@ -271,6 +273,7 @@ class RCResult:
         return _jsonable(d)
 
     def summary(self) -> str:
+        """Human-readable report with values, uncertainties and notes."""
         lines = [f"RC identification (eq. 3.1){' of ' + self.source if self.source else ''}: "
                  f"{len(self.segments)} half periods",
                  f"  R   = {_fmt_u(self.resistance_ohm, self.resistance_uncertainty_ohm, 'ohm')}",
@@ -590,6 +593,7 @@ class CouplingSwing:
     alpha_uncertainty_m3_C: float
 
     def to_dict(self) -> dict:
+        """JSON-ready dict (inf / NaN written as null)."""
         return _jsonable(dict(self.__dict__))
 
 
@@ -613,9 +617,11 @@ class CouplingResult:
     _series: dict = field(default_factory=dict, repr=False)
 
     def parameters(self) -> dict[str, float]:
+        """The identified values under their parameter-file keys."""
         return {"strain_to_charge_m3_C": self.alpha_m3_C}
 
     def to_dict(self) -> dict:
+        """JSON-ready dict (inf / NaN written as null)."""
         d = {k: v for k, v in self.__dict__.items() if k not in ("swings", "measurement", "_series")}
         d["method"] = "coupling"
         d["parameters"] = self.parameters()
@@ -623,6 +629,7 @@ class CouplingResult:
         return _jsonable(d)
 
     def summary(self) -> str:
+        """Human-readable report with values, uncertainties and notes."""
         lines = [f"coupling identification (eqs. 3.2-3.3){' of ' + self.source if self.source else ''}: "
                  f"{len(self.swings)} peak-to-peak swings, strain '{self.strain}'",
                  f"  alpha = {_fmt_u(self.alpha_m3_C, self.alpha_uncertainty_m3_C, 'm^3/C')}",
@@ -838,15 +845,18 @@ class StiffnessResult:
     force_N: np.ndarray | None = field(default=None, repr=False)
 
     def parameters(self) -> dict[str, float]:
+        """The identified values under their parameter-file keys."""
         return {"young_modulus_Pa": self.young_modulus_Pa}
 
     def to_dict(self) -> dict:
+        """JSON-ready dict (inf / NaN written as null)."""
         d = {k: v for k, v in self.__dict__.items() if k not in ("displacement_m", "force_N")}
         d["method"] = "stiffness"
         d["parameters"] = self.parameters()
         return _jsonable(d)
 
     def summary(self) -> str:
+        """Human-readable report with values, uncertainties and notes."""
         lines = [f"stiffness identification (eqs. 3.4-3.5){' of ' + self.source if self.source else ''}: "
                  f"{self.samples} points, load at {self.load_position_m * 1e3:.4g} mm",
                  f"  k = {_fmt_u(self.stiffness_N_m, self.stiffness_uncertainty_N_m, 'N/m')}",
@@ -1007,16 +1017,20 @@ class DampingResult:
         return b0 + b1 * x + C * np.exp(-gam * x) * np.cos(om * x + ph)
 
     def parameters(self) -> dict[str, float]:
+        """The identified values under their parameter-file keys."""
         return {"damping_N_s_m2": self.damping_N_s_m2} if math.isfinite(self.damping_N_s_m2) else {}
 
     def to_dict(self) -> dict:
+        """JSON-ready dict (inf / NaN written as null)."""
         d = {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
-        d["method_name"] = "damping"
+        d["estimator"] = d.pop("method")
+        d["method"] = "damping"
         d["pseudo_frequency_Hz"] = self.pseudo_frequency_Hz
         d["parameters"] = self.parameters()
         return _jsonable(d)
 
     def summary(self) -> str:
+        """Human-readable report with values, uncertainties and notes."""
         lines = [f"damping identification (eqs. 3.6-3.7){' of ' + self.source if self.source else ''}: "
                  f"{len(self.peak_times_s)} peaks, method '{self.method}'",
                  f"  gamma = {_fmt_u(self.gamma_1_s, self.gamma_uncertainty_1_s, '1/s')}",
@@ -1127,9 +1141,11 @@ def identify_damping(data, params: ActuatorParameters | None = None, *, start_s:
       the record is long enough), started from the peak estimate.  Covariance scaled by
       the residual variance.
 
-    A real cantilever also rings in its higher modes; released from a static tip
-    deflection, the second mode carries about 2.5 % of the tip amplitude, which biases a
-    one-mode fit by a few tenths of a per cent (for the paper's beam).
+    A real cantilever also rings in its higher modes, which a one-mode fit sees as
+    structure: released from a static tip deflection, the second mode carries about 2.5 %
+    of the tip amplitude and biases gamma by a few tenths of a per cent (the paper's beam);
+    after a voltage pulse (uniform active curvature, like a tip moment) it carries 8 % and
+    the bias is a few per cent.  Excite the first mode for this measurement.
 
     With ``params``: xi = 2 rho A gamma [N s/m^2] (DESIGN.md section 2, "Damping"), with
     the damping ratio gamma / omega_0 and omega_0 = sqrt(omega_a^2 + gamma^2).
@@ -1247,11 +1263,12 @@ def identify_damping(data, params: ActuatorParameters | None = None, *, start_s:
     base = fit[4] + fit[5] * (tt - t0)
     hw = max(1, int(round(Ta / 12 / float(np.median(np.diff(tt))))))
     pt2, pv2 = _half_cycle_peaks(tt, yy - base, 3 * sigma, min_peak_snr * sigma, hw)
-    if pt2.size and pt2[0] == tt[0] and hw >= 2:
-        # the start sample is a peak only when the decay starts at an extremum (zero slope,
-        # as after a release); otherwise it is just the first sample of a later phase
-        c2, c1, c0 = np.polyfit(tt[:hw + 1] - tt[0], (yy - base)[:hw + 1], 2)
-        if abs(c1) > 0.05 * abs(c0) * 2 * math.pi / Ta:
+    if pt2.size and pt2[0] == tt[0] and math.isfinite(g_cos):
+        # the start sample is a peak only when the decay starts at an extremum of eq. 3.6
+        # (as after a release from rest); the fitted phase says where that extremum is:
+        # d/dx [exp(-g x) cos(w x + phi)] = 0 at w x + phi = -atan(g / w) (mod pi)
+        delta = (fit[3] + math.atan2(fit[1], fit[2]) + math.pi / 2) % math.pi - math.pi / 2
+        if abs(delta) > math.pi / 12:
             pt2, pv2 = pt2[1:], pv2[1:]
     if pt2.size >= 2:
         pt, pv = pt2, pv2

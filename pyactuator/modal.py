@@ -55,32 +55,95 @@ class Block:
     couplings: dict
 
 
+def cmatmul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B with real BLAS calls only (complex BLAS is ~20x slower on some CPUs here)."""
+    if not np.iscomplexobj(A) and not np.iscomplexobj(B):
+        return A @ B
+    Ar, Ai = A.real, (A.imag if np.iscomplexobj(A) else None)
+    Br, Bi = B.real, (B.imag if np.iscomplexobj(B) else None)
+    re = Ar @ Br
+    im = np.zeros_like(re)
+    if Ai is not None and Bi is not None:
+        re -= Ai @ Bi
+    if Bi is not None:
+        im += Ar @ Bi
+    if Ai is not None:
+        im += Ai @ Br
+    return re + 1j * im
+
+
 @dataclass
 class ModalSystem:
-    """``dw/dt = lam w + B u(t)``, with ``z = T w`` the stacked block coordinates.
+    """``dw/dt = lam w + B u(t)``; block k's coordinates are ``z_k = w_k + Y[k] w_{<k}``.
 
-    ``offsets[k]`` is where block k's coordinates start in z.
+    ``offsets[k]`` is where block k's modes start in w (and its coordinates in z).
     """
 
     lam: np.ndarray
     B: np.ndarray
-    T: np.ndarray
+    Y: list
     offsets: list[int]
 
     def readout(self, block: int, R: np.ndarray) -> np.ndarray:
         """Output matrix over w for a readout ``R`` (rows over block ``block``'s coordinates)."""
         a = self.offsets[block]
-        b = a + R.shape[1]
-        return R @ self.T[a:b, :]
+        n = R.shape[1]
+        out = np.zeros((R.shape[0], self.lam.size), dtype=complex)
+        if a:
+            out[:, :a] = cmatmul(R, self.Y[block])
+        out[:, a:a + n] = R
+        return out
+
+    @property
+    def T(self) -> np.ndarray:
+        """The full transform z = T w (dense; for inspection and tests)."""
+        n = self.lam.size
+        T = np.zeros((n, n), dtype=complex)
+        bounds = self.offsets + [n]
+        for k in range(len(self.offsets)):
+            a, b = bounds[k], bounds[k + 1]
+            T[a:b] = self.readout(k, np.eye(b - a))
+        return T
+
+    def _pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(kept modes, weight): real modes weight 1; of each conjugate pair keep one, weight 2.
+
+        Valid because the system is real: conjugate modes have conjugate inputs and outputs,
+        so their two contributions sum to twice the real part of one.
+        """
+        if getattr(self, "_pair_cache", None) is not None:
+            return self._pair_cache
+        lam, B = self.lam, self.B
+        scale = np.abs(lam) + 1e-300
+        real = np.abs(lam.imag) <= 1e-12 * scale
+        upper = np.flatnonzero(lam.imag > 1e-12 * scale)
+        lower = np.flatnonzero(lam.imag < -1e-12 * scale)
+        keep, weight = list(np.flatnonzero(real)), [1.0] * int(real.sum())
+        ok = upper.size == lower.size
+        if ok and upper.size:
+            d = np.abs(lam[upper][:, None] - np.conj(lam[lower])[None, :])
+            match = lower[np.argmin(d, axis=1)]
+            ok = (np.unique(match).size == match.size
+                  and np.allclose(lam[match], np.conj(lam[upper]), rtol=1e-9, atol=0)
+                  and np.allclose(B[match], np.conj(B[upper]), rtol=1e-7, atol=1e-300 + 1e-12 * np.abs(B).max()))
+        if ok:
+            keep += list(upper)
+            weight += [2.0] * upper.size
+        else:  # no clean pairing: keep every mode
+            keep, weight = list(range(lam.size)), [1.0] * lam.size
+        order = np.argsort(keep, kind="stable")
+        self._pair_cache = (np.asarray(keep)[order], np.asarray(weight)[order])
+        return self._pair_cache
 
     def simulate(self, t: np.ndarray, u: np.ndarray, C: np.ndarray, chunk: int = 96) -> np.ndarray:
         """Outputs ``Re(C w(t))`` (n_out x n_t) from rest, for input samples ``u`` (m x n_t).
 
         ``u`` is linear between the samples (first-order hold); the result is exact for such
-        input.  ``t[0]`` is the start; the state there is zero.
+        input.  ``t[0]`` is the start; the state there is zero.  ``C`` must be the readout of a
+        real output (as :meth:`readout` gives), so that conjugate modes can be paired.
         """
         t = np.asarray(t, dtype=float)
-        u = np.atleast_2d(np.asarray(u))
+        u = np.atleast_2d(np.asarray(u, dtype=float))
         n_t = t.size
         out = np.zeros((C.shape[0], n_t))
         if n_t < 2 or self.lam.size == 0:
@@ -88,37 +151,48 @@ class ModalSystem:
         h = np.diff(t)
         # classes of equal step (relative 1e-9) and runs of consecutive equal classes
         key = np.round(h / h.max() * 1e9).astype(np.int64)
-        classes, inv = np.unique(key, return_inverse=True)
-        h_class = np.array([h[inv == c][0] for c in range(classes.size)])
+        classes, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        h_class = h[first]
         change = np.flatnonzero(np.diff(inv)) + 1
-        run_starts = np.r_[0, change]
-        run_ends = np.r_[change, inv.size]
-        for a in range(0, self.lam.size, chunk):
-            sl = slice(a, min(a + chunk, self.lam.size))
-            lam = self.lam[sl]
-            X = self.B[sl] @ u                              # (nc, n_t) modal input samples
-            coeffs = [step_coefficients(lam, hc) for hc in h_class]
-            Z = np.zeros((lam.size, n_t), dtype=complex)
-            z = np.zeros(lam.size, dtype=complex)
-            for rs, re in zip(run_starts, run_ends):
-                p, g0, g1 = coeffs[inv[rs]]
-                if re - rs >= _LFILTER_MIN_RUN:
-                    _filter_run(Z, X, rs, re, p, g0, g1, z)
-                else:
-                    for n in range(rs, re):
-                        z = p * z + g0 * X[:, n] + g1 * X[:, n + 1]
-                        Z[:, n + 1] = z
-                z = Z[:, re].copy()
-            out += np.real(C[:, sl] @ Z)
+        runs = list(zip(np.r_[0, change], np.r_[change, inv.size]))
+        keep, weight = self._pairs()
+        Cw = C[:, keep] * weight[None, :]
+        lam_all, B_all = self.lam[keep], self.B[keep]
+        is_real = np.abs(lam_all.imag) <= 1e-12 * (np.abs(lam_all) + 1e-300)
+        for group, dtype in ((np.flatnonzero(is_real), float), (np.flatnonzero(~is_real), complex)):
+            for a in range(0, group.size, chunk):
+                sel = group[a:a + chunk]
+                lam = lam_all[sel] if dtype is complex else lam_all[sel].real.astype(complex)
+                # real matmuls only: complex BLAS is an order of magnitude slower on some CPUs
+                X = B_all[sel].real @ u
+                if dtype is complex:
+                    X = X + 1j * (B_all[sel].imag @ u)
+                coeffs = [tuple(c if dtype is complex else c.real for c in step_coefficients(lam, hc))
+                          for hc in h_class]
+                Z = np.zeros((sel.size, n_t), dtype=dtype)
+                for rs, re in runs:
+                    p, g0, g1 = coeffs[inv[rs]]
+                    if re - rs >= _LFILTER_MIN_RUN:
+                        _filter_run(Z, X, rs, re, p, g0, g1)
+                    else:
+                        z = Z[:, rs]
+                        for n in range(rs, re):
+                            z = p * z + g0 * X[:, n] + g1 * X[:, n + 1]
+                            Z[:, n + 1] = z
+                out += Cw[:, sel].real @ Z.real
+                if dtype is complex:
+                    out -= Cw[:, sel].imag @ Z.imag
         return out
 
 
-def _filter_run(Z, X, rs, re, p, g0, g1, z0) -> None:
+def _filter_run(Z, X, rs, re, p, g0, g1) -> None:
+    """Z[:, rs+1 .. re] from Z[:, rs] by lfilter: Z_{n+1} = p Z_n + g0 X_n + g1 X_{n+1}."""
     from scipy.signal import lfilter
 
     for j in range(p.size):
-        drive = g0[j] * X[j, rs:re] + g1[j] * X[j, rs + 1:re + 1]
-        Z[j, rs + 1:re + 1] = lfilter([1.0], [1.0, -p[j]], drive, zi=[p[j] * z0[j]])[0]
+        x = X[j, rs:re + 1]
+        zi = [Z[j, rs] - g1[j] * x[0]]
+        Z[j, rs:re + 1] = lfilter([g1[j], g0[j]], [1.0, -p[j]], x, zi=zi)[0]
 
 
 def diagonalise_cascade(blocks: list[Block], min_gap: float = 1e-9) -> ModalSystem:
@@ -132,23 +206,26 @@ def diagonalise_cascade(blocks: list[Block], min_gap: float = 1e-9) -> ModalSyst
     """
     lam_w = np.zeros(0, dtype=complex)
     B_w = None
-    T = np.zeros((0, 0), dtype=complex)
+    Ys: list[np.ndarray] = []
     offsets: list[int] = []
-    for k, blk in enumerate(blocks):
+    sizes: list[int] = []
+    for blk in blocks:
         lam_k = np.asarray(blk.lam, dtype=complex).copy()
         B_k = np.asarray(blk.B, dtype=complex)
         n_k = lam_k.size
-        offsets.append(T.shape[0])
+        off = lam_w.size
+        offsets.append(off)
+        sizes.append(n_k)
         if B_w is None:
-            B_w = B_k
-            lam_w = lam_k
-            T = np.eye(n_k, dtype=complex)
+            B_w, lam_w = B_k, lam_k
+            Ys.append(np.zeros((n_k, 0), dtype=complex))
             continue
-        G = np.zeros((n_k, T.shape[0]), dtype=complex)
+        GT = np.zeros((n_k, off), dtype=complex)      # G_k T: drive of block k over the modes so far
         for j, Gkj in blk.couplings.items():
-            a = offsets[j]
-            G[:, a:a + Gkj.shape[1]] += Gkj
-        GT = G @ T
+            oj = offsets[j]
+            if oj:
+                GT[:, :oj] += cmatmul(Gkj, Ys[j])
+            GT[:, oj:oj + sizes[j]] += Gkj
         diff = lam_w[None, :] - lam_k[:, None]
         scale = np.maximum(np.abs(lam_w[None, :]), np.abs(lam_k[:, None])) + 1e-300
         close = np.abs(diff) < min_gap * scale
@@ -157,13 +234,7 @@ def diagonalise_cascade(blocks: list[Block], min_gap: float = 1e-9) -> ModalSyst
             lam_k[i_idx] *= 1 + 10 * min_gap
             diff = lam_w[None, :] - lam_k[:, None]
         Y = GT / diff
-        B_new = B_k - Y @ B_w
-        n_prev = T.shape[0]
-        T_new = np.zeros((n_prev + n_k, lam_w.size + n_k), dtype=complex)
-        T_new[:n_prev, :lam_w.size] = T
-        T_new[n_prev:, :lam_w.size] = Y
-        T_new[n_prev:, lam_w.size:] = np.eye(n_k)
-        T = T_new
+        Ys.append(Y)
+        B_w = np.vstack([B_w, B_k - cmatmul(Y, B_w)])
         lam_w = np.r_[lam_w, lam_k]
-        B_w = np.vstack([B_w, B_new])
-    return ModalSystem(lam_w, B_w, T, offsets)
+    return ModalSystem(lam_w, B_w, Ys, offsets)

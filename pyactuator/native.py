@@ -22,6 +22,7 @@ from functools import cached_property
 
 import numpy as np
 
+from ._threads import single_blas_thread
 from .errors import ParameterError, SimulationError
 from .modal import Block, ModalSystem, diagonalise_cascade
 from .model import ActuatorModel, Discretisation, beam_displacement_operator, beam_slope_operator
@@ -85,7 +86,8 @@ class NativeSolver:
                 + " need pyactuator.nonlinear.NonlinearSolver (Simulation picks it automatically)")
         self.disc = disc
         t0 = time.perf_counter()
-        self._build()
+        with single_blas_thread():
+            self._build()
         self.setup_time_s = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ assembly
@@ -227,8 +229,8 @@ def deflection_readout_plan(disc: Discretisation, names: list[str]):
     """(inner names, finish) for outputs ``names`` under an active deflection transform.
 
     Without such an effect: ``(names, identity)``.  With one (large deflection), the beam
-    outputs of ``names`` are replaced by the linear slope field (and its rate when
-    ``vdot_m_s`` is wanted), and ``finish(out)`` turns them into the transformed
+    outputs of ``names`` are replaced by the linear displacement and slope fields (and
+    their rates when ``vdot_m_s`` is wanted), and ``finish(out)`` turns them into the transformed
     ``v_m`` / ``vdot_m_s`` / ``tip_displacement_m`` with the effect's hook.  Both solver
     backends and the non-linear solver use this, so they apply the same readout.
     """
@@ -237,12 +239,14 @@ def deflection_readout_plan(disc: Discretisation, names: list[str]):
     if eff is None or not wanted:
         return list(names), (lambda out: out)
     rate = "vdot_m_s" in wanted
-    inner = [n for n in names if n not in DEFLECTION_OUTPUTS] + ["slope_rad"] + (["slope_rate_rad_s"] if rate else [])
+    inner = ([n for n in names if n not in DEFLECTION_OUTPUTS] + ["v_m", "slope_rad"]
+             + (["vdot_m_s", "slope_rate_rad_s"] if rate else []))
 
     def finish(out: dict) -> dict:
-        slope = out.pop("slope_rad")
+        v_lin, slope = out.pop("v_m"), out.pop("slope_rad")
+        vdot_lin = out.pop("vdot_m_s") if rate else None
         slope_rate = out.pop("slope_rate_rad_s") if rate else None
-        v, vdot = eff.transform_deflection(disc.beam, slope, slope_rate)
+        v, vdot = eff.transform_deflection(disc.beam, v_lin, slope, vdot_lin, slope_rate)
         if "v_m" in wanted:
             out["v_m"] = v
         if rate:

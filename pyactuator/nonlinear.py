@@ -17,8 +17,8 @@ cell strain charges) and put back the non-linear terms of the active effects:
 The resistive network stays linear, so the clamp current and the fields u, i are the same
 linear maps of v and V as in the linear model.
 
-Integration: :func:`scipy.integrate.solve_ivp` (``Radau`` by default: L-stable, which the
-lightly damped high beam modes need; ``BDF`` is available), analytic Jacobian (dense for
+Integration: :func:`scipy.integrate.solve_ivp` with ``Radau`` (order 5, L-stable, which the
+lightly damped high beam modes need; scipy's ``BDF`` goes unstable on them), analytic Jacobian (dense for
 small systems, scipy.sparse CSC above ``SPARSE_MIN_STATES`` states), piecewise between the
 drive's breakpoints (the solver restarts at every kink or jump of the drive, which is
 linear in between), ``max_step`` equal to the output step for a window after each
@@ -48,7 +48,10 @@ from .waveforms import Waveform
 __all__ = ["NonlinearSolver", "simulate_nonlinear", "METHODS", "INTEGRATORS", "SPARSE_MIN_STATES"]
 
 METHODS = ("auto", "ivp")
-INTEGRATORS = ("Radau", "BDF")
+#: Only Radau: scipy's BDF (orders up to 5, not A-stable) goes unstable on the lightly damped
+#: high beam modes (measured: 9.5 million RHS evaluations, 560 s, for the paper case that
+#: Radau does in 0.3 s).
+INTEGRATORS = ("Radau",)
 #: From this many states on, the Jacobian is handed to the integrator as scipy.sparse CSC.
 SPARSE_MIN_STATES = 150
 #: More breakpoints than this are not restarted at individually (measured drives): the
@@ -70,7 +73,7 @@ class NonlinearSolver:
     disc : the discretisation.
     method : "auto" (modal solver when the state equations are linear) or "ivp" (always
         integrate).
-    integrator : "Radau" (default) or "BDF" (scipy.integrate.solve_ivp methods).
+    integrator : "Radau" (the scipy.integrate.solve_ivp method; see INTEGRATORS).
     rtol : relative tolerance; absolute tolerances are ``rtol`` times each state's scale.
     window_steps : after each breakpoint, max_step = output step for this many output steps
         (at least 10 / gamma of the beam).
@@ -125,6 +128,7 @@ class NonlinearSolver:
                 if c.strain and c.cell is not None:
                     self.Pq[k - 1, c.cell, i] += c.C_F * a / (k + 1)
         self.K = K
+        self._Pq_flat = np.concatenate(list(self.Pq), axis=1) if K else np.zeros((n, 0))
         self.sparse = self.size >= SPARSE_MIN_STATES
         J0 = np.zeros((self.size, self.size))
         J0[ns:, ns:] = self.A_mm
@@ -142,35 +146,44 @@ class NonlinearSolver:
         self._slope = beam_slope_operator(d.beam)
 
     # ------------------------------------------------------------------ equations
-    def _capacitance(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(C(v), dC/dv) per state node [F], [F/V]."""
-        C = self.C_s.copy()
-        dC = np.zeros_like(C)
-        p = np.ones_like(v)
-        for k in range(1, self.K + 1):
-            dC += k * self.Pc[:, k - 1] * p
-            p = p * v
-            C += self.Pc[:, k - 1] * p
-        return C, dC
+    def _capacitance(self, v: np.ndarray) -> np.ndarray:
+        """C(v) per state node [F] (Horner form of C_s + sum_k Pc[:, k-1] v^k)."""
+        acc = self.Pc[:, -1]
+        for k in range(self.K - 2, -1, -1):
+            acc = self.Pc[:, k] + v * acc
+        return self.C_s + v * acc
 
-    def _charges(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(q (N,), dq/dv (N, ns)) cell strain charges and their Jacobian."""
-        q = self.S @ v
+    def _capacitance_slope(self, v: np.ndarray) -> np.ndarray:
+        """dC/dv per state node [F/V]."""
+        acc = self.K * self.Pc[:, -1]
+        for k in range(self.K - 2, -1, -1):
+            acc = (k + 1) * self.Pc[:, k] + v * acc
+        return acc
+
+    def _charges(self, v: np.ndarray) -> np.ndarray:
+        """Cell strain charges q (N,) [C]: S v + sum_k Pq[k-1] v^(k+1)."""
+        powers = np.empty(self.K * self.ns)
+        p = v
+        for k in range(self.K):
+            p = p * v
+            powers[k * self.ns:(k + 1) * self.ns] = p
+        return self.S @ v + self._Pq_flat @ powers
+
+    def _charge_jacobian(self, v: np.ndarray) -> np.ndarray:
+        """dq/dv (N, ns) [F]."""
         dq = self.S.copy()
         p = v.copy()
         for k in range(1, self.K + 1):
             dq += (k + 1) * self.Pq[k - 1] * p[None, :]
             p = p * v
-            q += self.Pq[k - 1] @ p
-        return q, dq
+        return dq
 
     def _check_capacitance(self, C: np.ndarray, v: np.ndarray) -> None:
-        if np.any(C <= 0):
-            i = int(np.argmin(C))
-            raise SimulationError(
-                f"capacitance of node {self.disc.mna.state_nodes[i]} became {C[i]:.3g} F at "
-                f"v = {v[i]:.4g} V: the capacitance law must stay positive over the voltages reached "
-                "(e.g. nonlinear_capacitance beta_1_V2 >= -1 / v_max^2)")
+        i = int(np.argmin(C))
+        raise SimulationError(
+            f"capacitance of node {self.disc.mna.state_nodes[i]} became {C[i]:.3g} F at "
+            f"v = {v[i]:.4g} V: the capacitance law must stay positive over the voltages reached "
+            "(e.g. nonlinear_capacitance beta_1_V2 >= -1 / v_max^2)")
 
     def rhs(self, t: float, x: np.ndarray, V: float) -> np.ndarray:
         """dx/dt at state ``x`` for the drive voltage ``V`` [V]."""
@@ -179,14 +192,14 @@ class NonlinearSolver:
         out = np.empty_like(x)
         g = self.A_ee @ v + self.B_e * V
         if self.K:
-            C, _ = self._capacitance(v)
-            self._check_capacitance(C, v)
+            C = self._capacitance(v)
+            if C.min() <= 0:
+                self._check_capacitance(C, v)
             out[:ns] = g * (self.C_s / C)
-            q, _ = self._charges(v)
+            out[ns:] = self.A_mm @ x[ns:] + self.E_m @ self._charges(v)
         else:
             out[:ns] = g
-            q = self.S @ v
-        out[ns:] = self.A_mm @ x[ns:] + self.E_m @ q
+            out[ns:] = self.A_mm @ x[ns:] + self._EmS @ v
         return out
 
     def jacobian(self, t: float, x: np.ndarray, V: float):
@@ -195,13 +208,12 @@ class NonlinearSolver:
         J = self._J0.copy()
         if self.K:
             v = x[:ns]
-            C, dC = self._capacitance(v)
+            C, dC = self._capacitance(v), self._capacitance_slope(v)
             r = self.C_s / C
             g = self.A_ee @ v + self.B_e * V
             J[:ns, :ns] = r[:, None] * self.A_ee
             J[np.arange(ns), np.arange(ns)] += -g * self.C_s * dC / C**2
-            _, dq = self._charges(v)
-            J[ns:, :ns] = self.E_m @ dq
+            J[ns:, :ns] = self.E_m @ self._charge_jacobian(v)
         else:
             J[:ns, :ns] = self.A_ee
             J[ns:, :ns] = self._EmS

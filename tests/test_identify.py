@@ -19,7 +19,7 @@ from pyactuator.cli import main
 from pyactuator.errors import MeasurementError, ParameterError
 from pyactuator.identify import (find_switches, identify_coupling, identify_damping, identify_rc,
                                  identify_stiffness, noise_sigma, simulate_release)
-from pyactuator.measurement import Measurement, read_measurement, with_noise
+from pyactuator.measurement import Measurement, with_noise
 from pyactuator.parameters import load_parameters, preset
 
 PAPER = preset("paper-9375x2000x200")
@@ -99,6 +99,29 @@ def test_rc_flags_a_distributed_line():
     r = identify_rc(square_record(PAPER.replace(sheet_resistance_ohm_sq=200.0), seed=13))
     assert not r.looks_like_rc
     assert any("does not look like single-RC" in n for n in r.notes)
+
+
+def test_rc_and_coupling_skip_missing_samples(paper_record):
+    m = Measurement(paper_record.t_s, paper_record.voltage_V, paper_record.current_A.copy(),
+                    paper_record.tip_displacement_m.copy())
+    rng = np.random.default_rng(0)
+    m.current_A[rng.choice(T.size, 300, replace=False)] = np.nan
+    m.current_A[1] = np.nan                              # the first sample after the first switch
+    m.tip_displacement_m[rng.choice(T.size, 300, replace=False)] = np.nan
+    r = identify_rc(m)
+    assert within(r.resistance_ohm, r.resistance_uncertainty_ohm, R_TRUE, 0.01)
+    assert within(r.capacitance_F, r.capacitance_uncertainty_F, C_TRUE, 0.01)
+    assert sum(s.samples for s in r.segments) < T.size - 300
+    c = identify_coupling(m, PAPER)
+    assert within(c.alpha_m3_C, c.alpha_uncertainty_m3_C, ALPHA_TRUE, 0.01)
+
+
+def test_rc_says_when_the_half_period_is_too_short():
+    t = np.arange(0.0, 6.0 + 1e-9, 0.01)
+    sol = Simulation(PAPER).solve(SquareWave(1.5, 1.0), t_s=t, fields=False)     # half period 0.5 s << RC
+    r = identify_rc(with_noise(Measurement.from_solution(sol), SIGMA_I, SIGMA_V, seed=14))
+    assert not r.returns_to_zero and any("has not decayed" in n for n in r.notes)
+    assert within(r.resistance_ohm, r.resistance_uncertainty_ohm, R_TRUE, 0.01)
 
 
 def test_rc_needs_switches_and_current(paper_record):
@@ -260,7 +283,10 @@ def test_damping_errors_and_outputs(decay, tmp_path):
     with pytest.raises(ParameterError, match="method"):
         identify_damping(decay, method="hilbert")
     d = identify_damping(decay, PAPER)
-    assert json.loads(json.dumps(d.to_dict(), allow_nan=False))["parameters"]["damping_N_s_m2"] > 0
+    dd = json.loads(json.dumps(d.to_dict(), allow_nan=False))
+    assert dd["method"] == "damping" and dd["estimator"] == "cosine"
+    assert dd["parameters"]["damping_N_s_m2"] == pytest.approx(d.damping_N_s_m2)
+    assert len(dd["peak_times_s"]) == d.peak_times_s.size
     assert "xi" in d.summary()
     d.plot(tmp_path / "d.png")
     assert (tmp_path / "d.png").stat().st_size > 20_000

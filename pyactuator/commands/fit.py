@@ -59,8 +59,8 @@ def _parse_bounds(items: list[str]) -> dict[str, tuple[float, float]]:
 class _Progress:
     """Progress line on stderr, at most 5 updates per second."""
 
-    def __init__(self, stream=sys.stderr):
-        self.stream = stream
+    def __init__(self, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
         self.last = 0.0
         self.shown = False
 
@@ -76,12 +76,14 @@ class _Progress:
         self.shown = True
 
     def close(self) -> None:
+        """End the progress line."""
         if self.shown:
             self.stream.write("\n")
             self.stream.flush()
 
 
 def run_fit(args: argparse.Namespace) -> int:
+    """Fit the model to the files; exit 0 converged, 1 not converged, 130 interrupted."""
     from ..fit import fit_model
     from ..measurement import read_measurement
 

@@ -78,6 +78,7 @@ def _params(args):
 
 
 def run_identify(args: argparse.Namespace) -> int:
+    """Run one bench method on a file; print, and write JSON / plot / TOML as asked."""
     from .. import identify as idf
     from ..measurement import read_force_displacement, read_measurement
 

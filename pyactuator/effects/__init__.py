@@ -180,13 +180,14 @@ class Effect:
     #: True for effects that implement :meth:`transform_deflection`.
     transforms_deflection: ClassVar[bool] = False
 
-    def transform_deflection(self, beam, slope_rad, slope_rate_rad_s=None):
-        """Hook (output non-linearity): transverse position from the linear beam's slope.
+    def transform_deflection(self, beam, v_m, slope_rad, vdot_m_s=None, slope_rate_rad_s=None):
+        """Hook (output non-linearity): transformed transverse displacement from the linear beam.
 
-        ``slope_rad`` (N+1, T) is the linear beam's centreline slope dv/dx at its nodes
-        (``beam.slope_operator`` applied to the DOFs), ``slope_rate_rad_s`` its time
-        derivative or None.  Returns ``(v_m, vdot_m_s)`` at the nodes (vdot None when the
-        rate is None).  Only effects with ``transforms_deflection = True`` are asked.
+        ``v_m`` (N+1, T) is the linear beam's displacement at its nodes, ``slope_rad`` its
+        centreline slope dv/dx there (``beam.slope_operator`` applied to the DOFs);
+        ``vdot_m_s`` and ``slope_rate_rad_s`` their time derivatives, or None.  Returns
+        ``(v_m, vdot_m_s)`` at the nodes (vdot None when the rates are None).  Only effects
+        with ``transforms_deflection = True`` are asked.
         """
         raise NotImplementedError
 
@@ -210,15 +211,17 @@ def register(cls: type[Effect]) -> type[Effect]:
     """Class decorator: add an effect to the registry under ``cls.name``.
 
     Refuses a name that is not an identifier, a name already registered by another class,
-    and base keys that are not parameters of the effect.
+    and base keys that are not parameters of the effect.  Registering a class with the same
+    module and qualified name again (a re-import or reload) replaces the old one.
     """
     if not (isinstance(cls, type) and issubclass(cls, Effect)):
         raise ParameterError(f"register: {cls!r} is not a subclass of pyactuator.effects.Effect")
     if not cls.name or not cls.name.isidentifier():
         raise ParameterError(f"effect class {cls.__name__}: name {cls.name!r} must be an identifier")
-    if cls.name in _REGISTRY and _REGISTRY[cls.name] is not cls:
+    old = _REGISTRY.get(cls.name)
+    if old is not None and old is not cls and (old.__module__, old.__qualname__) != (cls.__module__, cls.__qualname__):
         raise ParameterError(f"effect {cls.name!r} is already registered by "
-                             f"{_REGISTRY[cls.name].__module__}.{_REGISTRY[cls.name].__qualname__}")
+                             f"{old.__module__}.{old.__qualname__}; choose another name")
     names = [p.name for p in cls.parameters]
     if len(set(names)) != len(names):
         raise ParameterError(f"effect {cls.name!r}: duplicate parameter names {names}")

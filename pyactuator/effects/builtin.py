@@ -239,9 +239,11 @@ class LargeDeflection(Effect):
     Pragmatic model: the linear beam gives the rotation angle psi(s, t) along the arc
     length s (its slope dv/dx; under the active moments alone the curvature, hence psi,
     does not depend on the deformed geometry), and the inextensible beam's transverse
-    position is v(s) = int_0^s sin(psi) ds.  With psi linear between the nodes each segment
-    integrates exactly: dv = dx sin(psi_m) sinc(dpsi / 2), psi_m the segment mean, dpsi its
-    change.  A uniform curvature kappa gives the exact arc, tip (1 - cos kappa L) / kappa,
+    position is v(s) = int_0^s sin(psi) ds.  It is applied as a correction to the linear
+    displacement, v(s) = v_lin(s) + int_0^s (sin psi - psi) ds, with psi linear between the
+    nodes so that each segment integrates exactly (dx [sin(psi_m) sinc(dpsi / 2) - psi_m],
+    psi_m the segment mean, dpsi its change): small deflections stay exactly the linear
+    ones, and a uniform curvature kappa gives the exact arc, tip (1 - cos kappa L) / kappa,
     instead of kappa L^2 / 2 (DESIGN.md section 3).  vdot is the exact time derivative.
 
     Validity: an output non-linearity, exact quasi-statically (drive far below the first
@@ -259,15 +261,18 @@ class LargeDeflection(Effect):
     signature = ("the tip displacement saturates at large amplitude (1 - cos kappa L)/kappa "
                  "instead of kappa L^2/2: sub-linear in the drive, current unchanged")
 
-    def transform_deflection(self, beam, slope_rad, slope_rate_rad_s=None):
+    def transform_deflection(self, beam, v_m, slope_rad, vdot_m_s=None, slope_rate_rad_s=None):
         psi = np.asarray(slope_rad, dtype=float)
         dx = beam.dx_m
         m = 0.5 * (psi[1:] + psi[:-1])
         d = 0.5 * (psi[1:] - psi[:-1])
         sinc = np.sinc(d / np.pi)                        # sin(d) / d
-        seg = dx * np.sin(m) * sinc
-        v = np.concatenate([np.zeros((1,) + psi.shape[1:]), np.cumsum(seg, axis=0)], axis=0)
-        if slope_rate_rad_s is None:
+        # exact arc of each segment minus its small-angle value dx * m: only the O(psi^3)
+        # correction is added to the linear v, so small deflections stay exactly linear
+        corr = dx * (np.sin(m) * sinc - m)
+        zero = np.zeros((1,) + psi.shape[1:])
+        v = np.asarray(v_m, dtype=float) + np.concatenate([zero, np.cumsum(corr, axis=0)], axis=0)
+        if vdot_m_s is None or slope_rate_rad_s is None:
             return v, None
         rate = np.asarray(slope_rate_rad_s, dtype=float)
         mdot = 0.5 * (rate[1:] + rate[:-1])
@@ -275,6 +280,6 @@ class LargeDeflection(Effect):
         small = np.abs(d) < 1e-3
         dd = np.where(small, 1.0, d)
         dsinc = np.where(small, -d / 3.0 + d**3 / 30.0, (dd * np.cos(dd) - np.sin(dd)) / dd**2)
-        seg_rate = dx * (np.cos(m) * mdot * sinc + np.sin(m) * dsinc * ddot)
-        vdot = np.concatenate([np.zeros((1,) + rate.shape[1:]), np.cumsum(seg_rate, axis=0)], axis=0)
+        corr_rate = dx * ((np.cos(m) * sinc - 1.0) * mdot + np.sin(m) * dsinc * ddot)
+        vdot = np.asarray(vdot_m_s, dtype=float) + np.concatenate([zero, np.cumsum(corr_rate, axis=0)], axis=0)
         return v, vdot
