@@ -4,8 +4,10 @@ The paper's case (+/-1.5 V, 0.1 Hz, 20 s, 1 ms output step; sheet resistance 20 
 N = 10, 100, 1000. Native times include building the solver (eigendecompositions); "native
 outputs" computes only what a fit needs (clamp current, tip displacement). solve_ivp
 integrates dx/dt = A x + B V(t) (``Discretisation.state_space``) piecewise between the drive's
-breakpoints with the constant Jacobian A, rtol 1e-6; it is skipped for N = 1000 (dense
-3000 x 3000 Jacobian). Peak memory is measured with tracemalloc (numpy allocations) for the
+breakpoints with the constant Jacobian A, rtol 1e-6. BDF has to resolve the beam's lightly
+damped high modes (up to ~1e5 rad/s), so it is slow: it is timed on the first IVP_WINDOW_S of
+the drive (the initial charging transient), against the native solver on the same window, and
+skipped for N >= 100 (it takes longer than the rest of the benchmark together). Peak memory is measured with tracemalloc (numpy allocations) for the
 native outputs-only run.
 """
 
@@ -42,6 +44,9 @@ def solve_ivp_reference(disc, wave, t):
     return out
 
 
+IVP_WINDOW_S = 0.2
+
+
 def timed(fn):
     t0 = time.perf_counter()
     r = fn()
@@ -52,9 +57,10 @@ def main() -> int:
     params = preset("paper-9375x2000x200").replace(sheet_resistance_ohm_sq=20.0)
     wave = SquareWave(1.5, 0.1)
     t = time_grid(20.0, 1e-3)
-    print(f"{'N':>5s} {'native':>9s} {'native outputs':>15s} {'cosim':>8s} {'solve_ivp':>10s} "
+    print(f"{'N':>5s} {'native':>9s} {'native outputs':>15s} {'cosim':>8s} {'ivp 0.2 s':>10s} "
           f"{'cosim/native':>13s} {'ivp/native':>11s} {'us per N*step':>14s} {'peak MB':>8s}")
     per = []
+    NativeSolver(ActuatorModel(params).discretise(10)).response(wave, t, ["current_A"])  # warm up imports
     for n in (10, 100, 1000):
         disc = ActuatorModel(params).discretise(n)
         t_native, _ = timed(lambda: NativeSolver(disc).solve(wave, t, fields=n <= 100))
@@ -63,12 +69,16 @@ def main() -> int:
         peak = tracemalloc.get_traced_memory()[1] / 2**20
         tracemalloc.stop()
         t_cosim, _ = timed(lambda: CoSimulation(disc).solve(wave, t, fields=False))
-        t_ivp = timed(lambda: solve_ivp_reference(disc, wave, t))[0] if n <= 100 else float("nan")
+        tw = time_grid(IVP_WINDOW_S, 1e-3)
+        solver = NativeSolver(disc)
+        t_nat_w = timed(lambda: solver.response(wave, tw, ["current_A", "tip_displacement_m"]))[0]
+        t_ivp = timed(lambda: solve_ivp_reference(disc, wave, tw))[0] if n <= 10 else float("nan")
         us = t_out / (n * t.size) * 1e6
         per.append(us)
         print(f"{n:5d} {t_native:8.3f}s {t_out:14.3f}s {t_cosim:7.2f}s {t_ivp:9.2f}s "
-              f"{t_cosim / t_out:13.1f} {t_ivp / t_out:11.1f} {us:14.4f} {peak:8.1f}", flush=True)
-    print("ratios use the native outputs-only time (what fits call); us per N*step should not grow with N")
+              f"{t_cosim / t_out:13.1f} {t_ivp / t_nat_w:11.0f} {us:14.4f} {peak:8.1f}", flush=True)
+    print("cosim/native uses the native outputs-only time (what fits call); ivp/native compares both on the "
+          f"first {IVP_WINDOW_S} s; us per N*step should not grow with N")
     return 0
 
 

@@ -2,8 +2,10 @@
 
 Importing this file registers ``clamp_parasitic``; then ``ActuatorModel(params,
 effects=["clamp_parasitic"])`` works with every solver.  Run it to compare both backends:
-``python examples/user_effect.py``.
+``python examples/user_effect.py [--out DIR]`` (writes one result CSV per solver).
 """
+
+import sys
 
 import pyactuator as pa
 from pyactuator.effects import Effect, EffectParameter, register
@@ -31,10 +33,18 @@ class ClampParasitic(Effect):
         circuit.add_capacitor("Cp", "p", v["parasitic_capacitance_F"], strain=False)
 
 
-if __name__ == "__main__":
-    params = pa.preset("paper-9375x2000x200")
-    wave = pa.SquareWave(1.5, 0.1)
+def main(argv=None) -> int:
+    from _common import out_dir
+
+    out = out_dir(argv, "the user effect clamp_parasitic in both solvers")
+    params, wave = pa.preset("paper-9375x2000x200"), pa.SquareWave(1.5, 0.1)
     for solver in ("native", "ngspice"):
         sol = pa.Simulation(params, solver=solver, effects=["clamp_parasitic"]).solve(wave, 10.0, 1e-3)
+        sol.to_csv(out / f"user_effect_{solver}.csv")
         print(f"{solver:8s} peak current {sol.current_A.max() * 1e3:.4f} mA, "
               f"peak tip {sol.tip_displacement_m.max() * 1e6:.3f} um")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

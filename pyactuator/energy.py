@@ -88,7 +88,7 @@ PAPER_VALUES = {
 
 _EXACT_MAX_STATES = 400
 _EXACT_MAX_CLASSES = 32
-_CHUNK_ELEMENTS = 2_000_000
+_CHUNK_ELEMENTS = 500_000
 
 
 # ====================================================================== linear maps
@@ -679,11 +679,25 @@ def energy_time_grid(wave, duration_s: float, step_s: float) -> np.ndarray:
 
     On this grid the drive is linear between samples, which the exact energy integration needs.
     """
-    from .native import merged_grid, time_grid
+    from .native import time_grid
 
     t = time_grid(duration_s, step_s)
-    grid, _ = merged_grid(t, wave.breakpoints(float(t[-1])))
-    return grid
+    bp = np.asarray(wave.breakpoints(float(t[-1])), dtype=float)
+    bp = np.unique(bp[(bp > 0) & (bp < t[-1])])
+    if bp.size == 0:
+        return t
+    tol = 1e-9 * t[-1]
+    # each breakpoint replaces the output time it is closer than tol to (either side), so the grid
+    # has neither near-duplicate points (a tiny step would be forced on ngspice) nor a missed kink
+    if bp.size > 1:
+        bp = bp[np.r_[True, np.diff(bp) > tol]]
+    j = np.clip(np.searchsorted(t, bp), 1, t.size - 1)
+    near = np.where(np.abs(t[j - 1] - bp) < np.abs(t[j] - bp), j - 1, j)
+    close = np.abs(t[near] - bp) <= tol
+    keep = np.ones(t.size, dtype=bool)
+    keep[near[close]] = False
+    keep[0] = keep[-1] = True
+    return np.unique(np.r_[t[keep], bp])
 
 
 def _interval_data(t: np.ndarray, V: np.ndarray):
@@ -786,38 +800,6 @@ def _exact_energies(pm: PowerModel, names: list[str], X: np.ndarray, V: np.ndarr
     return _quadratic_integrals(Abar, Qs, Z, h)
 
 
-def _charge_driven_mechanical_energies(pm: PowerModel, X: np.ndarray, kappa_a: np.ndarray, t: np.ndarray
-                                       ) -> dict[str, np.ndarray]:
-    """Exact interval energies of ``m_in`` and ``m_diss`` for the beam driven by the active
-    curvature linear between samples (MSe port): the co-simulation's own construction, where
-    the beam is solved exactly for ngspice's charge, not for the model's electrical trajectory.
-    """
-    if pm.port != "mse":
-        raise ParameterError("the charge-driven mechanical integration is for the MSe port")
-    nb, N = pm.nb, pm.N
-    h = np.diff(t)
-    ka = np.asarray(kappa_a, dtype=float)
-    kslope = np.diff(ka, axis=1) / h[None, :]
-    Z = np.vstack([X[pm.sv, :-1], X[pm.svd, :-1], ka[:, :-1], kslope])
-    n = 2 * nb + 2 * N
-    iv, ivd, ik, iks = slice(0, nb), slice(nb, 2 * nb), slice(2 * nb, 2 * nb + N), slice(2 * nb + N, n)
-    Abar = np.zeros((n, n))
-    Abar[iv, ivd] = np.eye(nb)
-    Abar[ivd, iv] = -pm.K.toarray() / pm.mass[:, None]
-    Abar[ivd, ivd] = -2.0 * pm.gamma * np.eye(nb)
-    Abar[ivd, ik] = pm.Fa.toarray() / pm.mass[:, None]
-    Abar[ik, iks] = np.eye(N)
-    La = np.zeros((nb, n))
-    La[:, ik] = pm.EI * pm.Pp.toarray()                 # active moment at the curvature nodes
-    Lb = np.zeros((nb, n))
-    Lb[:, ivd] = pm.D.toarray()                         # curvature rate
-    Qin = La.T @ ((pm.dx * pm.wts)[:, None] * Lb)
-    Lv = np.zeros((nb, n))
-    Lv[:, ivd] = np.eye(nb)
-    Qd = Lv.T @ ((2.0 * pm.gamma * pm.mass)[:, None] * Lv)
-    return _quadratic_integrals(Abar, {"m_in": 0.5 * (Qin + Qin.T), "m_diss": Qd}, Z, h)
-
-
 def _vanloan_energies(pm: PowerModel, names: list[str], X: np.ndarray, V: np.ndarray, t: np.ndarray
                       ) -> dict[str, np.ndarray]:
     """Exact interval energies by Van Loan's block exponential ``expm([[-A^T, Q], [0, A]] h)``."""
@@ -878,7 +860,7 @@ def _cumulative(e: np.ndarray) -> np.ndarray:
 
 
 def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
-            junctions: bool | str = "auto", mechanical_drive: str = "auto") -> EnergyAnalysis:
+            junctions: bool | str = "auto") -> EnergyAnalysis:
     """Power bookkeeping of a Solution computed with fields (see the module doc for formulas).
 
     Parameters
@@ -889,11 +871,6 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
     wave : the drive, optional: when given, the grid is checked to contain its breakpoints.
     junctions : also evaluate every bond of the bond graph and the power sum at every
         junction (``balance["junction_max_W"]``); "auto" does it up to 50 cells.
-    mechanical_drive : for ``integration="exact"``, what drives the beam between samples:
-        "model" (the model's own electrical trajectory from each sample's state: exact for
-        the native and TF solvers) or "charge" (the active curvature of the solution, linear
-        between samples: the co-simulation's construction, where ngspice supplies the charge);
-        "auto" picks "charge" for ngspice solutions, "model" otherwise.
     """
     t0 = time.perf_counter()
     disc = sol.disc
@@ -993,15 +970,9 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
 
     # ------------------------------------------------------------ time integration
     integ_names = ["e_in", "e_diss", "e_to_mech", "m_in", "m_diss"]
-    if mechanical_drive == "auto":
-        mechanical_drive = "charge" if (port == "mse" and str(sol.solver).startswith("ngspice")) else "model"
-    if mechanical_drive not in ("model", "charge"):
-        raise ParameterError(f"mechanical_drive = {mechanical_drive!r}: unknown; allowed: auto, model, charge")
     if integration == "exact":
         ex = _exact_energies(pm, [k for k in integ_names if not (k == "e_to_mech" and port == "mse")], X, V, t)
         ex.setdefault("e_to_mech", np.zeros(T - 1))
-        if mechanical_drive == "charge":
-            ex.update(_charge_driven_mechanical_energies(pm, X, sol.kappa_1_m, t))
     elif integration == "hermite":
         ex = {k: _hermite(totals[k][None], dtot_x[k][None], dtot_V[k][None], h, slope)[0] for k in integ_names}
     else:
@@ -1072,7 +1043,6 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
     meta["sheet_resistance_ohm_sq"] = disc.params.electrochemical.sheet_resistance_ohm_sq
     meta["duration_s"] = float(t[-1] - t[0])
     meta["samples"] = int(T)
-    balance["mechanical_drive"] = mechanical_drive
     timing = {"fields_s": t_fields, "total_s": time.perf_counter() - t0}
     return EnergyAnalysis(
         t_s=t, voltage_V=V, port=port, x_cells_m=disc.circuit.x_cells_m, x_boundaries_m=pm.x_boundaries_m,

@@ -76,7 +76,12 @@ class _Readout:
 
 
 class NativeSolver:
-    """Exact modal solver of one :class:`Discretisation` (linear models only)."""
+    """Exact modal solver of one :class:`Discretisation` with linear state equations.
+
+    Output non-linearities (``large_deflection``) are applied to its beam readout
+    (:func:`deflection_readout_plan`); non-linear circuit elements need
+    :class:`pyactuator.nonlinear.NonlinearSolver`.
+    """
 
     def __init__(self, disc: Discretisation):
         if not (disc.model.has_linear_dynamics and disc.circuit.is_linear):
@@ -168,7 +173,10 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
     ``source = (block, Q)`` feeds the cell charges q = Q z_block from an earlier block (the
     native solver); ``source = None`` makes q the system input (co-simulation, where ngspice
     supplies q(t)).  Returns the blocks and the readouts ``kappa_1_m`` (active curvature of
-    each cell), ``v_m`` (v_0 .. v_N), ``vdot_m_s`` and ``tip_displacement_m``.
+    each cell), ``v_m`` (v_0 .. v_N), ``vdot_m_s``, ``tip_displacement_m``, ``slope_rad`` and
+    ``slope_rate_rad_s`` (centreline slope dv/dx at the nodes and its rate, for output
+    non-linearities).  The beam may be any discretisation with the :class:`Beam` interface
+    (its DOFs are read through ``displacement_operator`` / ``slope_operator``).
     """
     n = disc.cells
     c = disc.curvature_per_charge

@@ -17,15 +17,30 @@ cell strain charges) and put back the non-linear terms of the active effects:
 The resistive network stays linear, so the clamp current and the fields u, i are the same
 linear maps of v and V as in the linear model.
 
+Two ways to integrate (``mechanics``):
+
+``"modal"`` (default)
+    Only the electrochemical states are integrated (they do not depend on the mechanics:
+    the coupling is one-way, eqs. 2.13-2.14); the cell charges q(t), sampled from the
+    integrator's dense output at every output time and integrator step and at least every
+    ``hold_step_s`` (32 points in a short piece such as a switching ramp), drive the linear
+    lag + beam chain through its exact modal system (first-order hold), exactly as the
+    co-simulation does with ngspice's charges.  The stiff, lightly damped high beam modes
+    never reach the integrator: 3x fewer right-hand sides at N = 10, 10-50x faster at
+    N = 40, and within 1e-7 of the full integration.
+``"ivp"``
+    The full physical state vector (electrical, lag, beam DOFs and velocities) is
+    integrated, the literal reading; used to validate the modal path.
+
 Integration: :func:`scipy.integrate.solve_ivp` with ``Radau`` (order 5, L-stable, which the
-lightly damped high beam modes need; scipy's ``BDF`` goes unstable on them), analytic Jacobian (dense for
-small systems, scipy.sparse CSC above ``SPARSE_MIN_STATES`` states), piecewise between the
-drive's breakpoints (the solver restarts at every kink or jump of the drive, which is
-linear in between), ``max_step`` equal to the output step for a window after each
-breakpoint (the fast electrical and mechanical transients), free afterwards, ``t_eval``
-on the output grid.  Tolerances are relative (``rtol``) with absolute tolerances scaled by
-each state's natural magnitude (drive amplitude, the static curvature and deflection it
-produces), so they mean the same for every sample size.
+lightly damped high beam modes need; scipy's ``BDF`` goes unstable on them), analytic
+Jacobian (dense for small systems, scipy.sparse CSC above ``SPARSE_MIN_STATES`` states),
+piecewise between the drive's kinks (the solver restarts at every kink or jump of the
+drive, which is linear in between; collinear samples of a measured drive are merged),
+``max_step`` equal to the (median) output step for a window after each kink (the fast
+electrical and mechanical transients), free afterwards.  Tolerances are relative (``rtol``)
+with absolute tolerances scaled by each state's natural magnitude (drive amplitude, the
+static curvature and deflection it produces), so they mean the same for every sample size.
 
 When the state equations are linear (no non-linear effect, or only an output
 non-linearity) ``method="auto"`` uses the exact modal :class:`pyactuator.native.NativeSolver`
@@ -41,13 +56,14 @@ import numpy as np
 
 from .errors import ParameterError, SimulationError
 from .model import ActuatorModel, Discretisation, beam_displacement_operator, beam_dofs, beam_slope_operator
-from .native import AUTO_FIELDS_LIMIT, DEFLECTION_OUTPUTS, NativeSolver, deflection_readout_plan, time_grid
+from .native import AUTO_FIELDS_LIMIT, NativeSolver, deflection_readout_plan, time_grid
 from .solution import Solution
 from .waveforms import Waveform
 
-__all__ = ["NonlinearSolver", "simulate_nonlinear", "METHODS", "INTEGRATORS", "SPARSE_MIN_STATES"]
+__all__ = ["NonlinearSolver", "simulate_nonlinear", "METHODS", "MECHANICS", "INTEGRATORS", "SPARSE_MIN_STATES"]
 
 METHODS = ("auto", "ivp")
+MECHANICS = ("modal", "ivp")
 #: Only Radau: scipy's BDF (orders up to 5, not A-stable) goes unstable on the lightly damped
 #: high beam modes (measured: 9.5 million RHS evaluations, 560 s, for the paper case that
 #: Radau does in 0.3 s).
@@ -77,23 +93,39 @@ class NonlinearSolver:
     rtol : relative tolerance; absolute tolerances are ``rtol`` times each state's scale.
     window_steps : after each breakpoint, max_step = output step for this many output steps
         (at least 10 / gamma of the beam).
+    mechanics : "modal" (default): integrate the electrochemical states only and drive the
+        (linear) lag + beam chain with the resulting cell charges through the exact modal
+        system, as the co-simulation does with ngspice's charges; "ivp": integrate the full
+        physical state vector (electrical + lag + beam), the literal reading, slower because
+        the lightly damped high beam modes then limit the step.
+    hold_step_s : with ``mechanics="modal"``, the charges are sampled from the integrator's
+        dense output at least this often [s] (plus every output time and integrator step);
+        the modal beam holds them linear in between (error ~ h^2 / (8 tau^2) of the charge,
+        7e-8 for h = 1 ms and the paper's tau = RC = 1.35 s).
     """
 
     def __init__(self, disc: Discretisation, method: str = "auto", integrator: str = "Radau",
-                 rtol: float = 1e-8, window_steps: int = 50):
+                 rtol: float = 1e-8, window_steps: int = 50, mechanics: str = "modal",
+                 hold_step_s: float = 1e-3):
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: unknown; allowed: {', '.join(METHODS)}")
+        if mechanics not in MECHANICS:
+            raise ParameterError(f"mechanics = {mechanics!r}: unknown; allowed: {', '.join(MECHANICS)}")
         if integrator not in INTEGRATORS:
             raise ParameterError(f"integrator = {integrator!r}: unknown; allowed: {', '.join(INTEGRATORS)}")
         if not (np.isfinite(rtol) and 1e-13 <= rtol <= 1e-2):
             raise ParameterError(f"rtol = {rtol!r}: must be in [1e-13, 1e-2]")
         if int(window_steps) < 1:
             raise ParameterError(f"window_steps = {window_steps!r}: must be >= 1")
+        if not (np.isfinite(hold_step_s) and hold_step_s > 0):
+            raise ParameterError(f"hold_step_s = {hold_step_s!r}: must be a finite number > 0")
+        self.hold_step_s = float(hold_step_s)
         self.disc = disc
         self.method = method
         self.integrator = integrator
         self.rtol = float(rtol)
         self.window_steps = int(window_steps)
+        self.mechanics = mechanics
         t0 = time.perf_counter()
         self.linear_dynamics = disc.model.has_linear_dynamics and disc.circuit.is_linear
         self._modal = NativeSolver(disc) if (method == "auto" and self.linear_dynamics) else None
@@ -144,6 +176,14 @@ class NonlinearSolver:
         self._i_w = slice(ns + nl + dofs, ns + nl + 2 * dofs)
         self._disp = beam_displacement_operator(d.beam)
         self._slope = beam_slope_operator(d.beam)
+        self.n_integrated = ns if self.mechanics == "modal" else self.size
+        if self.mechanics == "modal":
+            from .modal import diagonalise_cascade
+            from .native import mechanical_blocks
+
+            blocks, self._mech_readouts = mechanical_blocks(d, source=None, first=0)
+            self._mech = diagonalise_cascade(blocks)
+            self._mech_cache: dict = {}
 
     # ------------------------------------------------------------------ equations
     def _capacitance(self, v: np.ndarray) -> np.ndarray:
@@ -202,6 +242,26 @@ class NonlinearSolver:
             out[ns:] = self.A_mm @ x[ns:] + self._EmS @ v
         return out
 
+    def rhs_electrical(self, t: float, v: np.ndarray, V: float) -> np.ndarray:
+        """dv/dt of the capacitor node voltages alone (they do not depend on the mechanics)."""
+        g = self.A_ee @ v + self.B_e * V
+        if not self.K:
+            return g
+        C = self._capacitance(v)
+        if C.min() <= 0:
+            self._check_capacitance(C, v)
+        return g * (self.C_s / C)
+
+    def jacobian_electrical(self, t: float, v: np.ndarray, V: float) -> np.ndarray:
+        """d(rhs_electrical)/dv (dense)."""
+        if not self.K:
+            return self.A_ee
+        C, dC = self._capacitance(v), self._capacitance_slope(v)
+        g = self.A_ee @ v + self.B_e * V
+        J = (self.C_s / C)[:, None] * self.A_ee
+        J[np.arange(self.ns), np.arange(self.ns)] += -g * self.C_s * dC / C**2
+        return J
+
     def jacobian(self, t: float, x: np.ndarray, V: float):
         """Analytic d(rhs)/dx (dense, or CSC for large systems)."""
         ns = self.ns
@@ -243,23 +303,33 @@ class NonlinearSolver:
         return np.maximum(scale, 1e-300)
 
     # ------------------------------------------------------------------ integration
-    def integrate(self, wave: Waveform, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
-        """States on the times ``t_s`` from rest at t = 0: (X (states, T), V (T,), info)."""
+    def integrate(self, wave: Waveform, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """Integrate from rest at t = 0: ``(grid, X, V, idx, stats)``.
+
+        X (integrated states, len(grid)) on ``grid`` [s], V the drive there, ``idx`` the
+        positions of ``t_s`` in ``grid``.  With ``mechanics="ivp"`` the grid is ``t_s`` and X
+        the full state; with ``"modal"`` X are the capacitor voltages and the grid adds the
+        integrator's own steps and the drive's kinks to ``t_s`` (dense output there), so
+        that the charges fed to the modal beam are linear between close points.
+        """
         from scipy.integrate import solve_ivp
 
         t_s = np.asarray(t_s, dtype=float)
         if t_s.ndim != 1 or t_s.size < 2 or np.any(np.diff(t_s) <= 0) or t_s[0] < 0:
             raise ParameterError("time grid must be a strictly increasing 1-D array of >= 2 times starting at >= 0")
         T = float(t_s[-1])
-        dt_out = float(np.min(np.diff(t_s)))
+        dt_out = float(np.median(np.diff(t_s)))     # the typical output step
         exact_pwl = type(wave).breakpoints is Waveform.breakpoints
-        bp = np.asarray(wave.breakpoints(T), dtype=float)
+        if exact_pwl:
+            tp, vp = wave.pwl(T)
+            bp = _kinks(tp, vp)        # collinear samples (plateaus of a sampled drive) need no restart
+        else:
+            bp = np.asarray(wave.breakpoints(T), dtype=float)
         bp = np.unique(np.r_[0.0, bp[(bp > 0) & (bp < T)], T])
         bp = bp[np.r_[True, np.diff(bp) > 1e-9 * T]]
         if bp[-1] != T:
             bp[-1] = T
         if exact_pwl:
-            tp, vp = wave.pwl(T)
             vfun = (lambda t: float(np.interp(t, tp, vp)))
         else:
             vfun = (lambda t: float(wave(t)))
@@ -269,10 +339,13 @@ class NonlinearSolver:
             bp = np.array([0.0, T])
         gamma = float(self.disc.beam.decay_rate_1_s)
         window = max(self.window_steps * dt_out, 10.0 / gamma if gamma > 0 else 0.0)
-        scale = self._scales(wave, T)
-        atol = self.rtol * scale
-        X = np.zeros((self.size, t_s.size))
-        x = np.zeros(self.size)
+        full = self.mechanics == "ivp"
+        n_x = self.n_integrated
+        atol = self.rtol * self._scales(wave, T)[:n_x]
+        fun = self.rhs if full else self.rhs_electrical
+        jac = self.jacobian if full else self.jacobian_electrical
+        x = np.zeros(n_x)
+        times, values = [np.zeros(1)], [np.zeros((n_x, 1))]
         stats = {"nfev": 0, "njev": 0, "nlu": 0, "segments": 0}
         for a, b in zip(bp[:-1], bp[1:]):
             pieces = [(a, min(b, a + window), dt_out)]
@@ -287,28 +360,60 @@ class NonlinearSolver:
             else:
                 seg_v = vfun
             for lo, hi, max_step in pieces:
-                sel = np.flatnonzero((t_s >= lo) & (t_s <= hi))
-                te = t_s[sel]
-                if te.size == 0 or te[-1] != hi:
-                    te = np.r_[te, hi]          # the end state starts the next piece
-                res = solve_ivp(lambda t, y: self.rhs(t, y, seg_v(t)), (lo, hi), x, method=self.integrator,
-                                t_eval=te, rtol=self.rtol, atol=atol,
-                                jac=lambda t, y: self.jacobian(t, y, seg_v(t)), max_step=max_step,
-                                first_step=min(dt_out, hi - lo) * 1e-3)
+                te = t_s[(t_s > lo) & (t_s < hi)]
+                res = solve_ivp(lambda t, y: fun(t, y, seg_v(t)), (lo, hi), x, method=self.integrator,
+                                t_eval=None if not full else np.r_[te, hi], dense_output=not full,
+                                rtol=self.rtol, atol=atol, jac=lambda t, y: jac(t, y, seg_v(t)),
+                                max_step=max_step, first_step=min(dt_out, hi - lo) * 1e-3)
                 if not res.success:
                     raise SimulationError(f"non-linear integration failed on [{lo:.6g}, {hi:.6g}] s: {res.message}")
-                X[:, sel] = res.y[:, :sel.size]
+                if full:
+                    tg, xg = np.r_[te, hi], res.y
+                else:
+                    tg = np.unique(np.r_[res.t[1:], _hold_points(np.r_[lo, te, hi], self.hold_step_s)])
+                    xg = res.sol(tg)
+                    xg[:, -1] = res.y[:, -1]
+                times.append(tg)
+                values.append(xg)
                 x = res.y[:, -1]
                 for k in ("nfev", "njev", "nlu"):
                     stats[k] += int(getattr(res, k))
                 stats["segments"] += 1
-        V = np.interp(t_s, tp, vp) if exact_pwl else np.asarray(wave(t_s), dtype=float)
-        return X, V, stats
+        grid = np.concatenate(times)
+        X = np.concatenate(values, axis=1)
+        keep = np.r_[True, np.diff(grid) > 0]
+        grid, X = grid[keep], X[:, keep]
+        idx = np.searchsorted(grid, t_s)
+        if not np.array_equal(grid[idx], t_s):
+            raise SimulationError("internal: output times missing from the integration grid")
+        V = np.interp(grid, tp, vp) if exact_pwl else np.asarray(wave(grid), dtype=float)
+        stats["grid_points"] = int(grid.size)
+        return grid, X, V, idx, stats
 
-    def _readouts(self, X: np.ndarray, V: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
+    def _mechanical_modal(self, grid: np.ndarray, Vs: np.ndarray, idx: np.ndarray, names: list[str]) -> dict:
+        """Beam / lag outputs on grid[idx] from the charges on ``grid`` (exact modal, first-order hold)."""
+        names = [n for n in names if n in self._mech_readouts]
+        if not names:
+            return {}
+        key = tuple(names)
+        if key not in self._mech_cache:
+            Cs = [self._mech.readout(self._mech_readouts[n].block, self._mech_readouts[n].R) for n in names]
+            rows = np.cumsum([0] + [c.shape[0] for c in Cs])
+            self._mech_cache[key] = (np.vstack(Cs), rows)
+        C, rows = self._mech_cache[key]
+        Y = self._mech.simulate(grid, self.disc.cell_charges(Vs), C)[:, idx]
+        return {n: Y[a:b] for n, a, b in zip(names, rows[:-1], rows[1:])}
+
+    def _readouts(self, X: np.ndarray, V: np.ndarray, names: list[str], grid=None, idx=None) -> dict[str, np.ndarray]:
         d = self.disc
-        Vs = X[:self.ns]
         out: dict[str, np.ndarray] = {}
+        if self.mechanics == "modal":
+            mech = [n for n in names if n in ("v_m", "tip_displacement_m", "vdot_m_s", "slope_rad", "slope_rate_rad_s")
+                    or (n == "kappa_1_m" and d.strain_lag_s is not None)]
+            out.update(self._mechanical_modal(grid, X, idx, mech))
+            names = [n for n in names if n not in mech]
+        X, V = X[:, idx], V[idx]
+        Vs = X[:self.ns]
         q = None
         for n in names:
             if n in self._electrical:
@@ -345,11 +450,11 @@ class NonlinearSolver:
         if self._modal is not None:
             return self._modal.response(wave, t_s, names)
         t_s = np.asarray(t_s, dtype=float)
-        X, V, stats = self.integrate(wave, t_s)
+        grid, X, V, idx, stats = self.integrate(wave, t_s)
         self.last_stats = stats
         inner, finish = deflection_readout_plan(self.disc, list(names))
-        out = finish(self._readouts(X, V, inner))
-        out["voltage_V"] = V
+        out = finish(self._readouts(X, V, inner, grid, idx))
+        out["voltage_V"] = V[idx]
         return out
 
     def solve(self, wave: Waveform, t_s: np.ndarray, fields: bool | str = "auto") -> Solution:
@@ -367,9 +472,36 @@ class NonlinearSolver:
         t0 = time.perf_counter()
         out = self.response(wave, t_s, names)
         info = {"setup_time_s": self.setup_time_s, "solve_time_s": time.perf_counter() - t0,
-                "integrator": self.integrator, "rtol": self.rtol, **self.last_stats}
+                "integrator": self.integrator, "rtol": self.rtol, "mechanics": self.mechanics, **self.last_stats}
         return Solution.from_arrays(self.disc, t_s, out, wave=wave, solver=f"nonlinear-{self.integrator.lower()}",
                                     info=info)
+
+
+def _hold_points(knots: np.ndarray, hold_step_s: float, min_points: int = 32) -> np.ndarray:
+    """Points after knots[0] subdividing every knot interval into equal parts no longer than
+    ``hold_step_s`` (and at least ``min_points`` parts over the whole span, so that a short
+    piece such as a 0.1 ms switching ramp is resolved).  Equal parts keep the grid in runs
+    of equal steps, which the modal stepper filters fast."""
+    knots = np.asarray(knots, dtype=float)
+    span = knots[-1] - knots[0]
+    h = min(hold_step_s, span / min_points) if span > 0 else hold_step_s
+    d = np.diff(knots)
+    k = np.maximum(1, np.ceil(d / h * (1 - 1e-12)).astype(int))
+    start = np.repeat(knots[:-1], k)
+    frac = (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k) + 1) / np.repeat(k, k)
+    return start + frac * np.repeat(d, k)
+
+
+def _kinks(tp: np.ndarray, vp: np.ndarray) -> np.ndarray:
+    """Times of a piecewise-linear drive where its slope changes (collinear samples dropped)."""
+    tp, vp = np.asarray(tp, dtype=float), np.asarray(vp, dtype=float)
+    if tp.size < 3:
+        return tp
+    tol = 1e-12 * max(float(np.max(np.abs(vp))), 1e-300)
+    w = (tp[1:-1] - tp[:-2]) / (tp[2:] - tp[:-2])
+    between = vp[:-2] + w * (vp[2:] - vp[:-2])
+    keep = np.r_[True, np.abs(vp[1:-1] - between) > tol, True]
+    return tp[keep]
 
 
 def simulate_nonlinear(model: ActuatorModel, wave: Waveform, duration_s: float, step_s: float,

@@ -115,7 +115,7 @@ def test_leakage_current_plateau_is_V_over_Ra_plus_Rcc(paper):
     leak = native(p, ["leakage"], StepWave(V0), t, cells=4)["current_A"][0]
     base = native(p, [], StepWave(V0), t, cells=4)["current_A"][0]
     assert leak[-1] == pytest.approx(V0 / (100.0 + 3000.0), rel=1e-7)
-    assert abs(base[-1]) < 1e-10 * leak[-1] * 1e6          # without leakage it returns to zero
+    assert abs(base[-1]) < 1e-6 * leak[-1]                 # without leakage it returns to zero
     assert np.all(leak[t > 1] > base[t > 1])
 
 
@@ -284,6 +284,7 @@ def test_effects_compose_and_each_changes_the_response(paper, paper_sheet):
 # ---------------------------------------------------------------------------- user effects
 @pytest.fixture(scope="module")
 def user_effect():
+    unregister("clamp_parasitic")       # tests/test_examples.py may have run the script already
     spec = importlib.util.spec_from_file_location("pyactuator_user_effect_example", EXAMPLES / "user_effect.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
@@ -351,3 +352,16 @@ def test_entry_point_effects_are_loaded(monkeypatch):
     with pytest.raises(ParameterError, match="entry point broken.*no module fake_pkg"):
         registry()
     monkeypatch.setattr(effects_mod, "_ENTRY_POINTS_LOADED", True)
+
+
+@needs_ngspice
+def test_user_effect_example_runs_as_a_script(tmp_path):
+    import subprocess
+
+    res = subprocess.run([sys.executable, str(EXAMPLES / "user_effect.py"), "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["user_effect_native.csv", "user_effect_ngspice.csv"]
+    lines = [ln.split() for ln in res.stdout.splitlines()]
+    assert [ln[0] for ln in lines] == ["native", "ngspice"]
+    assert lines[0][3] == lines[1][3]                       # same peak current to 4 decimals [mA]

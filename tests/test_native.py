@@ -94,8 +94,10 @@ def test_response_fast_path_equals_solve(paper_sheet):
     w = SquareWave(1.0, 0.1)
     r = s.response(w, t, ["current_A", "tip_displacement_m"])
     sol = s.solve(w, t)
-    np.testing.assert_array_equal(r["current_A"][0], sol.current_A)
-    np.testing.assert_array_equal(r["tip_displacement_m"][0], sol.tip_displacement_m)
+    # same computation, other output stacking: equal to round-off
+    np.testing.assert_allclose(r["current_A"][0], sol.current_A, rtol=1e-12, atol=1e-12 * np.abs(sol.current_A).max())
+    np.testing.assert_allclose(r["tip_displacement_m"][0], sol.tip_displacement_m, rtol=1e-12,
+                               atol=1e-12 * np.abs(sol.tip_displacement_m).max())
 
 
 def test_single_cell_model_runs(paper):

@@ -1,5 +1,5 @@
 """CLI command modules; each provides ``register(subparsers)``."""
 
-from . import fit, identify, simulate, validate
+from . import effects, fit, identify, simulate, validate
 
-COMMAND_MODULES = [simulate, validate, identify, fit]
+COMMAND_MODULES = [simulate, validate, identify, fit, effects]

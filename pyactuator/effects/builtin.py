@@ -51,8 +51,8 @@ class Leakage(Effect):
                         "R_cc of the whole sample [ohm] (cells carry R_cc N); default 10 x "
                         "through_resistance_ohm (6450 ohm for the paper's sample)"),
     )
-    signature = ("the current does not decay to zero but to a plateau V/(R_a + R_cc) that follows "
-                 "the drive level; charge and displacement plateaus are slightly lower")
+    signature = ("the current does not decay to zero but to a plateau that follows the drive level, "
+                 "V/(R_a + R_cc); charge and displacement drop only where series resistance divides the voltage")
 
     def defaults(self, params) -> dict[str, float]:
         return {"leakage_resistance_ohm": 10.0 * params.electrochemical.through_resistance_ohm}
