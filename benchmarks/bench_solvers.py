@@ -7,8 +7,8 @@ integrates dx/dt = A x + B V(t) (``Discretisation.state_space``) piecewise betwe
 breakpoints with the constant Jacobian A, rtol 1e-6. BDF has to resolve the beam's lightly
 damped high modes (up to ~1e5 rad/s), so it is slow: it is timed on the first IVP_WINDOW_S of
 the drive (the initial charging transient), against the native solver on the same window, and
-skipped for N >= 100 (it takes longer than the rest of the benchmark together). Peak memory is measured with tracemalloc (numpy allocations) for the
-native outputs-only run.
+skipped for N >= 100 (it takes longer than the rest of the benchmark together). Peak memory
+is measured with tracemalloc (numpy allocations) for the native outputs-only run.
 """
 
 from __future__ import annotations

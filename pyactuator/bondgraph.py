@@ -485,12 +485,15 @@ class BondGraph:
             elif b.causality == "tail":
                 attrs += ["dir=both", "arrowtail=tee"]
             lines.append(f"  {q(b.tail)} -> {q(b.head)} [{', '.join(attrs)}];")
+        known = set(self.elements) | set(self.signals)
         for el in self.elements.values():
             for src in el.modulation:
-                lines.append(f"  {q(src)} -> {q(el.name)} [style=dashed, arrowhead=normal, color=gray40];")
+                if src in known:
+                    lines.append(f"  {q(src)} -> {q(el.name)} [style=dashed, arrowhead=normal, color=gray40];")
         for s in self.signals.values():
             for src in s.inputs:
-                lines.append(f"  {q(src)} -> {q(s.name)} [style=dashed, arrowhead=normal, color=gray40];")
+                if src in known:
+                    lines.append(f"  {q(src)} -> {q(s.name)} [style=dashed, arrowhead=normal, color=gray40];")
         lines.append("}")
         return "\n".join(lines) + "\n"
 
@@ -499,7 +502,7 @@ class BondGraph:
         """True for a word bond graph (subsystems only)."""
         return any(e.kind == "word" for e in self.elements.values())
 
-    def draw(self, path: str | Path | None = None, ax=None, fontsize: float = 7.0):
+    def draw(self, path: str | Path | None = None, ax=None, fontsize: float = 6.5):
         """Draw with matplotlib (no Graphviz): half arrows, causal strokes, dashed signals.
 
         Returns the axes; with ``path`` the figure is saved (PNG).
@@ -545,7 +548,8 @@ class BondGraph:
                 ax.text(mid[0], mid[1], f"{b.effort}\n{b.flow}", fontsize=fontsize + 1, ha="center", va="center")
         for el in self.elements.values():
             for src in el.modulation:
-                self._signal_arrow(ax, pos[src], el.pos, gap)
+                if src in pos:
+                    self._signal_arrow(ax, pos[src], el.pos, gap)
         for s in self.signals.values():
             for src in s.inputs:
                 if src in pos:
@@ -637,7 +641,8 @@ def build_bond_graph(disc, port: str = "mse") -> BondGraph:
                    f"port {port.upper()}")
 
     # ---------------------------------------------------------- layout helpers
-    W = 3.0                                   # drawing units per cell
+    W = 4.5                                   # drawing units per cell
+    off = 1.4                                 # element label offset from its junction
 
     def xcell(k: float) -> float:
         return 2.0 + W * k
@@ -687,7 +692,7 @@ def build_bond_graph(disc, port: str = "mse") -> BondGraph:
         if len(ends) == 1:
             base = npos[ends[0]]
             bg.add(f"R:{r.name}", "R", value=r.R_ohm, unit="ohm", label=f"R: {_fmt_si(r.R_ohm, 'ohm')}",
-                   domain="electrical", cell=cell, members=(r.name,), pos=(base[0] - 0.9, base[1] - 0.8))
+                   domain="electrical", cell=cell, members=(r.name,), pos=(base[0] - off, base[1] - 0.8))
             if r.n1 == GROUND:
                 raise ParameterError(f"resistor {r.name}: ground as n1 is not supported; write it n -> 0")
             bg.bond(f"0:{r.n1}", f"R:{r.name}", f"u({r.n1})", f"i({r.name})")
@@ -695,7 +700,7 @@ def build_bond_graph(disc, port: str = "mse") -> BondGraph:
         horizontal = abs(npos[r.n1][1] - npos[r.n2][1]) < 1e-9
         jp = (float(p[0]), float(p[1])) if not horizontal or npos[r.n1][0] != npos[r.n2][0] else (p[0], p[1] - 1)
         bg.add(f"1:{r.name}", "1", domain="electrical", cell=cell, pos=jp)
-        rp = (jp[0], jp[1] + 0.9) if horizontal else (jp[0] + 0.9, jp[1])
+        rp = (jp[0], jp[1] + 0.9) if horizontal else (jp[0] + off, jp[1])
         bg.add(f"R:{r.name}", "R", value=r.R_ohm, unit="ohm", label=f"R: {_fmt_si(r.R_ohm, 'ohm')}",
                domain="electrical", cell=cell, members=(r.name,), pos=rp)
         bg.bond(f"0:{r.n1}", f"1:{r.name}", f"u({r.n1})", f"i({r.name})")
@@ -717,12 +722,12 @@ def build_bond_graph(disc, port: str = "mse") -> BondGraph:
         if port == "tf" and strain_of_node[node]:
             bg.add(f"1:q{node}", "1", domain="electrical", cell=cell, pos=(x0, y0 - 1.2))
             bg.add(f"C:{node}", "C", value=C_tot, unit="F", label=f"C: {_fmt_si(C_tot, 'F')}",
-                   domain="electrical", cell=cell, members=tuple(cp.name for cp in members), pos=(x0 + 0.9, y0 - 1.2))
+                   domain="electrical", cell=cell, members=tuple(cp.name for cp in members), pos=(x0 + off, y0 - 1.2))
             bg.bond(f"0:{node}", f"1:q{node}", f"u({node})", f"dq({node})/dt")
             bg.bond(f"1:q{node}", f"C:{node}", f"q/C({node})", f"dq({node})/dt")
         else:
             bg.add(f"C:{node}", "C", value=C_tot, unit="F", label=f"C: {_fmt_si(C_tot, 'F')}",
-                   domain="electrical", cell=cell, members=tuple(cp.name for cp in members), pos=(x0 + 0.9, y0 - 0.6))
+                   domain="electrical", cell=cell, members=tuple(cp.name for cp in members), pos=(x0 + off, y0 - 0.8))
             bg.bond(f"0:{node}", f"C:{node}", f"u({node})", f"dq({node})/dt")
 
     # ---------------------------------------------------------- mechanical part
@@ -749,9 +754,9 @@ def build_bond_graph(disc, port: str = "mse") -> BondGraph:
         xi_ = xnode(i)
         bg.add(f"1:v{i}", "1", domain="mechanical", cell=cell, pos=(xi_, ym - 4))
         bg.add(f"I:m{i}", "I", value=m_i, unit="kg", label=f"I: {_fmt_si(m_i * 1e3, 'g')}", domain="mechanical",
-               cell=cell, pos=(xi_ - 0.6, ym - 5.2))
-        bg.add(f"R:d{i}", "R", value=r_i, unit="N s/m", label=f"R: {r_i:.3g} N s/m", domain="mechanical",
-               cell=cell, pos=(xi_ + 0.6, ym - 5.2))
+               cell=cell, pos=(xi_ - 0.9, ym - 5.4))
+        bg.add(f"R:d{i}", "R", value=r_i, unit="N s/m", label=f"R: {r_i:.3g}", domain="mechanical",
+               cell=cell, pos=(xi_ + 0.9, ym - 5.4))
         bg.bond(f"1:v{i}", f"I:m{i}", f"F_I{i}", f"v{i}dot")
         bg.bond(f"1:v{i}", f"R:d{i}", f"F_d{i}", f"v{i}dot")
     signal_of_cell: dict[int, str] = {}
@@ -762,7 +767,7 @@ def build_bond_graph(disc, port: str = "mse") -> BondGraph:
         comp = dx * wts[j] / EI
         bg.add(f"0:M{j}", "0", domain="mechanical", cell=cell, pos=(xj, ym - 2))
         bg.add(f"C:k{j}", "C", value=comp, unit="rad/(N m)", label=f"C: {comp:.3g}", domain="mechanical",
-               cell=cell, pos=(xj + 0.9, ym - (1 if port == "mse" else 2)))
+               cell=cell, pos=(xj + off, ym - (1 if port == "mse" else 2)))
         if port == "mse":
             bg.add(f"1:k{j}", "1", domain="mechanical", cell=cell, pos=(xj, ym - 1))
             bg.bond(f"0:M{j}", f"1:k{j}", f"M{j}", f"dpsi{j}/dt")
@@ -782,7 +787,7 @@ def build_bond_graph(disc, port: str = "mse") -> BondGraph:
                         if k in frac:
                             mod[f"C:{node}"] = mod.get(f"C:{node}", 0.0) + EI * c * P[j, k] * frac[k]
             bg.add(f"MSe:a{j}", "MSe", label="MSe", domain="coupling", cell=cell, modulation=mod,
-                   pos=(xj, ym + 0.2))
+                   pos=(xj, ym + 0.4))
             bg.bond(f"MSe:a{j}", f"1:k{j}", f"E I kappa_a{j}", f"dpsi{j}/dt")
         else:
             bg.bond(f"0:M{j}", f"C:k{j}", f"M{j}", f"dpsi_e{j}/dt")
@@ -790,7 +795,7 @@ def build_bond_graph(disc, port: str = "mse") -> BondGraph:
             i = int(i)
             name = f"TF:j{j}v{i}"
             bg.add(name, "TF", value=float(T[j, i]), unit="rad/m", label=f"TF: {T[j, i]:.3g}", domain="mechanical",
-                   cell=cell, pos=(0.5 * (xj + xnode(i)) + 0.15 * (i - j), ym - 3))
+                   cell=cell, pos=(0.5 * (xj + xnode(i)), ym - 3 - 0.45 * (i - j)))
             bg.bond(f"1:v{i}", name, f"F{i}<-M{j}", f"v{i}dot")
             bg.bond(name, f"0:M{j}", f"M{j}", f"dpsi{j}/dt part")
     if port == "tf":

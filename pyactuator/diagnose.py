@@ -637,16 +637,17 @@ def _tail_fits(tt: np.ndarray, y: np.ndarray, sigma: float, tau0: float) -> dict
     chi1 = float(np.sum(((f1(tt, *p1) - y) / sigma) ** 2))
     chi2 = float(np.sum(((f2(tt, *p2) - y) / sigma) ** 2))
     return {"one": p1, "one_err": e1, "chi_one": chi1, "two": p2, "two_err": e2, "chi_two": chi2, "n": tt.size,
-            "end": end}
+            "end": end, "t_max": 1e3 * T}
 
 
-def residual_features(measurements, fit, outside_fit=None) -> list[Feature]:
+def residual_features(measurements, fit, outside_fit=None, outside: bool = True) -> list[Feature]:
     """Features of the residual of ``fit`` (normally the baseline) in words (module docstring, point 8).
 
     Each is reported only when its statistic exceeds ``FEATURE_Z`` standard errors.  The
     features that point at no built-in effect (a drift, a periodic disturbance) are computed
     on ``outside_fit`` when given (the chosen model: what its effects do not explain), else
-    on ``fit``.
+    on ``fit``; ``outside=False`` skips them (diagnose does when the chosen model's residual
+    is consistent with the noise).
     """
     meas = _as_list(measurements)
     feats: list[Feature] = []
@@ -752,7 +753,8 @@ def residual_features(measurements, fit, outside_fit=None) -> list[Feature]:
         P2, B2, t2 = fits["two"][0], fits["two"][3], fits["two"][4]
         t1 = fits["two"][2]
         z_tail = math.sqrt(max(gain, 0.0))          # likelihood-ratio: chi^2 gain of 2 parameters
-        if z_tail >= FEATURE_Z and t2 > 1.5 * t1 and B2 > 0:
+        t_max = fits["t_max"]
+        if z_tail >= FEATURE_Z and t2 > 1.5 * t1 and B2 > 0 and t2 < 0.5 * t_max:
             if best_tail is None or z_tail > best_tail[0]:
                 best_tail = (z_tail, fits, src)
         else:
@@ -888,8 +890,9 @@ def residual_features(measurements, fit, outside_fit=None) -> list[Feature]:
     prefix = ""
     if other is not fit:
         prefix = f"after adding {', '.join(e for e in other.model.effect_names if e not in fit.model.effect_names)}: "
-    feats += _drift_features(meas, other, prefix)
-    feats += _periodic_features(meas, other, prefix)
+    if outside:
+        feats += _drift_features(meas, other, prefix)
+        feats += _periodic_features(meas, other, prefix)
     return feats
 
 
@@ -968,46 +971,94 @@ def _drift_features(meas: list[Measurement], fit, prefix: str = "") -> list[Feat
     return out
 
 
+def _drive_synchronous(t: np.ndarray, r: np.ndarray, t0: float, period: float) -> np.ndarray:
+    """r minus its average over the drive periods, from the second period after t0 on.
+
+    The rest before t0 and the first period (the start-up from rest) are set to NaN: they
+    are not periodic, so no drive-locked average describes them.
+    """
+    out = np.array(r, dtype=float)
+    if not (math.isfinite(period) and period > 0):
+        return out
+    dt = float(np.median(np.diff(t)))
+    t0 = t0 + period
+    if t[-1] - t0 < 1.5 * period:
+        return out
+    out[t < t0] = np.nan
+    after = t >= t0
+    k = np.floor((t[after] - t0) / period + 1e-9).astype(int)
+    i = np.round(((t[after] - t0) - k * period) / dt).astype(int)
+    n_i = int(round(period / dt)) + 1
+    i = np.clip(i, 0, n_i - 1)
+    vals = np.where(np.isfinite(out[after]), out[after], 0.0)
+    cnt = np.bincount(i, weights=np.isfinite(out[after]).astype(float), minlength=n_i)
+    acc = np.bincount(i, weights=vals, minlength=n_i)
+    sync = np.where(cnt >= 2, acc / np.where(cnt > 0, cnt, 1.0), 0.0)
+    out[after] = out[after] - sync[i]
+    return out
+
+
 def _periodic_features(meas: list[Measurement], fit, prefix: str = "") -> list[Feature]:
-    """Largest residual spectral line away from the drive's harmonics (periodogram of r / sigma)."""
+    """A spectral line in the residual that is not locked to the drive.
+
+    The drive-synchronous part of the residual (its average over the drive periods: what a
+    wrong model of the actuator leaves) is removed first; the periodogram of the rest,
+    normalised by the noise, is searched above 3 / T for a bin that stands out from the
+    noise floor (white noise: P / mean ~ Exp(1), so the largest of M bins exceeds
+    ln M + 12 with probability ~6e-6) and from its neighbours (a line, not a hump).
+    """
+    from .identify import find_switches
+
     out = []
     for j, m in enumerate(meas):
-        segs, half = _half_periods(m)
+        _, half = _half_periods(m)
+        sw = find_switches(m.t_s, m.voltage_V, 0.05)
         f_drive = 1.0 / (2 * half) if math.isfinite(half) and half > 0 else math.nan
         dt = float(np.median(np.diff(m.t_s)))
         for c, r in fit.residuals[j].items():
-            z = np.nan_to_num(r / fit.noise_sigma[j][c])
+            z = r / fit.noise_sigma[j][c]
+            if sw and math.isfinite(half):
+                z = _drive_synchronous(m.t_s, z, sw[0].time_s, 2 * half)
+            okz = np.isfinite(z)
             n = z.size
-            if n < 64:
+            if okz.sum() < 64:
                 continue
-            z = z - np.mean(z)
-            P = np.abs(np.fft.rfft(z)) ** 2 / n
+            z = np.where(okz, z - np.mean(z[okz]), 0.0)
+            P = np.abs(np.fft.rfft(z)) ** 2 / okz.sum()
             f = np.fft.rfftfreq(n, dt)
-            df = f[1]
-            mask = f > 2.5 / (n * dt)
-            if math.isfinite(f_drive):
-                harm = np.round(f / f_drive)
-                mask &= np.abs(f - harm * f_drive) > 2.5 * df
+            mask = f > 3.0 / (okz.sum() * dt)
             if mask.sum() < 16:
                 continue
             floor = float(np.median(P[mask])) / math.log(2)       # exponential: median = mean ln 2
             k = int(np.flatnonzero(mask)[np.argmax(P[mask])])
             ratio = P[k] / floor if floor > 0 else 0.0
-            # white noise: P / mean ~ Exp(1); the largest of M bins exceeds ln M + 12 with p ~ 6e-6
             thresh = math.log(mask.sum()) + 12.0
-            # a line, not a broad hump: the bin must stand out from its neighbours too
-            nb = P[max(k - 6, 0):k - 1].tolist() + P[k + 2:k + 7].tolist()
+            nb = P[max(k - 8, 0):max(k - 2, 0)].tolist() + P[k + 3:k + 9].tolist()
             local = float(np.median(nb)) if nb else floor
             if ratio >= thresh and P[k] >= 8 * local:
-                amp = 2 * math.sqrt(P[k] * n) / n * fit.noise_sigma[j][c] * math.sqrt(2)
+                # amplitude of a sine whose power is split over (at most) the two nearest bins
+                left = P[k - 1] if k > 0 else 0.0
+                right = P[k + 1] if k + 1 < P.size else 0.0
+                side = 1 if right >= left else -1
+                # frequency between the two largest bins (rectangular window: amplitude ratio)
+                a0, a1 = math.sqrt(P[k]), math.sqrt(max(left, right))
+                f_line = float(f[k] + side * (f[1] - f[0]) * a1 / (a0 + a1)) if a0 + a1 > 0 else float(f[k])
+                # amplitude: least-squares sine at that frequency on the samples used
+                tt = m.t_s[okz]
+                X = np.column_stack([np.sin(2 * math.pi * f_line * tt), np.cos(2 * math.pi * f_line * tt)])
+                coef = np.linalg.lstsq(X, z[okz], rcond=None)[0]
+                amp = float(math.hypot(*coef)) * fit.noise_sigma[j][c]
                 scale, unit = (1e6, "uA") if c == "current_A" else (1e6, "um")
                 src = f" ({m.source})" if len(meas) > 1 and m.source else ""
+                harmonic = ""
+                if math.isfinite(f_drive):
+                    harmonic = f", not locked to the drive ({f_drive:.3g} Hz)"
                 out.append(Feature(
                     "periodic_disturbance",
-                    f"{prefix}periodic component at {f[k]:.3g} Hz in the {channel_label(c)} residual{src} (amplitude ~"
-                    f"{amp * scale:.3g} {unit}, {ratio:.0f} x the noise floor), not a harmonic of the drive "
-                    f"({f_drive:.3g} Hz): a disturbance no built-in effect describes",
-                    [], float(f[k]), "Hz", float(ratio), {}))
+                    f"{prefix}periodic component at {f_line:.3g} Hz in the {channel_label(c)} residual{src} (amplitude "
+                    f"~{amp * scale:.3g} {unit}, {ratio:.0f} x the noise floor){harmonic}: a disturbance no "
+                    "built-in effect describes (pick-up, vibration)",
+                    [], f_line, "Hz", float(ratio), {}))
     return out
 
 
@@ -1047,8 +1098,7 @@ class _Engine:
             with _nonlinear_solver_options(NONLINEAR_RTOL, NONLINEAR_WINDOW_STEPS):
                 res = fit_model(self.meas, model, free, **opts, **kw)
         else:
-            opts.update(ftol=LINEAR_FTOL, xtol=LINEAR_FTOL,
-                        max_nfev=max(20, self.max_nfev // 2) if candidate else self.max_nfev)
+            opts.update(ftol=LINEAR_FTOL, xtol=LINEAR_FTOL, max_nfev=self.max_nfev)
             res = fit_model(self.meas, model, free, **opts, **kw)
         self.nfev += res.nfev
         return res
@@ -1243,8 +1293,8 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
         "done"), plus ``nfev`` and ``elapsed_s``.
     layout : ladder layout.
     channels : channels to use (default every one present).
-    max_nfev : model-evaluation budget of the baseline fit; a linear candidate's is half of
-        it, a non-linear fit's a fifth (at least 20 each).
+    max_nfev : model-evaluation budget of each linear fit (a fifth of it, at least 20, for a
+        non-linear fit: one evaluation costs 20-50 times more).
     """
     t_start = time.perf_counter()
     meas = [with_simplified_drive(m) for m in _as_list(measurements)]
@@ -1307,7 +1357,7 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
     tests = residual_tests(current_fit)
     base_tests = residual_tests(base) if current_fit is not base else tests
     explained = bool(tests) and all(t.consistent for t in tests)
-    feats = residual_features(meas, base, current_fit)
+    feats = residual_features(meas, base, current_fit, outside=not explained)
     engine.report(stage="done")
     return Diagnosis(model=model, cells=int(cells), free=list(free), baseline=base, candidates=first_round,
                      missing_effect=missing, residual_explained=explained, chosen=current_fit, added_effects=added,

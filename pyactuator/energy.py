@@ -1201,9 +1201,18 @@ def _mesh(ax, x_mm, t, Z, label, cmap="RdBu_r", symmetric=True):
     return im
 
 
-def _decimate(t: np.ndarray, max_cols: int = 1500):
-    step = max(1, int(math.ceil(t.size / max_cols)))
-    return slice(None, None, step)
+def _decimate(t: np.ndarray, max_cols: int = 1500) -> int:
+    return max(1, int(math.ceil(t.size / max_cols)))
+
+
+def _peaks(Z: np.ndarray, step: int) -> np.ndarray:
+    """Columns reduced by ``step``: in each block the value of largest magnitude (keeps the peaks)."""
+    if step == 1:
+        return Z
+    n = (Z.shape[1] // step) * step
+    Zb = Z[:, :n].reshape(Z.shape[0], -1, step)
+    idx = np.argmax(np.abs(Zb), axis=2)[..., None]
+    return np.take_along_axis(Zb, idx, axis=2)[..., 0]
 
 
 def plot_power_maps(an: EnergyAnalysis, path: str | Path | None = None):
@@ -1212,20 +1221,21 @@ def plot_power_maps(an: EnergyAnalysis, path: str | Path | None = None):
 
     plt = pyplot()
     fig, axes = plt.subplots(3, 2, figsize=(12, 10), constrained_layout=True)
-    sl = _decimate(an.t_s)
-    t = an.t_s[sl]
+    step = _decimate(an.t_s)
+    t = an.t_s[:(an.t_s.size // step) * step:step] if step > 1 else an.t_s
     xb, xc, xn = 1e3 * an.x_boundaries_m, 1e3 * an.x_cells_m, 1e3 * an.x_nodes_m
-    mw, uw = 1e3, 1e6
+    mw, nw = 1e3, 1e9
     panels = [
-        (axes[0, 0], xb, mw * an.e_line_W[:, sl], "(a) injected electrical P_i = u i [mW]", False),
-        (axes[0, 1], xn, uw * an.m_injected_nodes_W[:, sl], "(b) injected mechanical [uW]", True),
-        (axes[1, 0], xc, mw * an.e_stored_cells_W[:, sl], "(c) stored electrochemical [mW]", True),
-        (axes[1, 1], xn, uw * an.m_stored_nodes_W[:, sl], "(d) stored mechanical [uW]", True),
-        (axes[2, 0], xc, mw * an.e_dissipated_cells_W[:, sl], "(e) dissipated electrochemical [mW]", False),
-        (axes[2, 1], xn, uw * an.m_dissipated_nodes_W[:, sl], "(f) dissipated mechanical [uW]", False),
+        (axes[0, 0], xb, mw * _peaks(an.e_line_W, step), "(a) injected electrical, line power P_i = u i", "mW", False),
+        (axes[0, 1], xn, nw * _peaks(an.m_injected_nodes_W, step), "(b) injected mechanical (coupling source)", "nW", True),
+        (axes[1, 0], xc, mw * _peaks(an.e_stored_cells_W, step), "(c) stored electrochemical", "mW", True),
+        (axes[1, 1], xn, nw * _peaks(an.m_stored_nodes_W, step), "(d) stored mechanical (strain + kinetic)", "nW", True),
+        (axes[2, 0], xc, mw * _peaks(an.e_dissipated_cells_W, step), "(e) dissipated electrochemical", "mW", False),
+        (axes[2, 1], xn, nw * _peaks(an.m_dissipated_nodes_W, step), "(f) dissipated mechanical (damping)", "nW", False),
     ]
-    for ax, x, Z, title, sym in panels:
-        _mesh(ax, x, t, Z, title.split(" ", 1)[1], cmap="RdBu_r" if sym else "viridis", symmetric=sym)
+    for ax, x, Z, title, unit, sym in panels:
+        _mesh(ax, x, t, Z, ("line power" if ax is axes[0, 0] else f"power per {'cell' if unit == 'mW' else 'node'}") + f" [{unit}]",
+              cmap="RdBu_r" if sym else "viridis", symmetric=sym)
         ax.set_title(title, fontsize=10)
     c = an.meta
     fig.suptitle(f"Power maps per cell/node ({an.port} port): {c.get('parameters', '')}, {c.get('cells', '')} cells, "

@@ -90,7 +90,7 @@ DEFAULT_EFFECT_VALUES: dict[str, object] = {
 #: and frequency [Hz].
 OUTSIDE_STRUCTURES: dict[str, dict[str, float]] = {
     "displacement_drift": {"drift_m": 8e-6, "drift_time_s": 15.0},
-    "current_disturbance": {"disturbance_A": 25e-6, "disturbance_frequency_Hz": 0.37},
+    "current_disturbance": {"disturbance_A": 25e-6, "disturbance_frequency_Hz": 0.35},
 }
 
 
