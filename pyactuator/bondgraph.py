@@ -297,8 +297,8 @@ class BondGraph:
                     put(r, Fl(b), 1.0); rhs[r, uidx[el.name]] = 1.0
                 elif k == "MSe":
                     put(r, E(b), 1.0)
-                    for src, g in el.modulation.items():
-                        rhs[r, sidx[src]] += self._modulation_gain(src) * g
+                    for src, g in el.modulation.items():     # gains act on the source's state
+                        rhs[r, sidx[src]] += g
                 r += 1
         if r != 2 * nbnd:
             raise SimulationError(f"bond graph {self.title!r}: {r} equations for {2 * nbnd} unknowns")
@@ -315,17 +315,13 @@ class BondGraph:
             if name in self.signals:
                 sg = self.signals[name]
                 for src, g in sg.inputs.items():
-                    AB[i, sidx[src]] += g * self._modulation_gain(src) / sg.tau_s
+                    AB[i, sidx[src]] += g / sg.tau_s
                 AB[i, i] -= 1.0 / sg.tau_s
                 continue
             el = self.elements[name]
             b, s = self.bonds_at(name)[0]
             AB[i] = s * (fmap[b.index] if el.kind == "C" else emap[b.index])
         return StateEquations(AB[:, :len(states)], AB[:, len(states):], states, inputs, emap, fmap)
-
-    def _modulation_gain(self, src: str) -> float:
-        """Modulations act on the energy variable (C: q) or on a lag's state: gain 1."""
-        return 1.0
 
     def bond_variables(self, z: np.ndarray, u: np.ndarray, eq: StateEquations | None = None
                        ) -> tuple[np.ndarray, np.ndarray]:
@@ -532,7 +528,9 @@ class BondGraph:
             if L == 0:
                 continue
             u = d / L
-            a, c = p0 + gap * u, p1 - gap * u
+            g0 = 1.2 if self.elements[b.tail].kind == "word" else (0.6 if self.is_word else gap)
+            g1 = 1.2 if self.elements[b.head].kind == "word" else gap
+            a, c = p0 + g0 * u, p1 - g1 * u
             col = colors.get(self.elements[b.head].domain, "k") if self.elements[b.tail].domain == \
                 self.elements[b.head].domain else "tab:purple"
             ax.plot([a[0], c[0]], [a[1], c[1]], "-", color=col, lw=0.8)
@@ -543,9 +541,10 @@ class BondGraph:
                 e = c if b.causality == "head" else a
                 s0, s1 = e - 0.12 * nrm, e + 0.12 * nrm
                 ax.plot([s0[0], s1[0]], [s0[1], s1[1]], "-", color=col, lw=1.2)
-            if self.is_word and (b.effort or b.flow):
-                mid = 0.5 * (a + c) + 0.22 * nrm
-                ax.text(mid[0], mid[1], f"{b.effort}\n{b.flow}", fontsize=fontsize + 1, ha="center", va="center")
+            if self.is_word and (b.effort or b.flow):            # effort above the bond, flow below
+                mid = 0.5 * (a + c)
+                ax.text(mid[0], mid[1] + 0.3, b.effort, fontsize=fontsize + 1, ha="center", va="bottom")
+                ax.text(mid[0], mid[1] - 0.3, b.flow, fontsize=fontsize + 1, ha="center", va="top")
         for el in self.elements.values():
             for src in el.modulation:
                 if src in pos:
@@ -676,8 +675,6 @@ def build_bond_graph(disc, port: str = "mse") -> BondGraph:
         else:
             k = node_cell.get(n, 0)
             npos[n] = (xcell(k), -2.0 * depth.get(n, 1))
-    for n in mna.state_nodes:           # capacitor nodes of the same cell side by side
-        pass
 
     # ---------------------------------------------------------- electrochemical part
     bg.add("Se:V", "Se", label="Se: V(t)", domain="electrical", cell=0, pos=(-1.5, 0.0))

@@ -19,8 +19,9 @@ Definitions (per channel, per file and pooled over the files):
 * **regions beyond the noise band**: the residual smoothed by a centred moving average of
   ``w`` samples (w = 2 % of a half period of the drive, at least 5 samples) is compared with
   the band +/- ``band_sigma`` sigma / sqrt(w) (the band of smoothed white noise); a region
-  is a run of samples outside the band within one drive phase, at least w samples long,
-  whose mean raw residual is significant at 4 sigma (|mean| sqrt(m) / sigma >= 4 over its
+  is a run of samples outside the band within one drive phase and of one sign (gaps
+  shorter than w bridged), at least w samples long, whose mean raw residual is significant
+  at 4 sigma (|mean| sqrt(m) / sigma >= 4 over its
   m samples), so that white noise alone almost never makes one.
 * **drive phases** (from the measured voltage, :func:`pyactuator.identify.find_switches`):
   ``rest``: drive ~0 V (|V| <= 2 % of max |V|) before the first switch, or after a switch
@@ -40,7 +41,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -346,6 +346,7 @@ class FileComparison:
 
 
 _SCALES = {"current_A": (1e3, "mA", 1e6, "uA")}
+_PHASE_COLOURS = {"after switch": "#d95f02", "plateau": "#7570b3", "rest": "#1b9e77"}
 _DISP = (1e6, "um", 1e6, "um")
 
 
@@ -438,7 +439,7 @@ class Comparison:
                     chans.append(c)
         ncol = len(self.files)
         nrow = 2 * len(chans)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(max(7.0, 6.0 * ncol), 2.1 * nrow + 0.6), sharex="col",
+        fig, axes = plt.subplots(nrow, ncol, figsize=(max(10.0, 6.5 * ncol), 2.1 * nrow + 0.6), sharex="col",
                                  squeeze=False, gridspec_kw={"height_ratios": [1.6, 1.0] * len(chans)})
         for j, f in enumerate(self.files):
             t = f.t_s
@@ -470,26 +471,46 @@ class Comparison:
                 lim = max(4 * band, 1.3 * float(np.max(np.abs(finite))) * rs if finite.size else 4 * band)
                 axr.set_ylim(-lim, lim)
                 regs = sorted(cc.regions, key=lambda r: -r.z)
+                seen = set()
                 for k, r in enumerate(regs):
-                    axr.axvspan(r.start_s, r.end_s, color="C3", alpha=0.25, lw=0, zorder=0)
-                    if k < 10:
-                        axr.text(0.5 * (r.start_s + r.end_s), 0.92 * lim if r.mean_residual * rs < 0 else -0.92 * lim,
-                                 r.phase, fontsize=6, ha="center", va="top" if r.mean_residual < 0 else "bottom",
-                                 color="C3", rotation=0, clip_on=True)
+                    col = _PHASE_COLOURS[r.phase]
+                    lab = None
+                    if r.phase not in seen:
+                        seen.add(r.phase)
+                        lab = f"beyond the noise: {r.phase}"
+                    axr.axvspan(r.start_s, r.end_s, color=col, alpha=0.22, lw=0, zorder=0, label=lab)
+                    if k < 3:
+                        axr.annotate(f"{r.phase}: {r.mean_residual * rs:+.3g} {ru}", (0.5 * (r.start_s + r.end_s), 0.0),
+                                     xytext=(0.5 * (r.start_s + r.end_s),
+                                             (1 if r.mean_residual < 0 else -1) * (0.82 if k != 1 else 0.6) * lim),
+                                     fontsize=6.5, ha="center", va="center", color=col,
+                                     bbox=dict(boxstyle="round,pad=0.15", fc="white", ec=col, lw=0.5, alpha=0.9))
                 axr.set_ylabel(f"resid. [{ru}]", fontsize=8)
                 axr.grid(True, alpha=0.3)
-                ax.set_title(f"{Path(f.source).name if f.source else f'file {j}'}: {channel_label(c)} NRMSE "
-                             f"{cc.nrmse:.3g}, max |err| {cc.max_abs_error * rs:.3g} {ru} at "
-                             f"{cc.time_of_max_s:.2f} s ({cc.phase_of_max}); {len(cc.regions)} region(s) beyond noise",
-                             fontsize=8)
-                if i == 0 and j == 0:
-                    ax.legend(loc="upper right", fontsize=7)
-                    axr.legend(loc="lower right", fontsize=6)
+                name = Path(f.source).name if f.source else f"file {j}"
+                stats = (f"NRMSE {cc.nrmse:.3g}, max |err| {cc.max_abs_error * rs:.3g} {ru} at "
+                         f"{cc.time_of_max_s:.2f} s ({cc.phase_of_max}); {len(cc.regions)} region(s) beyond noise")
+                if ncol > 1:
+                    ax.set_title(f"{name}: {channel_label(c)}\n{stats}", fontsize=7)
+                else:
+                    ax.set_title(f"{name}: {channel_label(c)} {stats}", fontsize=8)
             axes[-1, j].set_xlabel("time [s]")
         eff = ", ".join(self.model.effect_names) or "no effects"
-        fig.suptitle(title or f"model ({self.cells} cells, {eff}) vs measurement; shaded: yellow = after switch, "
-                     "grey = rest; red = beyond the noise band", fontsize=9)
-        fig.tight_layout()
+        fig.suptitle(title or f"model ({self.cells} cells, {eff}) vs measurement", fontsize=9)
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
+
+        handles = [Line2D([], [], ls="", marker=".", color="0.45", label="measured"),
+                   Line2D([], [], color="C3", label="model"),
+                   Patch(color="#fff2cc", label="after switch (signal panels)"),
+                   Patch(color="#e8e8e8", label="rest (signal panels)"),
+                   Line2D([], [], color="C0", label="residual = model - data (smoothed; dots: raw)"),
+                   Patch(color="#c9e7c9", label=f"noise band +/-{self.band_sigma:g} sigma of the smoothed residual")]
+        handles += [Patch(color=col, alpha=0.35, label=f"beyond the noise: {ph}") for ph, col in _PHASE_COLOURS.items()]
+        fig.legend(handles=handles, loc="lower center", ncol=5 if ncol > 1 else 3, fontsize=7, frameon=False)
+        rows = 2 if ncol > 1 else 3
+        height_in = fig.get_size_inches()[1]
+        fig.tight_layout(rect=(0, (0.17 * rows + 0.12) / height_in, 1, 1))
         if path is not None:
             save_figure(fig, path)
         return axes
@@ -525,12 +546,13 @@ def _moving_average(r: np.ndarray, w: int) -> np.ndarray:
 
 def _regions(channel: str, j: int, t: np.ndarray, r: np.ndarray, sm: np.ndarray, sigma: float, w: int,
              band_sigma: float, phases: DrivePhases) -> list[Region]:
+    """Runs of the smoothed residual outside the band (same phase, same sign, gaps < w bridged)."""
     if not (sigma > 0 and math.isfinite(sigma)):
         return []
     band = band_sigma * sigma / math.sqrt(w)
     out_mask = np.isfinite(sm) & (np.abs(sm) > band)
-    regs = []
     n = t.size
+    runs = []                      # (first, last, sign, phase)
     k = 0
     while k < n:
         if not out_mask[k]:
@@ -541,18 +563,27 @@ def _regions(channel: str, j: int, t: np.ndarray, r: np.ndarray, sm: np.ndarray,
         while (m + 1 < n and out_mask[m + 1] and phases.labels[m + 1] == phases.labels[k]
                and np.sign(sm[m + 1]) == sign):
             m += 1
+        if runs and runs[-1][2] == sign and runs[-1][3] == phases.labels[k] and k - runs[-1][1] <= w \
+                and np.all(phases.labels[runs[-1][1]:k + 1] == phases.labels[k]):
+            runs[-1] = (runs[-1][0], m, sign, phases.labels[k])
+        else:
+            runs.append((k, m, sign, phases.labels[k]))
+        k = m + 1
+    regs = []
+    for k, m, sign, lab in runs:
         seg = r[k:m + 1]
         ok = np.isfinite(seg)
         cnt = int(ok.sum())
-        if cnt >= w:
-            mean = float(np.mean(seg[ok]))
-            z = abs(mean) * math.sqrt(cnt) / sigma
-            if z >= REGION_MIN_Z:
-                sseg = sm[k:m + 1]
-                p = int(np.nanargmax(np.abs(sseg)))
-                regs.append(Region(channel, j, float(t[k]), float(t[m]), PHASES[int(phases.labels[k])],
-                                   int(phases.switch_index[k]), cnt, mean, float(sseg[p]), z))
-        k = m + 1
+        if cnt < w:
+            continue
+        mean = float(np.mean(seg[ok]))
+        z = abs(mean) * math.sqrt(cnt) / sigma
+        if z < REGION_MIN_Z or np.sign(mean) != sign:
+            continue
+        sseg = sm[k:m + 1]
+        p = int(np.nanargmax(np.abs(sseg)))
+        regs.append(Region(channel, j, float(t[k]), float(t[m]), PHASES[int(lab)], int(phases.switch_index[k]), cnt,
+                           mean, float(sseg[p]), z))
     return regs
 
 

@@ -36,9 +36,13 @@ The procedure (every threshold is a module constant):
    ``delta_bic = bic(candidate) - bic(baseline) = delta chi^2 + delta k ln n``.
 5. **Significance.**  A candidate is ``significant`` when delta_bic < ``DELTA_BIC_THRESHOLD``
    (-10: "very strong" evidence on the Kass-Raftery scale, 2 ln B > 10, J. Am. Stat.
-   Assoc. 90 (1995) 773), its fit converged, and its parameters are identifiable: none
-   at a bound, every uncertainty finite and below half the value, no rank-deficient
-   Jacobian.  Candidates are sorted by delta_bic (best first; failed fits last);
+   Assoc. 90 (1995) 773), its fit converged, its parameters are identifiable (none at a
+   bound, every uncertainty finite and below half the value, no rank-deficient Jacobian;
+   an effect without parameters must change some sample by at least one noise sigma), and
+   it is *relevant*: it removes at least ``MIN_EXPLAINED_FRACTION`` (5 %) of the baseline's
+   excess chi^2 (chi^2 - (n - k)).  The last rule guards against misspecification: when
+   the data carry a large structure that no candidate describes (a drift), the BIC, which
+   assumes the model is right, rewards any candidate that bends a little towards it.  Candidates are sorted by delta_bic (best first; failed fits last);
    ``missing_effect`` is the best significant one, or None.
 6. **Stepwise** (``steps=K``): add the missing effect to the model (its parameters join the
    free set), run the candidates again on top of it, and repeat while one is significant,
@@ -104,6 +108,9 @@ SCREEN_MIN_CHI2 = 1.0
 #: An effect without parameters is identifiable only when its own contribution (with the fitted
 #: parameters, against the same model without it) reaches this many noise sigmas at some sample.
 MIN_CONTRIBUTION_SIGMA = 1.0
+#: A significant candidate must remove at least this fraction of the baseline's excess chi^2
+#: (chi^2 - (n - k): the structure the baseline leaves beyond the noise).
+MIN_EXPLAINED_FRACTION = 0.05
 #: Largest relative standard uncertainty of an identifiable effect parameter.
 MAX_RELATIVE_UNCERTAINTY = 0.5
 #: Variance test: chi^2 / n <= 1 + RESIDUAL_Z * VARIANCE_SPREAD / sqrt(n).
@@ -363,6 +370,7 @@ class Diagnosis:
             "features": [f.to_dict() for f in self.features],
             "steps": steps,
             "noise": [{channel_label(c): s for c, s in n.items()} for n in self.noise],
+            "noise_nrmse": self.noise_nrmse(),
             "thresholds": {"delta_bic": DELTA_BIC_THRESHOLD, "residual_z": RESIDUAL_Z,
                            "whiteness_lags": WHITENESS_LAGS, "whiteness_alpha": WHITENESS_ALPHA,
                            "feature_z": FEATURE_Z},
@@ -415,6 +423,24 @@ class Diagnosis:
         lines += [f"  note: {n}" for n in self.notes]
         return "\n".join(lines)
 
+    def noise_nrmse(self) -> dict[str, float]:
+        """The NRMSE that pure noise would give, per channel label: RMS of the data-estimated sigmas
+        over the pooled measured range (the floor that ``chosen.nrmse`` should reach)."""
+        s2: dict[str, float] = {}
+        cnt: dict[str, int] = {}
+        lo: dict[str, float] = {}
+        hi: dict[str, float] = {}
+        for m, noise in zip(self.measurements, self.noise):
+            for c, s in noise.items():
+                y = m.channels()[c]
+                lab = channel_label(c)
+                k = int(np.isfinite(y).sum())
+                s2[lab] = s2.get(lab, 0.0) + k * s * s
+                cnt[lab] = cnt.get(lab, 0) + k
+                lo[lab] = min(lo.get(lab, math.inf), float(np.nanmin(y)))
+                hi[lab] = max(hi.get(lab, -math.inf), float(np.nanmax(y)))
+        return {k: math.sqrt(s2[k] / cnt[k]) / (hi[k] - lo[k]) if hi[k] > lo[k] else math.inf for k in s2}
+
     def comparison(self, which: str = "baseline"):
         """:class:`pyactuator.compare.Comparison` of the "baseline" or the "chosen" fit with the data."""
         from .compare import compare
@@ -434,19 +460,12 @@ class Diagnosis:
         labels = ["baseline"] + [f"+ {s.added}" for s in self.steps[1:]]
         x = np.arange(len(self.steps))
         chans = list(self.steps[0].nrmse)
-        noise_level = {}
-        for m, n in zip(self.measurements, self.noise):
-            for c, s in n.items():
-                y = m.channels()[c]
-                rng = float(np.nanmax(y) - np.nanmin(y))
-                if rng > 0:
-                    noise_level.setdefault(channel_label(c), []).append(s / rng)
+        noise_level = self.noise_nrmse()
         for i, c in enumerate(chans):
             y = [s.nrmse.get(c, math.nan) for s in self.steps]
             ax1.semilogy(x, y, "o-", color=f"C{i}", label=f"{c}")
             if c in noise_level:
-                ax1.axhline(float(np.mean(noise_level[c])), color=f"C{i}", ls=":", lw=1,
-                            label=f"{c} noise / range")
+                ax1.axhline(noise_level[c], color=f"C{i}", ls=":", lw=1, label=f"{c}: noise level")
         ax1.set_xticks(x, labels, rotation=15, fontsize=8)
         ax1.set_ylabel("NRMSE (RMS residual / range)")
         ax1.grid(True, which="both", alpha=0.3)
@@ -748,6 +767,7 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
                          float(np.sqrt(np.sum(np.square(errs)))) / len(errs), m.source or f"file {j}"))
     # ---------------------------------------------------------------- plateau current and slow tail
     best_tail, best_plateau = None, None
+    plateaus = []
     for fits, step_V, level_V, nh, src in tails:
         gain = fits["chi_one"] - fits["chi_two"]
         P2, B2, t2 = fits["two"][0], fits["two"][3], fits["two"][4]
@@ -760,8 +780,21 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
         else:
             P, sP = fits["one"][0], fits["one_err"][0]
             z = P / sP if sP > 0 else 0.0
-            if abs(z) >= FEATURE_Z and (best_plateau is None or abs(z) > abs(best_plateau[0])):
+            # the plateau means something only when one exponential to a plateau describes the fold
+            good = fits["chi_one"] <= fits["n"] + FEATURE_Z * math.sqrt(2.0 * fits["n"])
+            if good:
+                plateaus.append((P, sP))
+            if good and abs(z) >= FEATURE_Z and (best_plateau is None or abs(z) > abs(best_plateau[0])):
                 best_plateau = (z, fits, step_V, level_V, src)
+    if best_plateau is not None and len(plateaus) >= 2:
+        # a leakage current is proportional to the drive: the plateau per volt must agree across files
+        P_ = np.array([p for p, _ in plateaus])
+        w_ = 1.0 / np.square([e for _, e in plateaus])
+        mean = float(np.sum(w_ * P_) / np.sum(w_))
+        chi = float(np.sum(w_ * (P_ - mean) ** 2))
+        dof = len(plateaus) - 1
+        if chi > dof + FEATURE_Z * math.sqrt(2.0 * dof):
+            best_plateau = None
     if best_tail is not None:
         z_tail, fits, src = best_tail
         t1, t2, st2 = fits["two"][2], fits["two"][4], fits["two_err"][4]
@@ -880,7 +913,7 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
                 "amplitude_dependence" if what.startswith("charge") else "amplitude_dependence_displacement",
                 f"shape depends on amplitude: the {what} is {np.mean([r[1] for r in lo]) * unit_scale:.4g} {unit} at "
                 f"{amps[0]:g} V and {np.mean([r[1] for r in hi]) * unit_scale:.4g} {unit} at {amps[-1]:g} V "
-                f"({100 * vd / ref:+.2g} %; the fitted linear model: {100 * vm / ref:+.2g} %; {abs(z):.0f} sigma)"
+                f"({100 * vd / ref:+.2f} %; the fitted linear model: {100 * vm / ref:+.2f} %; {abs(z):.0f} sigma)"
                 + (": a voltage-dependent capacitance (nonlinear_capacitance)" if what.startswith("charge") else
                    (": sub-linear displacement at large amplitude (large_deflection)" if vd < 0 and
                     "large_deflection" in effs else "")),
@@ -914,7 +947,12 @@ def _t50(t: np.ndarray, y: np.ndarray) -> float:
 
 
 def _drift_features(meas: list[Measurement], fit, prefix: str = "") -> list[Feature]:
-    """Trend of the per-half-period mean residual (alike half periods: periodic errors cancel)."""
+    """Trend of the per-half-period mean residual over alike half periods (same level, same step).
+
+    A wrong model of the actuator gives every alike half period the same residual (periodic
+    steady state), so only a drift changes it from one to the next; it needs at least two
+    alike half periods of a sign (two full drive periods after the first half period).
+    """
     out = []
     for c_kind in ("current_A", "displacement"):
         slopes, errs, spans, sigs = [], [], [], []
@@ -1145,14 +1183,15 @@ def _perturbed(effect, spec, value: float) -> float:
     return v
 
 
-def _screen(engine: _Engine, base_model: ActuatorModel, base_r: np.ndarray, effect) -> tuple[bool, float, str]:
-    """(visible, chi^2 with the effect on at its start, note)."""
+def _screen(engine: _Engine, base_model: ActuatorModel, base_r: np.ndarray, effect) -> tuple[bool, float, str, float]:
+    """(visible, chi^2 with the effect on at its start, note, largest |change| of a sample in sigmas)."""
     model_on = base_model.with_effects(effect)
     r_on = engine.residual_vector(model_on)
     d_on = float(np.sum((r_on - base_r) ** 2))
     chi2_on = float(r_on @ r_on)
+    peak = float(np.max(np.abs(r_on - base_r))) if r_on.size else math.nan
     if d_on >= SCREEN_MIN_CHI2:
-        return True, chi2_on, ""
+        return True, chi2_on, "", peak
     start = effect.values(model_on.params)
     biggest = 0.0
     for spec in effect.parameters:
@@ -1161,9 +1200,9 @@ def _screen(engine: _Engine, base_model: ActuatorModel, base_r: np.ndarray, effe
         r_p = engine.residual_vector(model_on.with_params(p))
         biggest = max(biggest, float(np.sum((r_p - r_on) ** 2)))
         if biggest >= SCREEN_MIN_CHI2:
-            return True, chi2_on, ""
+            return True, chi2_on, "", peak
     return False, chi2_on, (f"the data do not depend on it: switching it on changes chi^2 by {d_on:.2g}, changing its "
-                            f"parameters by {biggest:.2g} (< {SCREEN_MIN_CHI2:g})")
+                            f"parameters by {biggest:.2g} (< {SCREEN_MIN_CHI2:g})"), peak
 
 
 def _contribution(engine: _Engine, fit, effect) -> float:
@@ -1210,7 +1249,7 @@ def _run_candidates(engine: _Engine, base_fit, base_model: ActuatorModel, free: 
         nonlinear = not (eff.linear and eff.has_linear_dynamics)
         try:
             model_c = ActuatorModel(base_fit.params, base_model.effects + (eff,), base_model.coupling)
-            visible, chi2_on, note = _screen(engine, ActuatorModel(base_fit.params, base_model.effects,
+            visible, chi2_on, note, peak = _screen(engine, ActuatorModel(base_fit.params, base_model.effects,
                                                                    base_model.coupling), base_r, eff)
             if not visible:
                 start = eff.values(model_c.params)
@@ -1221,7 +1260,7 @@ def _run_candidates(engine: _Engine, base_fit, base_model: ActuatorModel, free: 
                 bic = chi2_on + const + (len(free) + len(extra)) * math.log(n_res)
                 out.append(CandidateResult(name, fitted, unc, dict(base_fit.nrmse), bic, bic - base_fit.bic, False,
                                            False, "not visible", [note], engine.nfev - nfev0,
-                                           time.perf_counter() - t0, eff.signature, None))
+                                           time.perf_counter() - t0, eff.signature, None, peak))
                 continue
             res = engine.fit(model_c, free + extra, nonlinear, label=name, candidate=True)
         except (FitError, SimulationError, ParameterError, np.linalg.LinAlgError, ValueError) as exc:
@@ -1241,7 +1280,14 @@ def _run_candidates(engine: _Engine, base_fit, base_model: ActuatorModel, free: 
         converged = res.status == "converged"
         if not converged:
             notes.insert(0, f"fit {res.status}")
-        significant = bool(delta < DELTA_BIC_THRESHOLD and converged and ident)
+        excess = max(float(base_r @ base_r) - (n_res - len(free)), 0.0)
+        gain = float(base_r @ base_r) - 2.0 * res.cost
+        relevant = gain >= MIN_EXPLAINED_FRACTION * excess
+        if delta < DELTA_BIC_THRESHOLD and not relevant:
+            notes.append(f"explains only {100 * gain / excess:.2g} % of the structure the baseline leaves (excess "
+                         f"chi^2 {excess:.4g}; at least {100 * MIN_EXPLAINED_FRACTION:g} % needed): it bends to "
+                         "something else")
+        significant = bool(delta < DELTA_BIC_THRESHOLD and converged and ident and relevant)
         if delta >= DELTA_BIC_THRESHOLD:
             notes.insert(0, f"delta BIC {delta:.3g} >= {DELTA_BIC_THRESHOLD:g}")
         out.append(CandidateResult(name, dict(res.values), dict(res.uncertainties), dict(res.nrmse), float(res.bic),

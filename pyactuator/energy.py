@@ -39,14 +39,19 @@ instantaneous efficiencies of fig. 15 are ratios of energies since t = 0:
 ``P_e,tf = P_m,in`` for the TF port) identities, to rounding.  Over the run,
 ``E_in(T) = E_st(T) - E_st(0) + E_d(T)``: the stored energies are exact, so the residual
 measures the time integration of the injected and dissipated powers.  With
-``integration="exact"`` (default for up to 400 states) each interval's energy is the exact
-integral of the quadratic power form along the exact trajectory from the sample's state for a
-drive linear between samples (Van Loan's block matrix exponential), so the residual only
-measures how well the solution itself obeys the state equations (rounding for the native
-solver; ngspice's tolerances and interpolation for the co-simulation).  ``"hermite"`` is the
-corrected trapezoid rule with exact derivatives (fourth order; used for large N, and always
-for the per-cell energies).  Both need the output grid to contain every breakpoint of the
-drive (:func:`energy_time_grid`), so that the drive is linear between samples.
+``integration="exact"`` (the default up to 200 states, N <= 65) each interval's energy is the
+exact integral of the quadratic power form along the exact trajectory from the sample's state,
+for a drive linear between samples (Van Loan's integral), so the residual only measures how well
+the solution itself obeys the state equations: rounding for the native solver (it grows with
+the beam's stiffness spread, about (omega_max / omega_1)^2 eps ~ N^4 eps: 3e-10 at N = 10,
+1e-6 at N = 100), ngspice's own integration and the co-simulation's interpolation of the
+charge that drives the beam (O(step)) for the co-simulation.  ``"hermite"`` is the corrected
+trapezoid rule with exact derivatives (fourth order), ``"mixed"`` (default for larger N) uses it
+for the electrical domain and the trapezoid rule for the beam, whose fast modes are not resolved
+by the samples.  All need the output grid to contain every breakpoint of the drive
+(:func:`energy_time_grid`), so that the drive is linear between samples.  Residuals are reported
+relative to the gross injected energy ``int max(P_in, 0) dt`` of the domain (also relative to the
+net E_in(T), which for the beam can be small when a run ends near rest, and to ``int |P_in|``).
 """
 
 from __future__ import annotations
@@ -63,12 +68,12 @@ import numpy as np
 from .errors import ParameterError, SimulationError
 
 __all__ = ["PORTS", "PAPER_SHEET_RESISTANCE_OHM_SQ", "PowerModel", "DomainEnergy", "EnergyAnalysis",
-           "analyse", "energy_time_grid", "simulate_for_energy", "paper_case", "paper_comparison",
+           "analyse", "energy_time_grid", "with_breakpoints", "simulate_for_energy", "paper_case", "paper_comparison",
            "PAPER_VALUES", "plot_power_maps", "plot_total_powers", "plot_efficiencies", "INTEGRATIONS"]
 
 #: Coupling ports: ``"mse"`` the paper's modulated effort source, ``"tf"`` the energy-consistent transformer.
 PORTS = ("mse", "tf")
-INTEGRATIONS = ("auto", "exact", "hermite", "trapezoid")
+INTEGRATIONS = ("auto", "exact", "mixed", "hermite", "trapezoid")
 
 #: Sheet resistance of each electrode assumed for the paper's figures 13-15 [ohm/sq]. The paper
 #: never gives it (its gold clamps removed it from the parameter measurement); figs. 11a and 13a
@@ -86,9 +91,9 @@ PAPER_VALUES = {
     "max_efficiency_mechanical": 0.75,
 }
 
-_EXACT_MAX_STATES = 400
+_EXACT_MAX_STATES = 200
 _EXACT_MAX_CLASSES = 32
-_CHUNK_ELEMENTS = 500_000
+_CHUNK_ELEMENTS = 1_500_000      # states x samples per chunk of fields (~10 doubles per state)
 
 
 # ====================================================================== linear maps
@@ -184,6 +189,11 @@ class PowerModel:
             self._lu = splu(G[ns:, ns:].tocsc())
             self._G_as = G[ns:, :ns].tocsr()
             self._b_a = b[ns:]
+            # small circuits: the dense map v_a = X v_s + x_V V is cheaper than a sparse solve
+            self._dense_alg = None
+            if self.n_alg * ns <= 40_000:
+                X = self._lu.solve(np.ascontiguousarray(-self._G_as.toarray()))
+                self._dense_alg = (X, self._lu.solve(self._b_a))
         self.C_s = np.asarray(mna.C_s, dtype=float)
 
         # ---------------------------------------------------------- coupling and beam
@@ -250,12 +260,26 @@ class PowerModel:
             if cell is None:
                 cell = node_cell.get(r.n1 if r.n1 != CLAMP else r.n2, node_cell.get(r.n2, 0))
             alloc_R[cell, j] = 1.0
-        self.alloc_R = alloc_R
+        from scipy.sparse import csr_matrix
+
+        self.alloc_R = csr_matrix(alloc_R)
         self._crossing = crossing
+        # vectorised crossing data: current to the right at the crossing point, and u there
+        ext_n = len(self.nodes) + 2
+        ncr = len(crossing)
+        self._cross_j = np.array([c[1] for c in crossing], dtype=int)
+        self._cross_sign = np.array([1.0 if c[3] else -1.0 for c in crossing])
+        rows, cols, vals = [], [], []
+        for p, (k, j, alpha, n1_left, _) in enumerate(crossing):
+            left, right = (self._r1[j], self._r2[j]) if n1_left else (self._r2[j], self._r1[j])
+            rows += [p, p]; cols += [left, right]; vals += [1.0 - alpha, alpha]
+        self._cross_u = csr_matrix((vals, (rows, cols)), shape=(ncr, ext_n))
+        self._cross_sum = csr_matrix((np.ones(ncr), ([c[0] for c in crossing], np.arange(ncr))), shape=(N, ncr))
+        self._clamp_crossed = any(c[0] == 0 for c in crossing)
         alloc_C = np.zeros((N, self.ns))
         for s, n in enumerate(d.mna.state_nodes):
             alloc_C[node_cell.get(n, 0), s] = 1.0
-        self.alloc_C = alloc_C
+        self.alloc_C = csr_matrix(alloc_C)
         # merged rail: the power flux at a boundary inside a shared rail node is u_rail x (entry
         # currents of the cells beyond it)
         self._merged_terms: list[tuple[int, str, np.ndarray]] = []
@@ -326,7 +350,10 @@ class PowerModel:
         vs = w + e
         vext = np.empty((len(self.nodes) + 2, T))
         vext[:self.ns] = vs
-        if self.n_alg:
+        if self.n_alg and self._dense_alg is not None:
+            Xa, xa = self._dense_alg
+            vext[self.ns:len(self.nodes)] = Xa @ vs + xa[:, None] * V[None, :]
+        elif self.n_alg:
             rhs = -(self._G_as @ vs) + self._b_a[:, None] * V[None, :]
             vext[self.ns:len(self.nodes)] = self._lu.solve(np.ascontiguousarray(rhs))
         vext[-2] = V
@@ -359,14 +386,8 @@ class PowerModel:
         F["xdot"] = xdot
         # line power flux pieces: u at each crossing point, and the current to the right
         if self._crossing:
-            a = np.empty((len(self._crossing), T))
-            b = np.empty((len(self._crossing), T))
-            for p, (k, j, alpha, n1_left, _) in enumerate(self._crossing):
-                i_lr = iR[j] if n1_left else -iR[j]
-                vl, vr = (vext[self._r1[j]], vext[self._r2[j]]) if n1_left else (vext[self._r2[j]], vext[self._r1[j]])
-                a[p] = i_lr
-                b[p] = vl + alpha * (vr - vl)
-            F["flux_i"], F["flux_u"] = a, b
+            F["flux_i"] = self._cross_sign[:, None] * iR[self._cross_j]
+            F["flux_u"] = self._cross_u @ vext
         else:
             F["flux_i"] = F["flux_u"] = np.zeros((0, T))
         if self._merged_terms:
@@ -385,6 +406,11 @@ class PowerModel:
     @property
     def products(self) -> dict[str, tuple[str, str, np.ndarray]]:
         """Power (and energy) densities as (field a, field b, weights): value = w * a * b per row."""
+        if getattr(self, "_products", None) is None:
+            self._products = self._make_products()
+        return self._products
+
+    def _make_products(self) -> dict[str, tuple[str, str, np.ndarray]]:
         dxw = self.dx * self.wts
         P = {
             "e_in": ("V", "i_clamp", np.ones(1)),
@@ -432,7 +458,9 @@ class DomainEnergy:
     """Totals of one domain against time: powers [W] and energies [J] (from t[0]).
 
     ``transferred_W`` is the power passed on to the next domain (the electrical side's TF
-    draw in the TF reading; zero otherwise).  ``throughput_J`` is ``int |P_in| dt``.
+    draw in the TF reading; zero otherwise).  ``injected_gross_J`` is ``int max(P_in, 0) dt``,
+    the energy that entered through the domain's port (what is returned is not subtracted):
+    the scale of the balance residuals.  ``throughput_J`` is ``int |P_in| dt``.
     """
 
     name: str
@@ -445,6 +473,7 @@ class DomainEnergy:
     dissipated_J: np.ndarray
     transferred_J: np.ndarray
     throughput_J: float
+    injected_gross_J: float = float("nan")
 
     @property
     def balance_residual_J(self) -> float:
@@ -547,6 +576,7 @@ class EnergyAnalysis:
             d["stored_max_J"] = float(np.max(dom.stored_J))
             d["transferred_J"] = float(dom.transferred_J[-1])
             d["throughput_J"] = dom.throughput_J
+            d["injected_gross_J"] = dom.injected_gross_J
             if period_s is not None:
                 d["per_cycle"] = {"period_s": period_s, "injected_J": window(dom.injected_J),
                                   "dissipated_J": window(dom.dissipated_J),
@@ -646,7 +676,7 @@ class EnergyAnalysis:
                      f"(x = {1e3 * ce['electrical_dissipated_max']['x_m']:.3g} mm, t = {ce['electrical_dissipated_max']['t_s']:.4g} s)")
         b = s["balance"]
         lines.append("")
-        lines.append("energy balance (injected - stored - dissipated [- passed on]) / throughput: "
+        lines.append("energy balance |injected - stored - dissipated [- passed on]| / gross injected energy: "
                      f"electrical {b['electrical']['relative']:.3g}, mechanical {b['mechanical']['relative']:.3g}"
                      + (f", across the TF {b['coupling']['relative']:.3g}" if "coupling" in b else "")
                      + f"; pointwise max {b['pointwise_max_relative']:.3g}")
@@ -681,14 +711,22 @@ def energy_time_grid(wave, duration_s: float, step_s: float) -> np.ndarray:
     """
     from .native import time_grid
 
-    t = time_grid(duration_s, step_s)
+    return with_breakpoints(time_grid(duration_s, step_s), wave)
+
+
+def with_breakpoints(t_s: np.ndarray, wave) -> np.ndarray:
+    """The times ``t_s`` [s] with every breakpoint of ``wave`` inside them added.
+
+    A breakpoint closer than 1e-9 of the span to an output time replaces it (either side), so
+    the grid has neither near-duplicate points (which would force a tiny step on ngspice) nor a
+    missed kink of the drive.
+    """
+    t = np.asarray(t_s, dtype=float)
     bp = np.asarray(wave.breakpoints(float(t[-1])), dtype=float)
-    bp = np.unique(bp[(bp > 0) & (bp < t[-1])])
+    bp = np.unique(bp[(bp > t[0]) & (bp < t[-1])])
     if bp.size == 0:
         return t
-    tol = 1e-9 * t[-1]
-    # each breakpoint replaces the output time it is closer than tol to (either side), so the grid
-    # has neither near-duplicate points (a tiny step would be forced on ngspice) nor a missed kink
+    tol = 1e-9 * (t[-1] - t[0])
     if bp.size > 1:
         bp = bp[np.r_[True, np.diff(bp) > tol]]
     j = np.clip(np.searchsorted(t, bp), 1, t.size - 1)
@@ -739,37 +777,41 @@ def _quadratic_integrals(Abar: np.ndarray, Qs: dict[str, np.ndarray], Z: np.ndar
         qn = float(np.max(np.abs(Qh)))
         Qn[name] = (Qh / qn if qn > 0 else Qh, qn)
     classes, inv = _step_classes(h)
-    out = {name: np.zeros(h.size) for name in Qs}
+    names = list(Qn)
+    Qst = np.stack([Qn[nm][0] for nm in names])                  # (q, n, n), each scaled to max 1
+    qns = np.array([Qn[nm][1] for nm in names])
+    out = {name: np.zeros(h.size) for name in names}
     norm = float(np.max(np.sum(np.abs(Ah), axis=1)))
     for c in range(classes.size):
         sel = np.flatnonzero(inv == c)
         hc = h[sel[0]]
         k = max(0, int(math.ceil(math.log2(max(norm * hc, 1e-300) / 0.25))))
         h0 = hc / 2.0 ** k
+        # Taylor series on h0 (|Ah h0| <= 1/4: 14 terms reach rounding): Phi = e^{Ah h0},
+        # W = sum_m C_m h0^(m+1) / (m+1)!, C_0 = Q, C_m = Ah^T C_(m-1) + C_(m-1) Ah
         Phi = np.eye(n)
         term = np.eye(n)
-        for m in range(1, 18):
+        Cm = Qst.copy()
+        W = Cm * h0
+        fac = h0
+        for m in range(1, 14):
             term = term @ Ah * (h0 / m)
             Phi = Phi + term
-        Ws = {}
-        for name, (Qh, qn) in Qn.items():
-            Cm = Qh.copy()
-            W = Cm * h0
-            fac = h0
-            for m in range(1, 18):
-                Cm = AhT @ Cm + Cm @ Ah
-                fac = fac * h0 / (m + 1)
-                W = W + Cm * fac
-            Ws[name] = W
+            Cm = AhT @ Cm + Cm @ Ah                               # batched over the q forms
+            fac = fac * h0 / (m + 1)
+            W = W + Cm * fac
         P = Phi
         for _ in range(k):
-            for name in Ws:
-                Ws[name] = Ws[name] + P.T @ Ws[name] @ P
+            W = W + P.T @ W @ P
             P = P @ P
-        z = Zh[:, sel]
-        for name, (Qh, qn) in Qn.items():
-            W = 0.5 * (Ws[name] + Ws[name].T)
-            out[name][sel] = qn * np.einsum("it,it->t", W @ z, z)
+        W = 0.5 * (W + np.swapaxes(W, 1, 2)) * qns[:, None, None]
+        z = Zh if sel.size == h.size else Zh[:, sel]
+        vals = np.einsum("qit,it->qt", (W.reshape(-1, n) @ z).reshape(len(names), n, -1), z)
+        for q, nm in enumerate(names):
+            if sel.size == h.size:
+                out[nm] = vals[q]
+            else:
+                out[nm][sel] = vals[q]
     return out
 
 
@@ -792,12 +834,30 @@ def _exact_energies(pm: PowerModel, names: list[str], X: np.ndarray, V: np.ndarr
     Abar[:pm.nx, pm.nx] = pm.B
     Abar[pm.nx, pm.nx + 1] = 1.0
     L = pm.fields(np.eye(pm.nx + 1))
-    Qs = {}
+    dep = np.abs(Abar) > 0
+    groups: dict[tuple, dict[str, np.ndarray]] = {}
     for name in names:
         Q = np.zeros((n, n))
         Q[:pm.nx + 1, :pm.nx + 1] = pm.quadratic_form(name, L)
-        Qs[name] = Q
-    return _quadratic_integrals(Abar, Qs, Z, h)
+        # only the states that feed the ones Q reads matter (MSe: the electrical quantities do not
+        # depend on the beam), so integrate on that closed subset
+        need = np.any(Q != 0, axis=0) | np.any(Q != 0, axis=1)
+        while True:
+            more = need | np.any(dep[need], axis=0)
+            if np.array_equal(more, need):
+                break
+            need = more
+        key = tuple(np.flatnonzero(need))
+        groups.setdefault(key, {})[name] = Q
+    out: dict[str, np.ndarray] = {}
+    for key, Qs in groups.items():
+        idx = np.array(key, dtype=int)
+        if idx.size == 0:
+            out.update({nm: np.zeros(h.size) for nm in Qs})
+            continue
+        sub = np.ix_(idx, idx)
+        out.update(_quadratic_integrals(Abar[sub], {nm: Q[sub] for nm, Q in Qs.items()}, Z[idx], h))
+    return out
 
 
 def _vanloan_energies(pm: PowerModel, names: list[str], X: np.ndarray, V: np.ndarray, t: np.ndarray
@@ -867,11 +927,21 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
     ----------
     sol : Solution (native or co-simulation, port "mse") or TFSolution (port "tf").
     port : "mse" | "tf" | None (None: from the solution).
-    integration : "auto" (exact up to 400 states, else hermite), "exact", "hermite" or "trapezoid".
+    integration : "exact", "hermite" (corrected trapezoid with exact derivatives), "trapezoid",
+        "mixed" (hermite for the electrical domain, trapezoid for the beam, whose fast modes are
+        not resolved by the samples of a large N) or "auto" (exact up to 200 states, else mixed).
     wave : the drive, optional: when given, the grid is checked to contain its breakpoints.
     junctions : also evaluate every bond of the bond graph and the power sum at every
-        junction (``balance["junction_max_W"]``); "auto" does it up to 50 cells.
+        junction (``balance["junction_max_W"]``), on up to 400 samples spread over the run
+        (and the one of peak input power); "auto" does it up to 50 cells.
     """
+    from ._threads import single_blas_thread
+
+    with single_blas_thread():      # small dense algebra: one BLAS thread is faster on shared cores
+        return _analyse(sol, port, integration, wave, junctions)
+
+
+def _analyse(sol, port, integration, wave, junctions) -> EnergyAnalysis:
     t0 = time.perf_counter()
     disc = sol.disc
     if disc is None:
@@ -910,26 +980,28 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
     dtot_V = {k: np.empty(T) for k in per_elem}
     maps = {k: np.empty((N, T)) for k in ("e_line", "e_stored", "e_diss", "e_to_mech")}
     maps.update({k: np.zeros((nb + 1, T)) for k in ("m_in", "m_stored", "m_diss")})
-    cell_P = {k: np.empty((r, T)) for k, r in (("e_diss", N), ("m_diss", nb))}
-    cell_dx = {k: np.empty((r, T)) for k, r in (("e_diss", N), ("m_diss", nb))}
-    cell_dV = {k: np.empty((r, T)) for k, r in (("e_diss", N), ("m_diss", nb))}
     clamp_current = np.empty(T)
     if integration == "auto":
         classes, _ = _step_classes(h)
-        integration = "exact" if (pm.nx <= _EXACT_MAX_STATES and classes.size <= _EXACT_MAX_CLASSES) else "hermite"
-    need_derivatives = integration == "hermite"
+        integration = "exact" if (pm.nx <= _EXACT_MAX_STATES and classes.size <= _EXACT_MAX_CLASSES) else "mixed"
+    # exact derivatives of the powers for the corrected trapezoid rule (not needed otherwise)
+    deriv = {"hermite": set(per_elem), "mixed": {"e_in", "e_diss", "e_to_mech"}}.get(integration, set())
+    cell_dx, cell_dV = (np.empty((N, T)), np.empty((N, T))) if "e_diss" in deriv else (None, None)
     chunk = max(16, int(_CHUNK_ELEMENTS // max(pm.nx, 1)))
     for a in range(0, T, chunk):
         b = min(T, a + chunk)
         Y = np.vstack([X[:, a:b], V[None, a:b]])
         F = pm.fields(Y)
-        Yd = np.vstack([F["xdot"], np.zeros((1, b - a))])
-        Fd = pm.fields(Yd)
+        Fd = pm.fields(np.vstack([F["xdot"], np.zeros((1, b - a))])) if deriv else None
         clamp_current[a:b] = F["i_clamp"][0]
         for k in per_elem:
+            if k == "e_to_mech" and port == "mse":          # no electrical port on the beam
+                totals[k][a:b] = dtot_x[k][a:b] = dtot_V[k][a:b] = 0.0
+                maps["e_to_mech"][:, a:b] = 0.0
+                continue
             P = pm.value(F, k)
             totals[k][a:b] = P.sum(axis=0)
-            if need_derivatives or k in ("e_diss", "m_diss"):
+            if k in deriv:
                 dx_ = pm.derivative(F, Fd, k)
                 aa, bb, wt = prods[k]
                 dV_ = wt[:, None] * (FV[aa] * F[bb] + F[aa] * FV[bb])
@@ -937,9 +1009,9 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
                 dtot_V[k][a:b] = dV_.sum(axis=0)
             if k == "e_diss":
                 maps["e_diss"][:, a:b] = pm.alloc_R @ P
-                cell_P[k][:, a:b] = pm.alloc_R @ P
-                cell_dx[k][:, a:b] = pm.alloc_R @ dx_
-                cell_dV[k][:, a:b] = pm.alloc_R @ dV_
+                if k in deriv:
+                    cell_dx[:, a:b] = pm.alloc_R @ dx_
+                    cell_dV[:, a:b] = pm.alloc_R @ dV_
             elif k == "e_stored":
                 maps["e_stored"][:, a:b] = pm.alloc_C @ P
             elif k == "e_to_mech":
@@ -952,45 +1024,54 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
                 maps["m_stored"][1:, a:b] += P
             elif k == "m_diss":
                 maps["m_diss"][1:, a:b] = P
-                cell_P[k][:, a:b] = P
-                cell_dx[k][:, a:b] = dx_
-                cell_dV[k][:, a:b] = dV_
         for k in energies_pt:
             totals[k][a:b] = pm.value(F, k).sum(axis=0)
         # line power at the cell boundaries
-        line = np.zeros((N, b - a))
-        for p, (k, j, alpha, n1_left, _) in enumerate(pm._crossing):
-            line[k] += F["flux_i"][p] * F["flux_u"][p]
+        line = pm._cross_sum @ (F["flux_i"] * F["flux_u"]) if pm._crossing else np.zeros((N, b - a))
         for p, (k, node, sel) in enumerate(pm._merged_terms):
             line[k] += F["merged_i"][p] * F["merged_u"][p]
-        if not any(k == 0 for k, *_ in pm._crossing):   # no series element at the clamp
+        if not pm._clamp_crossed:   # no series element at the clamp
             line[0] = V[a:b] * F["i_clamp"][0]
         maps["e_line"][:, a:b] = line
     t_fields = time.perf_counter() - t0
 
     # ------------------------------------------------------------ time integration
+    t_int = time.perf_counter()
     integ_names = ["e_in", "e_diss", "e_to_mech", "m_in", "m_diss"]
     if integration == "exact":
         ex = _exact_energies(pm, [k for k in integ_names if not (k == "e_to_mech" and port == "mse")], X, V, t)
         ex.setdefault("e_to_mech", np.zeros(T - 1))
-    elif integration == "hermite":
+    elif integration in ("hermite", "mixed"):
         ex = {k: _hermite(totals[k][None], dtot_x[k][None], dtot_V[k][None], h, slope)[0] for k in integ_names}
+        if integration == "mixed":   # the beam's unresolved fast modes make derivative corrections noise
+            ex.update({k: 0.5 * h * (totals[k][:-1] + totals[k][1:]) for k in ("m_in", "m_diss")})
     else:
         ex = {k: 0.5 * h * (totals[k][:-1] + totals[k][1:]) for k in integ_names}
     E = {k: _cumulative(v) for k, v in ex.items()}
-    cells_J = {k: _hermite(cell_P[k], cell_dx[k], cell_dV[k], h, slope).sum(axis=1) for k in cell_P}
-    m_diss_nodes_J = np.r_[0.0, cells_J["m_diss"]]
+    t_int = time.perf_counter() - t_int
+    # energies per cell / node (where the losses are): trapezoid rule, or the corrected one for the
+    # cells when the derivatives are at hand (hermite, mixed); the domain totals above are exact
+    if "e_diss" in deriv:
+        e_diss_cells_J = _hermite(maps["e_diss"], cell_dx, cell_dV, h, slope).sum(axis=1)
+    else:
+        e_diss_cells_J = np.sum(0.5 * h * (maps["e_diss"][:, :-1] + maps["e_diss"][:, 1:]), axis=1)
+    m_diss_nodes_J = np.sum(0.5 * h * (maps["m_diss"][:, :-1] + maps["m_diss"][:, 1:]), axis=1)
 
     def throughput(P):
         return float(np.sum(0.5 * h * (np.abs(P[:-1]) + np.abs(P[1:]))))
 
+    def gross(P):
+        Pp = np.maximum(P, 0.0)
+        return float(np.sum(0.5 * h * (Pp[:-1] + Pp[1:])))
+
     e_stored_W = totals["e_stored"]
     m_stored_W = totals["m_spring"] + totals["m_kinetic"]
     elec = DomainEnergy("electrical", totals["e_in"], e_stored_W, totals["e_diss"], totals["e_to_mech"],
-                        E["e_in"], totals["E_e_stored"], E["e_diss"], E["e_to_mech"], throughput(totals["e_in"]))
+                        E["e_in"], totals["E_e_stored"], E["e_diss"], E["e_to_mech"], throughput(totals["e_in"]),
+                        gross(totals["e_in"]))
     mech = DomainEnergy("mechanical", totals["m_in"], m_stored_W, totals["m_diss"], np.zeros(T),
                         E["m_in"], totals["E_m_spring"] + totals["E_m_kinetic"], E["m_diss"], np.zeros(T),
-                        throughput(totals["m_in"]))
+                        throughput(totals["m_in"]), gross(totals["m_in"]))
 
     # ------------------------------------------------------------ balances
     def rel(r, scale):
@@ -1002,15 +1083,17 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
     pc = e_inj_cells - maps["e_stored"] - maps["e_diss"] - maps["e_to_mech"]
     scale_e = np.max(np.abs(totals["e_in"])) or 1.0
     scale_m = np.max(np.abs(totals["m_in"])) or 1.0
+
+    def dom_balance(d: DomainEnergy) -> dict:
+        r = abs(d.balance_residual_J)
+        return {"residual_J": d.balance_residual_J, "injected_gross_J": d.injected_gross_J,
+                "injected_net_J": float(d.injected_J[-1]), "throughput_J": d.throughput_J,
+                "relative": rel(r, d.injected_gross_J), "relative_to_net": rel(r, abs(float(d.injected_J[-1]))),
+                "relative_to_throughput": rel(r, d.throughput_J)}
+
     balance = {
-        "electrical": {"residual_J": elec.balance_residual_J, "throughput_J": elec.throughput_J,
-                       "injected_J": float(elec.injected_J[-1]),
-                       "relative": rel(abs(elec.balance_residual_J), elec.throughput_J),
-                       "relative_to_injected": rel(abs(elec.balance_residual_J), abs(float(elec.injected_J[-1])))},
-        "mechanical": {"residual_J": mech.balance_residual_J, "throughput_J": mech.throughput_J,
-                       "injected_J": float(mech.injected_J[-1]),
-                       "relative": rel(abs(mech.balance_residual_J), mech.throughput_J),
-                       "relative_to_injected": rel(abs(mech.balance_residual_J), abs(float(mech.injected_J[-1])))},
+        "electrical": dom_balance(elec),
+        "mechanical": dom_balance(mech),
         "pointwise_electrical_max_relative": float(np.max(np.abs(pe)) / scale_e),
         "pointwise_mechanical_max_relative": float(np.max(np.abs(pmr)) / scale_m),
         "pointwise_cells_max_relative": float(np.max(np.abs(pc)) / scale_e),
@@ -1022,20 +1105,22 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
                                             balance["pointwise_cells_max_relative"])
     if port == "tf":
         r = float(elec.transferred_J[-1] - mech.injected_J[-1])
-        balance["coupling"] = {"residual_J": r, "relative": rel(abs(r), elec.throughput_J),
+        balance["coupling"] = {"residual_J": r, "relative": rel(abs(r), elec.injected_gross_J),
                                "pointwise_max_relative": float(np.max(np.abs(totals["e_to_mech"] - totals["m_in"]))
                                                                / scale_e)}
         tot_r = float(elec.injected_J[-1] - (elec.stored_J[-1] - elec.stored_J[0]) - elec.dissipated_J[-1]
                       - (mech.stored_J[-1] - mech.stored_J[0]) - mech.dissipated_J[-1])
-        balance["total"] = {"residual_J": tot_r, "relative": rel(abs(tot_r), elec.throughput_J)}
+        balance["total"] = {"residual_J": tot_r, "relative": rel(abs(tot_r), elec.injected_gross_J)}
     if junctions == "auto":
         junctions = N <= 50
+    t_junc = time.perf_counter()
     if junctions:
         from .bondgraph import build_bond_graph, energy_coordinates
 
         bg = build_bond_graph(disc, port)
         Tm = energy_coordinates(disc, port)
-        res = bg.junction_power_residuals(Tm @ X, np.vstack([V, np.zeros(T)]))
+        pick = np.unique(np.r_[np.linspace(0, T - 1, min(T, 400)).astype(int), np.argmax(np.abs(totals["e_in"]))])
+        res = bg.junction_power_residuals(Tm @ X[:, pick], np.vstack([V[pick], np.zeros(pick.size)]))
         balance["junction_max_W"] = float(np.max(np.abs(res))) if res.size else 0.0
         balance["junction_max_relative"] = balance["junction_max_W"] / scale_e
     x_nodes = np.arange(nb + 1) * pm.dx
@@ -1043,13 +1128,14 @@ def analyse(sol, port: str | None = None, integration: str = "auto", wave=None,
     meta["sheet_resistance_ohm_sq"] = disc.params.electrochemical.sheet_resistance_ohm_sq
     meta["duration_s"] = float(t[-1] - t[0])
     meta["samples"] = int(T)
-    timing = {"fields_s": t_fields, "total_s": time.perf_counter() - t0}
+    timing = {"fields_s": t_fields, "integration_s": t_int, "junctions_s": time.perf_counter() - t_junc,
+              "total_s": time.perf_counter() - t0}
     return EnergyAnalysis(
         t_s=t, voltage_V=V, port=port, x_cells_m=disc.circuit.x_cells_m, x_boundaries_m=pm.x_boundaries_m,
         x_nodes_m=x_nodes, electrical=elec, mechanical=mech, e_line_W=maps["e_line"],
         e_injected_cells_W=e_inj_cells, e_stored_cells_W=maps["e_stored"], e_dissipated_cells_W=maps["e_diss"],
         e_to_mech_cells_W=maps["e_to_mech"], m_injected_nodes_W=maps["m_in"], m_stored_nodes_W=maps["m_stored"],
-        m_dissipated_nodes_W=maps["m_diss"], e_dissipated_cells_J=cells_J["e_diss"],
+        m_dissipated_nodes_W=maps["m_diss"], e_dissipated_cells_J=e_diss_cells_J,
         m_dissipated_nodes_J=m_diss_nodes_J, integration=integration, balance=balance, meta=meta, timing=timing)
 
 
@@ -1132,20 +1218,21 @@ def _paper_numbers(an: EnergyAnalysis) -> dict[str, float | None]:
         "final_efficiency_mechanical": s["efficiency"]["mechanical"]["final"],
         "electrical_dissipated_J": float(e.dissipated_J[-1]),
         "mechanical_dissipated_J": float(an.mechanical.dissipated_J[-1]),
-        "mechanical_injected_throughput_J": an.mechanical.throughput_J,
+        "mechanical_injected_gross_J": an.mechanical.injected_gross_J,
     }
 
 
 def paper_comparison(sheet_resistance_ohm_sq: float = PAPER_SHEET_RESISTANCE_OHM_SQ, cells: int = 10,
                      coupling: str = "curvature", layout: str = "centred", analysis: EnergyAnalysis | None = None
-                     ) -> list[tuple[str, Any, Any, float | None, bool | None]]:
+                     ) -> list[tuple[str, float, float, float | None, bool | None]]:
     """Rows ``(case, expected, obtained, tolerance, passed)`` against the paper's section 4.2.
 
     The paper's power numbers depend on a sheet resistance it never gives, on how its maps are
     normalised (per cell at N = 10 here) and on its coupling reading: they are reported with
     ``tolerance None`` and ``passed None`` (informational, not a pass/fail).  The last rows are
-    qualitative statements of the paper that hold for any sheet resistance; they carry a
-    tolerance (a bound) and pass or fail.
+    qualitative statements of the paper that hold for any sheet resistance, and the energy
+    balance; they read like ``validation.Check.below``: expected 0, the tolerance is the upper
+    bound of ``obtained`` (0 for "negative"), and they pass or fail.  All values are floats.
     """
     if analysis is None:
         _, analysis = paper_case(sheet_resistance_ohm_sq, cells, coupling=coupling, layout=layout)
@@ -1172,13 +1259,13 @@ def paper_comparison(sheet_resistance_ohm_sq: float = PAPER_SHEET_RESISTANCE_OHM
          n["max_efficiency_mechanical"], None, None),
     ]
     after = n["stored_total_after_switch_W"]
-    rows.append(("energy: stored power negative after the switch (bound: < 0 W)", "< 0", after, 0.0,
+    rows.append(("energy: total stored power after the switch is negative [W] (bound: < 0)", 0.0, after, 0.0,
                  bool(after is not None and after < 0)))
     ratio = n["mechanical_dissipated_J"] / n["electrical_dissipated_J"] if n["electrical_dissipated_J"] else None
-    rows.append(("energy: losses mainly electrochemical (mechanical / electrical dissipated, bound 1e-3)", "<< 1",
+    rows.append(("energy: losses mainly electrochemical (mechanical / electrical dissipated, bound 1e-3)", 0.0,
                  ratio, 1e-3, bool(ratio is not None and ratio < 1e-3)))
-    mr = n["mechanical_dissipated_J"] / n["mechanical_injected_throughput_J"] if n["mechanical_injected_throughput_J"] else None
-    rows.append(("energy: mechanical damping minor at 0.1 Hz (dissipated / throughput, bound 0.05)", "small", mr,
+    mr = n["mechanical_dissipated_J"] / n["mechanical_injected_gross_J"] if n["mechanical_injected_gross_J"] else None
+    rows.append(("energy: mechanical damping minor at 0.1 Hz (dissipated / gross injected, bound 0.05)", 0.0, mr,
                  0.05, bool(mr is not None and mr < 0.05)))
     eb = analysis.balance
     rows.append(("energy: electrical balance closes (relative residual, bound 1e-6)", 0.0,

@@ -56,16 +56,20 @@ def merged_grid(t_out: np.ndarray, breakpoints: np.ndarray) -> tuple[np.ndarray,
     if t_out[0] < 0:
         raise ParameterError(f"time grid starts at {t_out[0]!r} s; it must start at >= 0 (the rest state is at t = 0)")
     bp = np.asarray(breakpoints, dtype=float)
-    bp = bp[(bp > 0) & (bp < t_out[-1])]
-    grid = np.unique(np.r_[0.0, t_out, bp])
-    # drop breakpoints closer than 1e-9 of the span to an existing point
+    bp = np.unique(bp[(bp > 0) & (bp < t_out[-1])])
+    # drop breakpoints closer than 1e-9 of the span to an output time (or to each other)
     tol = 1e-9 * t_out[-1]
-    keep = np.r_[True, np.diff(grid) > tol]
-    is_out = np.isin(grid, t_out)
-    keep |= is_out
-    grid = grid[keep]
-    idx = np.searchsorted(grid, t_out)
-    return grid, idx
+    j = np.clip(np.searchsorted(t_out, bp), 1, t_out.size - 1)
+    near = np.minimum(np.abs(bp - t_out[j - 1]), np.abs(t_out[j] - bp))
+    bp = bp[near > tol]
+    if bp.size:
+        bp = bp[np.r_[True, np.diff(bp) > tol]]
+    start = [] if t_out[0] == 0.0 else [0.0]
+    if not bp.size:
+        grid = np.r_[start, t_out] if start else t_out
+        return grid, np.arange(len(start), grid.size)
+    grid = np.sort(np.concatenate([start, t_out, bp]))
+    return grid, np.searchsorted(grid, t_out)
 
 
 @dataclass

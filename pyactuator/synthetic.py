@@ -135,14 +135,15 @@ def square_drive(amplitude_V: float, frequency_Hz: float, duration_s: float, sam
     return t, V
 
 
-def sample_parameters(params: ActuatorParameters, hidden_effect: str | None = None,
+def sample_parameters(params: ActuatorParameters, hidden_effect: str | Sequence[str] | None = None,
                       effect_values: Mapping[str, float] | None = None, scatter: float = 0.05,
                       seed: int | None = 0) -> tuple[ActuatorParameters, dict[str, float]]:
     """One sample: scattered R, C, alpha and the hidden effect's values.
 
     Returns ``(true_params, values)``: ``true_params`` carries the built-in effect's values in
     ``params.effects`` (so ``ActuatorModel(true_params, (hidden_effect,))`` is the truth),
-    ``values`` the effect's (or outside structure's) parameter values.
+    ``values`` the effect's (or outside structure's) parameter values (``effect.param`` keys
+    for several effects).
     """
     if not (math.isfinite(scatter) and scatter >= 0):
         raise ParameterError(f"scatter = {scatter!r}: must be a finite relative sigma >= 0")
@@ -154,6 +155,20 @@ def sample_parameters(params: ActuatorParameters, hidden_effect: str | None = No
                        strain_to_charge_m3_C=f["strain_to_charge_m3_C"] * factors[2])
     values: dict[str, float] = {}
     if hidden_effect is None:
+        return p, values
+    if not isinstance(hidden_effect, str):
+        # several effects at once: effect_values maps each name to its values
+        names = list(hidden_effect)
+        given = dict(effect_values or {})
+        unknown = set(given) - set(names)
+        if unknown:
+            raise ParameterError(f"effect_values: {sorted(unknown)} are not among the hidden effects {names}")
+        for k, name in enumerate(names):
+            if name in OUTSIDE_STRUCTURES:
+                raise ParameterError(f"hidden_effect {name!r}: an outside structure cannot be combined with others")
+            sub, vals = sample_parameters(p, name, given.get(name), 0.0, None)
+            p = sub
+            values.update({f"{name}.{q}": v for q, v in vals.items()})
         return p, values
     if hidden_effect in OUTSIDE_STRUCTURES:
         values = dict(OUTSIDE_STRUCTURES[hidden_effect])
@@ -192,13 +207,12 @@ NONLINEAR_RTOL = 1e-7
 NONLINEAR_WINDOW_STEPS = 5
 
 
-def _simulate_truth(true_params: ActuatorParameters, effect: str | None, t: np.ndarray, V: np.ndarray,
+def _simulate_truth(true_params: ActuatorParameters, effects: tuple, t: np.ndarray, V: np.ndarray,
                     cells: int, displacement_at_m: Sequence[float]) -> dict[str, np.ndarray]:
     from .compare import simplified_drive
     from .model import ActuatorModel
 
-    effects = (effect,) if effect is not None else ()
-    model = ActuatorModel(true_params, effects)
+    model = ActuatorModel(true_params, tuple(effects))
     wave = simplified_drive(t, V)
     fields = bool(displacement_at_m)
     if model.has_linear_dynamics:
@@ -217,7 +231,7 @@ def _simulate_truth(true_params: ActuatorParameters, effect: str | None, t: np.n
     return out
 
 
-def make_measurement(params: ActuatorParameters, hidden_effect: str | None = None,
+def make_measurement(params: ActuatorParameters, hidden_effect: str | Sequence[str] | None = None,
                      effect_values: Mapping[str, float] | None = None, amplitude_V: float = 1.5,
                      frequency_Hz: float = 0.1, duration_s: float = 30.0, sample_rate_Hz: float = 100.0,
                      rest_s: float = 2.0, cells: int = 40, noise: Mapping[str, float] | None = None,
@@ -228,9 +242,10 @@ def make_measurement(params: ActuatorParameters, hidden_effect: str | None = Non
     Parameters
     ----------
     params : nominal parameters (e.g. a preset); R, C and alpha are scattered around them.
-    hidden_effect : None (control), a registered effect name, or an outside structure
-        (:data:`OUTSIDE_STRUCTURES`).
-    effect_values : the hidden effect's parameter values (default :data:`DEFAULT_EFFECT_VALUES`).
+    hidden_effect : None (control), a registered effect name, an outside structure
+        (:data:`OUTSIDE_STRUCTURES`), or a sequence of registered effect names (several at once).
+    effect_values : the hidden effect's parameter values (default :data:`DEFAULT_EFFECT_VALUES`);
+        for a sequence of effects, ``{effect: {param: value}}``.
     amplitude_V, frequency_Hz : square drive (+A first) [V], [Hz].
     duration_s, sample_rate_Hz : record length [s] and sampling [Hz].
     rest_s : 0 V before the drive starts [s].
@@ -245,7 +260,12 @@ def make_measurement(params: ActuatorParameters, hidden_effect: str | None = Non
         raise ParameterError(f"cells = {cells!r}: must be >= 1")
     true_params, values = sample_parameters(params, hidden_effect, effect_values, scatter, seed)
     t, V = square_drive(amplitude_V, frequency_Hz, duration_s, sample_rate_Hz, rest_s)
-    builtin = hidden_effect if (hidden_effect is not None and hidden_effect not in OUTSIDE_STRUCTURES) else None
+    if hidden_effect is None or (isinstance(hidden_effect, str) and hidden_effect in OUTSIDE_STRUCTURES):
+        builtin: tuple = ()
+    elif isinstance(hidden_effect, str):
+        builtin = (hidden_effect,)
+    else:
+        builtin = tuple(hidden_effect)
     out = _simulate_truth(true_params, builtin, t, V, cells, displacement_at_m)
     disp = {float(x): out[f"@{float(x)!r}"] for x in displacement_at_m}
     if hidden_effect == "displacement_drift":
@@ -267,7 +287,8 @@ def make_measurement(params: ActuatorParameters, hidden_effect: str | None = Non
     current = out["current_A"] + sig.get("current_A", 0.0) * e_i
     tip = out["tip_displacement_m"] + sig.get("tip_displacement_m", 0.0) * e_v
     disp = {x: v + sig.get("tip_displacement_m", 0.0) * rng.normal(0.0, 1.0, t.size) for x, v in disp.items()}
-    meta = {"source": "pyactuator.synthetic.make_measurement", "hidden_effect": hidden_effect or "none",
+    hidden_text = (hidden_effect if isinstance(hidden_effect, str) else "+".join(hidden_effect)) if hidden_effect else "none"
+    meta = {"source": "pyactuator.synthetic.make_measurement", "hidden_effect": hidden_text,
             "seed": str(seed), "cells": str(cells), "scatter": repr(scatter),
             "amplitude_V": repr(amplitude_V), "frequency_Hz": repr(frequency_Hz), "rest_s": repr(rest_s),
             "length_m": repr(true_params.geometry.length_m),
@@ -292,6 +313,6 @@ def make_measurements(params: ActuatorParameters, amplitudes_V: Sequence[float] 
     for k, a in enumerate(amplitudes_V):
         m = make_measurement(params, hidden_effect, amplitude_V=float(a), seed=seed,
                              noise_seed=(k if seed is None else seed * 1000 + k), **kwargs)
-        m.source = f"synthetic {hidden_effect or 'none'} {float(a):g} V"
+        m.source = f"synthetic {m.meta['hidden_effect']} {float(a):g} V"
         out.append(m)
     return out

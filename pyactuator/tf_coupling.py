@@ -169,23 +169,30 @@ class TFCoupling:
 
     def __init__(self, disc):
         check_tf_supported(disc)
+        from ._threads import single_blas_thread
+
+        self.disc = disc
+        t0 = time.perf_counter()
+        with single_blas_thread():
+            self._setup()
+        self.setup_time_s = time.perf_counter() - t0
+
+    def _setup(self) -> None:
         from scipy.linalg import eig, solve
 
         from .modal import ModalSystem
 
-        self.disc = disc
-        t0 = time.perf_counter()
+        disc = self.disc
         self.A, self.B, self.state_names = tf_state_space(disc)
         lam, vec = eig(self.A)
         cond = np.linalg.cond(vec)
-        if not np.isfinite(cond) or cond > 1e12:
-            raise SimulationError(f"TF-coupled system: eigenvectors too ill-conditioned (cond {cond:.3g}); "
-                                  "use method='expm'")
         self.eigenvector_condition = float(cond)
+        #: "eig" unless the eigenvectors are too ill-conditioned for it, then "expm"
+        self.default_method = "eig" if (np.isfinite(cond) and cond < 1e10) else "expm"
         Bm = solve(vec, self.B.astype(complex))
-        self.system = ModalSystem(lam, Bm[:, None], vec, [0])
+        self._vec = vec
+        self.system = ModalSystem(lam, Bm[:, None], [np.zeros((lam.size, 0), dtype=complex)], [0])
         self.readouts = self._readouts()
-        self.setup_time_s = time.perf_counter() - t0
 
     def _readouts(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Output maps (rows over the states, coefficient of V) of every Solution field."""
@@ -217,10 +224,15 @@ class TFCoupling:
         out["coupling_V"] = (E, np.zeros(ns))
         return out
 
-    def response(self, wave: Waveform, t_s: np.ndarray, names: list[str], method: str = "eig") -> dict:
-        """Named outputs on ``t_s`` from rest (each (rows, T)), plus ``voltage_V``."""
+    def response(self, wave: Waveform, t_s: np.ndarray, names: list[str], method: str | None = None) -> dict:
+        """Named outputs on ``t_s`` from rest (each (rows, T)), plus ``voltage_V``.
+
+        ``method``: "eig" (modal, exact first-order hold), "expm" (matrix-exponential steps, a
+        reference), None for :attr:`default_method`.
+        """
         from .native import merged_grid
 
+        method = method or self.default_method
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: unknown; allowed: {', '.join(METHODS)}")
         t_s = np.asarray(t_s, dtype=float)
@@ -229,7 +241,9 @@ class TFCoupling:
         R = np.vstack([self.readouts[n][0] for n in names])
         D = np.concatenate([self.readouts[n][1] for n in names])
         if method == "eig":
-            Y = self.system.simulate(grid, V[None, :], self.system.readout(0, R))
+            from .modal import cmatmul
+
+            Y = self.system.simulate(grid, V[None, :], cmatmul(R, self._vec))   # modes -> outputs
         else:
             Y = R @ _expm_states(self.A, self.B, grid, V)
         Y = Y[:, idx] + D[:, None] * V[idx][None, :]
@@ -238,14 +252,17 @@ class TFCoupling:
         out["voltage_V"] = V[idx]
         return out
 
-    def solve(self, wave: Waveform, t_s: np.ndarray, fields: bool = True, method: str = "eig") -> TFSolution:
+    def solve(self, wave: Waveform, t_s: np.ndarray, fields: bool = True, method: str | None = None) -> TFSolution:
         """Simulate from rest on the times ``t_s`` [s]; returns a :class:`TFSolution`."""
         names = ["current_A", "tip_displacement_m"]
         if fields:
             names += ["u_V", "i_A", "q_C", "v_m", "kappa_1_m", "vdot_m_s", "state_V", "capacitor_V", "coupling_V"]
+        from ._threads import single_blas_thread
+
         t0 = time.perf_counter()
-        out = self.response(wave, t_s, names, method)
-        base = Solution.from_arrays(self.disc, t_s, out, wave=wave, solver=f"native-tf-{method}",
+        with single_blas_thread():
+            out = self.response(wave, t_s, names, method)
+        base = Solution.from_arrays(self.disc, t_s, out, wave=wave, solver=f"native-tf-{method or self.default_method}",
                                     info={"setup_time_s": self.setup_time_s,
                                           "solve_time_s": time.perf_counter() - t0,
                                           "eigenvector_condition": self.eigenvector_condition})

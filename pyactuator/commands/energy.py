@@ -26,8 +26,8 @@ def register(sub) -> None:
     p.add_argument("--port", choices=["mse", "tf"], default="mse",
                    help="coupling port: the paper's modulated effort source (default) or the "
                    "energy-consistent transformer (pyactuator.tf_coupling)")
-    p.add_argument("--integration", choices=["auto", "exact", "hermite", "trapezoid"], default="auto",
-                   help="time integration of the powers (default auto: exact up to 400 states)")
+    p.add_argument("--integration", choices=["auto", "exact", "mixed", "hermite", "trapezoid"], default="auto",
+                   help="time integration of the powers (default auto: exact up to 200 states, else mixed)")
     p.add_argument("--json", metavar="FILE", help="write the summary and balance residuals as JSON")
     p.add_argument("--plot", metavar="DIR", help="write fig13_power_maps.png, fig14_total_power.png, "
                    "fig15_efficiency.png into DIR")
@@ -39,7 +39,7 @@ def register(sub) -> None:
 def run_energy(args: argparse.Namespace) -> int:
     import time
 
-    from ..energy import analyse, energy_time_grid, paper_comparison
+    from ..energy import analyse, paper_comparison, with_breakpoints
     from ..errors import ParameterError
     from ..native import NativeSolver
 
@@ -47,12 +47,8 @@ def run_energy(args: argparse.Namespace) -> int:
     wave, t_out = wave_from_args(args)
     if args.port == "tf" and args.solver == "ngspice":
         raise ParameterError("--port tf is one linear system solved natively; use --solver native")
-    if args.drive:
-        t = t_out
-        period = None
-    else:
-        t = energy_time_grid(wave, float(t_out[-1]), float(t_out[1] - t_out[0]))
-        period = 1.0 / args.frequency if args.wave in ("square", "sine") else None
+    t = with_breakpoints(t_out, wave)          # the drive is linear between samples
+    period = None if args.drive else (1.0 / args.frequency if args.wave in ("square", "sine") else None)
     disc = model.discretise(args.cells, args.layout)
     t0 = time.perf_counter()
     if args.port == "tf":
@@ -66,7 +62,7 @@ def run_energy(args: argparse.Namespace) -> int:
     else:
         sol = NativeSolver(disc).solve(wave, t, fields=True)
     t_sim = time.perf_counter() - t0
-    an = analyse(sol, port=args.port, integration=args.integration, wave=None if args.drive else wave)
+    an = analyse(sol, port=args.port, integration=args.integration, wave=wave)
     an.timing["simulation_s"] = t_sim
     print(an.table(period))
     print(f"(simulation {t_sim:.3g} s, analysis {an.timing['total_s']:.3g} s)")

@@ -1,0 +1,43 @@
+"""Paper fig. 13 a-f: power maps over x and t for the 9375 um sample, +/-1.5 V, 0.1 Hz, N = 10, 20 s.
+
+(a) injected electrical power along the electrodes P_i = u i, (b) injected mechanical power (the
+coupling source's work on the beam), (c) stored electrochemical, (d) stored mechanical,
+(e) dissipated electrochemical, (f) dissipated mechanical -- per cell (electrical) or beam node
+(mechanical), in W, not per unit length.
+
+Assumption: the electrodes' sheet resistance, which the paper never gives, is 20 ohm/sq
+(``pyactuator.energy.PAPER_SHEET_RESISTANCE_OHM_SQ``).  With 0 ohm/sq every cell sees the clamp
+voltage: the maps (a), (c), (e) become uniform along x and (a) is V i_clamp everywhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pyactuator.energy import PAPER_SHEET_RESISTANCE_OHM_SQ, paper_case, plot_power_maps
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="demo-output", help="directory for the figure (default demo-output)")
+    p.add_argument("--sheet-resistance", type=float, default=PAPER_SHEET_RESISTANCE_OHM_SQ, metavar="OHM_SQ",
+                   help=f"assumed sheet resistance (default {PAPER_SHEET_RESISTANCE_OHM_SQ:g} ohm/sq)")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sol, an = paper_case(args.sheet_resistance)
+    path = out / "fig13_power_maps.png"
+    plot_power_maps(an, path)
+    ce = an.summary()["cell_extremes"]
+    st, di = ce["electrical_stored_min"], ce["electrical_dissipated_max"]
+    print(f"wrote {path}: per cell, stored electrochemical power min {st['value_W'] * 1e3:.3f} mW "
+          f"(x = {st['x_m'] * 1e3:.2f} mm, t = {st['t_s']:.4g} s; paper -1.11 mW), dissipated max "
+          f"{di['value_W'] * 1e3:.3f} mW (x = {di['x_m'] * 1e3:.2f} mm, t = {di['t_s']:.4g} s; paper 3.27 mW); "
+          f"sheet resistance {args.sheet_resistance:g} ohm/sq (assumed)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
