@@ -36,6 +36,7 @@ class Check:
     tolerance: float
     passed: bool
     note: str = ""
+    informational: bool = False
 
     @classmethod
     def close(cls, case: str, expected: float, obtained: float, tolerance: float, note: str = "",
@@ -278,6 +279,25 @@ def case_time_step(with_ngspice: bool = True) -> list[Check]:
     return rows
 
 
+def case_energy() -> list[Check]:
+    """Energy balance and the paper's section 4.2 numbers (pyactuator.energy.paper_comparison).
+
+    The paper's power and efficiency values depend on a sheet resistance it never gives: they
+    are shown as informational rows (no pass / fail); the balance and the qualitative
+    statements that hold for any sheet resistance pass or fail.
+    """
+    from .energy import paper_comparison
+
+    rows = []
+    for case, expected, obtained, tol, passed in paper_comparison():
+        if passed is None:
+            rows.append(Check(case, float(expected), float(obtained), float("nan"), True,
+                              "paper value vs model; informational", informational=True))
+        else:
+            rows.append(Check(case, float(expected), float(obtained), float(tol), bool(passed)))
+    return rows
+
+
 CASES: dict[str, Callable[..., list[Check]]] = {
     "rc": case_rc,
     "line": case_line_order,
@@ -288,6 +308,7 @@ CASES: dict[str, Callable[..., list[Check]]] = {
     "convergence": case_convergence_N,
     "coupling": case_coupling_readings,
     "time-step": case_time_step,
+    "energy": case_energy,
 }
 _NEEDS_NGSPICE = {"rc", "cross-check", "time-step"}
 
@@ -308,8 +329,12 @@ def format_table(rows: list[Check]) -> str:
     w = max(len(r.case) for r in rows)
     lines = [f"{'case':{w}s}  {'expected':>12s}  {'obtained':>12s}  {'tolerance':>9s}  pass"]
     for r in rows:
-        lines.append(f"{r.case:{w}s}  {r.expected:12.6g}  {r.obtained:12.6g}  {r.tolerance:9.2g}  "
-                     f"{'yes' if r.passed else 'NO'}" + (f"   ({r.note})" if r.note else ""))
-    n_fail = sum(not r.passed for r in rows)
-    lines.append(f"{len(rows) - n_fail} passed, {n_fail} failed")
+        verdict = "info" if r.informational else ("yes" if r.passed else "NO")
+        tol = "-" if r.informational else f"{r.tolerance:.2g}"
+        lines.append(f"{r.case:{w}s}  {r.expected:12.6g}  {r.obtained:12.6g}  {tol:>9s}  {verdict}"
+                     + (f"   ({r.note})" if r.note else ""))
+    checked = [r for r in rows if not r.informational]
+    n_fail = sum(not r.passed for r in checked)
+    lines.append(f"{len(checked) - n_fail} passed, {n_fail} failed"
+                 + (f" ({len(rows) - len(checked)} informational rows)" if len(rows) > len(checked) else ""))
     return "\n".join(lines)
