@@ -82,7 +82,6 @@ which makes each evaluation 3-4 times cheaper; the tolerances of the optimiser a
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -141,32 +140,8 @@ def _jsonable(obj):
     return j(obj)
 
 
-@contextlib.contextmanager
-def _nonlinear_solver_options(rtol: float, window_steps: int):
-    """Within the block, :class:`pyactuator.nonlinear.NonlinearSolver` defaults to these options.
-
-    Work-around: :func:`pyactuator.fit.fit_model` builds ``NonlinearSolver(disc)`` with the
-    library defaults and has no way to pass solver options; the class it looks up is
-    swapped for a subclass with other defaults for the duration of one candidate fit
-    (single-threaded use only).
-    """
-    from . import nonlinear
-
-    original = nonlinear.NonlinearSolver
-
-    class _Configured(original):  # type: ignore[misc, valid-type]
-        def __init__(self, disc, **kwargs):
-            kwargs.setdefault("rtol", rtol)
-            kwargs.setdefault("window_steps", window_steps)
-            super().__init__(disc, **kwargs)
-
-    _Configured.__name__ = original.__name__
-    _Configured.__qualname__ = original.__qualname__
-    nonlinear.NonlinearSolver = _Configured
-    try:
-        yield
-    finally:
-        nonlinear.NonlinearSolver = original
+#: Options of the non-linear solver during candidate fits (looser than the library default).
+NONLINEAR_SOLVER_OPTIONS = {"rtol": NONLINEAR_RTOL, "window_steps": NONLINEAR_WINDOW_STEPS}
 
 
 def _noise_weights(meas: list[Measurement]) -> list[dict[str, float]]:
@@ -1133,8 +1108,7 @@ class _Engine:
         if nonlinear:
             opts.update(diff_step=NONLINEAR_DIFF_STEP, ftol=NONLINEAR_FTOL, xtol=NONLINEAR_FTOL,
                         max_nfev=max(20, self.max_nfev // 5))
-            with _nonlinear_solver_options(NONLINEAR_RTOL, NONLINEAR_WINDOW_STEPS):
-                res = fit_model(self.meas, model, free, **opts, **kw)
+            res = fit_model(self.meas, model, free, **opts, **kw, solver_options=NONLINEAR_SOLVER_OPTIONS)
         else:
             opts.update(ftol=LINEAR_FTOL, xtol=LINEAR_FTOL, max_nfev=self.max_nfev)
             res = fit_model(self.meas, model, free, **opts, **kw)
@@ -1146,8 +1120,10 @@ class _Engine:
         if model.has_linear_dynamics and model.is_linear:
             outs = model_outputs(self.meas, model, self.cells, self.layout)
         else:
-            with _nonlinear_solver_options(NONLINEAR_RTOL, NONLINEAR_WINDOW_STEPS):
-                outs = model_outputs(self.meas, model, self.cells, self.layout)
+            from .nonlinear import NonlinearSolver
+
+            solver = NonlinearSolver(model.discretise(self.cells, self.layout), **NONLINEAR_SOLVER_OPTIONS)
+            outs = model_outputs(self.meas, model, self.cells, self.layout, solver=solver)
         self.nfev += 1
         parts = []
         for m, o, w in zip(self.meas, outs, self.weights):

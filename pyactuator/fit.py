@@ -380,7 +380,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
               progress: Callable[[dict], Any] | None = None, max_nfev: int = 500, *,
               start: Mapping[str, float] | None = None, channels: Sequence[str] | None = None,
               layout: str = "centred", diff_step: float = 1e-6, ftol: float = 1e-10,
-              xtol: float = 1e-10) -> FitResult:
+              xtol: float = 1e-10, solver_options: Mapping[str, Any] | None = None) -> FitResult:
     """Fit ``free`` parameters of ``model`` to ``measurements`` jointly (see the module docstring).
 
     Parameters
@@ -406,6 +406,9 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
     layout : ladder layout of the model.
     diff_step : finite-difference step in x (relative change for log parameters).
     ftol, xtol : tolerances of :func:`scipy.optimize.least_squares`.
+    solver_options : keyword arguments for the non-linear solver
+        (:class:`pyactuator.nonlinear.NonlinearSolver`, e.g. ``rtol``), used when the model
+        has non-linear effects; the linear native solver takes none.
     """
     from scipy.optimize import least_squares
 
@@ -418,9 +421,11 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
         raise ParameterError("fit_model: no measurement given")
     if isinstance(model, ActuatorParameters):
         model = ActuatorModel(model)
+    solver_kwargs: dict[str, Any] = {}
     if model.is_linear:
         solver_class = NativeSolver
     else:
+        solver_kwargs = dict(solver_options or {})
         try:
             from .nonlinear import NonlinearSolver as solver_class
         except ImportError as exc:  # pragma: no cover - the non-linear solver ships with the package
@@ -504,7 +509,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
         state["nfev"] += 1
         try:
             p = _apply(model.params, fps, values_of(x))
-            solver = solver_class(model.with_params(p).discretise(cells, layout))
+            solver = solver_class(model.with_params(p).discretise(cells, layout), **solver_kwargs)
             outs = []
             for s in setups:
                 r = solver.response(s["drive"], s["meas"].t_s, s["names"])
