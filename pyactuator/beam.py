@@ -30,22 +30,12 @@ import numpy as np
 from .errors import ParameterError
 from .parameters import Geometry, Mechanical
 
-__all__ = ["Beam"]
+__all__ = ["Beam", "BeamConstants"]
 
 
-@dataclass(frozen=True)
-class Beam:
-    """Discrete cantilever of ``cells`` segments; matrices act on v_1 .. v_N [m]."""
+class BeamConstants:
+    """Constants shared by the beam models (needs ``geometry``, ``mechanical``, ``cells``)."""
 
-    geometry: Geometry
-    mechanical: Mechanical
-    cells: int
-
-    def __post_init__(self) -> None:
-        if int(self.cells) < 2:
-            raise ParameterError(f"beam cells = {self.cells!r}: must be >= 2 (a cantilever needs a curvature node)")
-
-    # ------------------------------------------------------------------ constants
     @property
     def dx_m(self) -> float:
         """Node spacing L / N [m]."""
@@ -70,6 +60,19 @@ class Beam:
     def x_nodes_m(self) -> np.ndarray:
         """Node positions x_0 .. x_N [m]."""
         return np.arange(self.cells + 1) * self.dx_m
+
+
+@dataclass(frozen=True)
+class Beam(BeamConstants):
+    """Discrete cantilever of ``cells`` segments; matrices act on v_1 .. v_N [m]."""
+
+    geometry: Geometry
+    mechanical: Mechanical
+    cells: int
+
+    def __post_init__(self) -> None:
+        if int(self.cells) < 2:
+            raise ParameterError(f"beam cells = {self.cells!r}: must be >= 2 (a cantilever needs a curvature node)")
 
     # ------------------------------------------------------------------ operators
     @cached_property

@@ -36,6 +36,19 @@ __all__ = ["NativeSolver", "simulate_native", "merged_grid", "time_grid", "mecha
 AUTO_FIELDS_LIMIT = 4_000_000
 
 
+def solution_outputs(disc: Discretisation, t_s: np.ndarray, fields: bool | str) -> list[str]:
+    """Output names a solver computes for a Solution: signals, plus the fields when asked.
+
+    ``fields="auto"`` computes fields when cells x samples <= AUTO_FIELDS_LIMIT.
+    """
+    if fields == "auto":
+        fields = disc.cells * np.size(t_s) <= AUTO_FIELDS_LIMIT
+    names = ["current_A", "tip_displacement_m"]
+    if fields:
+        names += ["u_V", "i_A", "q_C", "v_m", "kappa_1_m", "vdot_m_s", "state_V"]
+    return names
+
+
 def time_grid(duration_s: float, step_s: float) -> np.ndarray:
     """Uniform output grid 0, step, ..., duration [s] (duration rounded to whole steps)."""
     if not (np.isfinite(duration_s) and duration_s > 0):
@@ -158,11 +171,7 @@ class NativeSolver:
         fields when cells x samples <= 4e6.
         """
         t_s = np.asarray(t_s, dtype=float)
-        if fields == "auto":
-            fields = self.disc.cells * t_s.size <= AUTO_FIELDS_LIMIT
-        names = ["current_A", "tip_displacement_m"]
-        if fields:
-            names += ["u_V", "i_A", "q_C", "v_m", "kappa_1_m", "vdot_m_s", "state_V"]
+        names = solution_outputs(self.disc, t_s, fields)
         t0 = time.perf_counter()
         out = self.response(wave, t_s, names)
         return Solution.from_arrays(

@@ -56,7 +56,7 @@ import numpy as np
 
 from .errors import ParameterError, SimulationError
 from .model import ActuatorModel, Discretisation, beam_displacement_operator, beam_dofs, beam_slope_operator
-from .native import AUTO_FIELDS_LIMIT, NativeSolver, deflection_readout_plan, time_grid
+from .native import NativeSolver, deflection_readout_plan, solution_outputs, time_grid
 from .solution import Solution
 from .waveforms import Waveform
 
@@ -464,11 +464,7 @@ class NonlinearSolver:
             sol.info["method"] = "modal (linear state equations)"
             return sol
         t_s = np.asarray(t_s, dtype=float)
-        if fields == "auto":
-            fields = self.disc.cells * t_s.size <= AUTO_FIELDS_LIMIT
-        names = ["current_A", "tip_displacement_m"]
-        if fields:
-            names += ["u_V", "i_A", "q_C", "v_m", "kappa_1_m", "vdot_m_s", "state_V"]
+        names = solution_outputs(self.disc, t_s, fields)
         t0 = time.perf_counter()
         out = self.response(wave, t_s, names)
         info = {"setup_time_s": self.setup_time_s, "solve_time_s": time.perf_counter() - t0,

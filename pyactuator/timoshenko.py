@@ -50,6 +50,7 @@ from functools import cached_property
 
 import numpy as np
 
+from .beam import BeamConstants
 from .errors import ParameterError
 from .parameters import Geometry, Mechanical
 
@@ -62,7 +63,7 @@ _EB_ROOTS = np.array([1.8751040687, 4.6940911330, 7.8547574382, 10.9955407349, 1
 
 
 @dataclass(frozen=True)
-class TimoshenkoBeam:
+class TimoshenkoBeam(BeamConstants):
     """Discrete Timoshenko cantilever of ``cells`` segments; DOFs ``[v_1..v_N, psi_0..psi_{N-1}]``.
 
     Offers the interface the solvers use on :class:`pyactuator.beam.Beam` (``modes``,
@@ -86,16 +87,6 @@ class TimoshenkoBeam:
 
     # ------------------------------------------------------------------ constants
     @property
-    def dx_m(self) -> float:
-        """Node spacing L / N [m]."""
-        return self.geometry.length_m / self.cells
-
-    @property
-    def bending_stiffness_N_m2(self) -> float:
-        """E I [N m^2]."""
-        return self.mechanical.young_modulus_Pa * self.geometry.second_moment_m4
-
-    @property
     def shear_modulus_Pa(self) -> float:
         """G = E / (2 (1 + nu)) [Pa]."""
         return self.mechanical.young_modulus_Pa / (2.0 * (1.0 + self.poisson_ratio))
@@ -106,24 +97,9 @@ class TimoshenkoBeam:
         return self.shear_coefficient * self.shear_modulus_Pa * self.geometry.cross_section_m2
 
     @property
-    def mass_per_length_kg_m(self) -> float:
-        """rho A [kg/m]."""
-        return self.mechanical.density_kg_m3 * self.geometry.cross_section_m2
-
-    @property
     def rotary_inertia_per_length_kg_m(self) -> float:
         """rho I [kg m]."""
         return self.mechanical.density_kg_m3 * self.geometry.second_moment_m4
-
-    @property
-    def decay_rate_1_s(self) -> float:
-        """gamma = xi / (2 rho A) [1/s], the decay rate of every mode."""
-        return self.mechanical.damping_N_s_m2 / (2.0 * self.mass_per_length_kg_m)
-
-    @property
-    def x_nodes_m(self) -> np.ndarray:
-        """Node positions x_0 .. x_N [m]."""
-        return np.arange(self.cells + 1) * self.dx_m
 
     @property
     def dof_names(self) -> list[str]:
