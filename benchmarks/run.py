@@ -1,8 +1,11 @@
-"""Run every benchmark script in this folder (`make bench`); each prints its own table."""
+"""Run every benchmark script in this folder (`make bench`), each in its own process.
+
+Each script prints its own table of times and ratios measured in that one run.
+"""
 
 from __future__ import annotations
 
-import runpy
+import subprocess
 import sys
 from pathlib import Path
 
@@ -10,10 +13,14 @@ HERE = Path(__file__).resolve().parent
 
 
 def main() -> int:
+    failed = []
     for script in sorted(HERE.glob("bench_*.py")):
         print(f"\n=== {script.name} ===", flush=True)
-        runpy.run_path(str(script), run_name="__main__")
-    return 0
+        if subprocess.run([sys.executable, str(script)]).returncode != 0:
+            failed.append(script.name)
+    if failed:
+        print("failed: " + ", ".join(failed), file=sys.stderr)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

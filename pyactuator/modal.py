@@ -163,15 +163,20 @@ class ModalSystem:
             for a in range(0, group.size, chunk):
                 sel = group[a:a + chunk]
                 lam = lam_all[sel] if dtype is complex else lam_all[sel].real.astype(complex)
-                # real matmuls only: complex BLAS is an order of magnitude slower on some CPUs
-                X = B_all[sel].real @ u
-                if dtype is complex:
-                    X = X + 1j * (B_all[sel].imag @ u)
+                Bsel = B_all[sel] if dtype is complex else B_all[sel].real
+                single = u.shape[0] == 1
+                if single:   # scalar drive: filter u itself with the input gain folded into b
+                    X, gain = u, Bsel[:, 0]
+                else:        # real matmuls only: complex BLAS is ~20x slower on some CPUs
+                    X = Bsel.real @ u if dtype is float else (Bsel.real @ u + 1j * (Bsel.imag @ u))
+                    gain = None
                 coeffs = [tuple(c if dtype is complex else c.real for c in step_coefficients(lam, hc))
                           for hc in h_class]
                 Z = np.zeros((sel.size, n_t), dtype=dtype)
                 for rs, re in runs:
                     p, g0, g1 = coeffs[inv[rs]]
+                    if gain is not None:
+                        g0, g1 = g0 * gain, g1 * gain
                     if re - rs >= _LFILTER_MIN_RUN:
                         _filter_run(Z, X, rs, re, p, g0, g1)
                     else:
@@ -186,11 +191,15 @@ class ModalSystem:
 
 
 def _filter_run(Z, X, rs, re, p, g0, g1) -> None:
-    """Z[:, rs+1 .. re] from Z[:, rs] by lfilter: Z_{n+1} = p Z_n + g0 X_n + g1 X_{n+1}."""
+    """Z[:, rs+1 .. re] from Z[:, rs] by lfilter: Z_{n+1} = p Z_n + g0 X_n + g1 X_{n+1}.
+
+    ``X`` has one row per mode, or a single row shared by every mode.
+    """
     from scipy.signal import lfilter
 
+    shared = X.shape[0] == 1
     for j in range(p.size):
-        x = X[j, rs:re + 1]
+        x = X[0 if shared else j, rs:re + 1]
         zi = [Z[j, rs] - g1[j] * x[0]]
         Z[j, rs:re + 1] = lfilter([g1[j], g0[j]], [1.0, -p[j]], x, zi=zi)[0]
 
