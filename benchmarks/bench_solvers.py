@@ -1,7 +1,8 @@
 """Native solver vs co-simulation vs a straightforward scipy solve_ivp (BDF) of the same equations.
 
 The paper's case (+/-1.5 V, 0.1 Hz, 20 s, 1 ms output step; sheet resistance 20 ohm/sq) for
-N = 10, 100, 1000. Native times include building the solver (eigendecompositions); "native
+N = 10, 100, 1000. Times are the best of 3 calls (1 when a call takes over 1 s). Native times include building the
+solver (eigendecompositions); "native
 outputs" computes only what a fit needs (clamp current, tip displacement). solve_ivp
 integrates dx/dt = A x + B V(t) (``Discretisation.state_space``) piecewise between the drive's
 breakpoints with the constant Jacobian A, rtol 1e-6. BDF has to resolve the beam's lightly
@@ -47,10 +48,16 @@ def solve_ivp_reference(disc, wave, t):
 IVP_WINDOW_S = 0.2
 
 
-def timed(fn):
-    t0 = time.perf_counter()
-    r = fn()
-    return time.perf_counter() - t0, r
+def timed(fn, repeat: int = 3):
+    """Best wall time of ``repeat`` calls (one call when it takes more than a second) and the result."""
+    best, r = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        r = fn()
+        best = min(best, time.perf_counter() - t0)
+        if best > 1.0:
+            break
+    return best, r
 
 
 def main() -> int:
@@ -64,8 +71,9 @@ def main() -> int:
     for n in (10, 100, 1000):
         disc = ActuatorModel(params).discretise(n)
         t_native, _ = timed(lambda: NativeSolver(disc).solve(wave, t, fields=n <= 100))
-        tracemalloc.start()
         t_out, _ = timed(lambda: NativeSolver(disc).response(wave, t, ["current_A", "tip_displacement_m"]))
+        tracemalloc.start()  # separate run: tracing slows allocation
+        NativeSolver(disc).response(wave, t, ["current_A", "tip_displacement_m"])
         peak = tracemalloc.get_traced_memory()[1] / 2**20
         tracemalloc.stop()
         t_cosim, _ = timed(lambda: CoSimulation(disc).solve(wave, t, fields=False))
