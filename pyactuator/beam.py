@@ -61,6 +61,23 @@ class BeamConstants:
         """Node positions x_0 .. x_N [m]."""
         return np.arange(self.cells + 1) * self.dx_m
 
+    @cached_property
+    def weights(self) -> np.ndarray:
+        """Trapezoid weights of the curvature nodes 0 .. N-1."""
+        w = np.ones(self.cells)
+        w[0] = 0.5
+        return w
+
+    @cached_property
+    def cell_to_node(self) -> np.ndarray:
+        """P (N x N): active curvature at nodes 0 .. N-1 from the N cell values."""
+        n = self.cells
+        P = np.zeros((n, n))
+        P[0, 0] = 1.0
+        for j in range(1, n):
+            P[j, j - 1] = P[j, j] = 0.5
+        return P
+
 
 @dataclass(frozen=True)
 class Beam(BeamConstants):
@@ -87,23 +104,6 @@ class Beam(BeamConstants):
             D[j, j - 1] = -2.0 / h2
             D[j, j] = 1.0 / h2
         return D
-
-    @cached_property
-    def weights(self) -> np.ndarray:
-        """Trapezoid weights of the curvature nodes 0 .. N-1."""
-        w = np.ones(self.cells)
-        w[0] = 0.5
-        return w
-
-    @cached_property
-    def cell_to_node(self) -> np.ndarray:
-        """P (N x N): active curvature at nodes 0 .. N-1 from the N cell values."""
-        n = self.cells
-        P = np.zeros((n, n))
-        P[0, 0] = 1.0
-        for j in range(1, n):
-            P[j, j - 1] = P[j, j] = 0.5
-        return P
 
     @cached_property
     def mass_diagonal(self) -> np.ndarray:

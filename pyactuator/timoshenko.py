@@ -136,23 +136,6 @@ class TimoshenkoBeam(BeamConstants):
         return G
 
     @cached_property
-    def weights(self) -> np.ndarray:
-        """Trapezoid weights of the curvature nodes 0 .. N-1 (as :class:`Beam`)."""
-        w = np.ones(self.cells)
-        w[0] = 0.5
-        return w
-
-    @cached_property
-    def cell_to_node(self) -> np.ndarray:
-        """P (N x N): active curvature at nodes 0 .. N-1 from the N cell values (as :class:`Beam`)."""
-        n = self.cells
-        P = np.zeros((n, n))
-        P[0, 0] = 1.0
-        for j in range(1, n):
-            P[j, j - 1] = P[j, j] = 0.5
-        return P
-
-    @cached_property
     def stiffness(self) -> np.ndarray:
         """K = dx (E I Dk^T W Dk + k G A Dg^T Dg) (symmetric positive definite)."""
         Dk, Dg, W = self.curvature_operator, self.shear_strain_operator, self.weights
