@@ -32,6 +32,7 @@ def register(sub) -> None:
 
 
 def run_bondgraph(args: argparse.Namespace) -> int:
+    """Run ``pyactuator bondgraph``: write the bond graph as DOT or PNG; returns the exit code."""
     import numpy as np
 
     from ..bondgraph import build_bond_graph, cell_bond_graph, energy_coordinates, word_bond_graph

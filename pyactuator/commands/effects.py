@@ -17,6 +17,7 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``pyactuator effects``: list the registered effects; returns the exit code."""
     from ..effects import get_effect, registry
 
     if args.show:

@@ -37,6 +37,7 @@ def register(sub) -> None:
 
 
 def run_energy(args: argparse.Namespace) -> int:
+    """Run ``pyactuator energy``: simulate, analyse power and energy, print the summary; returns the exit code."""
     import time
 
     from ..energy import analyse, paper_comparison, with_breakpoints

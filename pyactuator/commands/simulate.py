@@ -50,6 +50,7 @@ def register(sub) -> None:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
+    """Run ``pyactuator simulate``: simulate and write the result CSV (and plot); returns the exit code."""
     from ..simulation import Simulation
 
     model = model_from_args(args)
@@ -82,6 +83,7 @@ def paper_netlist(filename: str) -> str:
 
 
 def run_netlist(args: argparse.Namespace) -> int:
+    """Run ``pyactuator netlist``: write a standalone netlist (or refresh netlists/); returns the exit code."""
     from ..netlist import standalone_netlist
 
     if args.refresh_paper:
@@ -106,6 +108,7 @@ def run_netlist(args: argparse.Namespace) -> int:
 
 
 def run_presets(args: argparse.Namespace) -> int:
+    """Run ``pyactuator presets``: list the presets or print one as TOML; returns the exit code."""
     from ..parameters import preset, preset_names
 
     if args.show:

@@ -23,6 +23,7 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``pyactuator validate``: print the validation table; exit code 1 when a case fails."""
     from ..validation import format_table, run_validation
 
     with_ngspice = not args.no_ngspice
