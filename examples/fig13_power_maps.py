@@ -12,22 +12,15 @@ voltage: the maps (a), (c), (e) become uniform along x and (a) is V i_clamp ever
 
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 
-from pyactuator.energy import PAPER_SHEET_RESISTANCE_OHM_SQ, paper_case, plot_power_maps
+from _common import energy_example_args
+from pyactuator.energy import paper_case, plot_power_maps
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="demo-output", help="directory for the figure (default demo-output)")
-    p.add_argument("--sheet-resistance", type=float, default=PAPER_SHEET_RESISTANCE_OHM_SQ, metavar="OHM_SQ",
-                   help=f"assumed sheet resistance (default {PAPER_SHEET_RESISTANCE_OHM_SQ:g} ohm/sq)")
-    args = p.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    sol, an = paper_case(args.sheet_resistance)
+    out, sheet = energy_example_args(argv, __doc__.splitlines()[0])
+    sol, an = paper_case(sheet)
     path = out / "fig13_power_maps.png"
     plot_power_maps(an, path)
     ce = an.summary()["cell_extremes"]
@@ -35,7 +28,7 @@ def main(argv=None) -> int:
     print(f"wrote {path}: per cell, stored electrochemical power min {st['value_W'] * 1e3:.3f} mW "
           f"(x = {st['x_m'] * 1e3:.2f} mm, t = {st['t_s']:.4g} s; paper -1.11 mW), dissipated max "
           f"{di['value_W'] * 1e3:.3f} mW (x = {di['x_m'] * 1e3:.2f} mm, t = {di['t_s']:.4g} s; paper 3.27 mW); "
-          f"sheet resistance {args.sheet_resistance:g} ohm/sq (assumed)")
+          f"sheet resistance {sheet:g} ohm/sq (assumed)")
     return 0
 
 

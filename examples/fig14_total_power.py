@@ -7,24 +7,17 @@ power right after the switch at 5 s (paper -2.8 mW) and when it is positive agai
 
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
-from pyactuator.energy import PAPER_SHEET_RESISTANCE_OHM_SQ, paper_case, plot_total_powers
+from _common import energy_example_args
+from pyactuator.energy import paper_case, plot_total_powers
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="demo-output", help="directory for the figure (default demo-output)")
-    p.add_argument("--sheet-resistance", type=float, default=PAPER_SHEET_RESISTANCE_OHM_SQ, metavar="OHM_SQ",
-                   help=f"assumed sheet resistance (default {PAPER_SHEET_RESISTANCE_OHM_SQ:g} ohm/sq)")
-    args = p.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    sol, an = paper_case(args.sheet_resistance)
+    out, sheet = energy_example_args(argv, __doc__.splitlines()[0])
+    sol, an = paper_case(sheet)
     path = out / "fig14_total_power.png"
     plot_total_powers(an, path)
     t, e = an.t_s, an.electrical

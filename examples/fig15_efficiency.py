@@ -9,23 +9,16 @@ eq. 2.13, whose active moment is 6 dx / h = 28 times larger at N = 10 (mechanica
 
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 
-from pyactuator.energy import PAPER_SHEET_RESISTANCE_OHM_SQ, paper_case, plot_efficiencies
+from _common import energy_example_args
+from pyactuator.energy import paper_case, plot_efficiencies
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="demo-output", help="directory for the figure (default demo-output)")
-    p.add_argument("--sheet-resistance", type=float, default=PAPER_SHEET_RESISTANCE_OHM_SQ, metavar="OHM_SQ",
-                   help=f"assumed sheet resistance (default {PAPER_SHEET_RESISTANCE_OHM_SQ:g} ohm/sq)")
-    args = p.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    sol, an = paper_case(args.sheet_resistance)
-    _, lit = paper_case(args.sheet_resistance, coupling="paper")
+    out, sheet = energy_example_args(argv, __doc__.splitlines()[0])
+    sol, an = paper_case(sheet)
+    _, lit = paper_case(sheet, coupling="paper")
     path = out / "fig15_efficiency.png"
     axes = plot_efficiencies(an)
     axes[2].plot(lit.t_s, 100 * lit.efficiency_global, "r:", label="literal eq. 2.13 coupling")

@@ -80,9 +80,13 @@ class CoSimulation:
         grid = np.unique(np.r_[t_sp, t_s])
         q_grid = np.vstack([np.interp(grid, t_sp, row) for row in q_sp])
         names, finish = deflection_readout_plan(d, ["tip_displacement_m"] + (["v_m", "vdot_m_s"] if fields else []))
-        Cs = [self._mech.readout(self._mech_readouts[n].block, self._mech_readouts[n].R) for n in names]
+        lagged = fields and d.strain_lag_s is not None   # kappa_a is a state of the lag block
+        Cs = [self._mech.readout(self._mech_readouts[n].block, self._mech_readouts[n].R)
+              for n in names + (["kappa_1_m"] if lagged else [])]
         Y = self._mech.simulate(grid, q_grid, np.vstack(Cs))[:, np.searchsorted(grid, t_s)]
         rows = np.cumsum([0] + [c.shape[0] for c in Cs])
+        if lagged:
+            kappa_lagged, Y = Y[rows[-2]:], Y[:rows[-2]]
         mech = finish({n: Y[a:b] for n, a, b in zip(names, rows[:-1], rows[1:])})
         out["tip_displacement_m"] = mech["tip_displacement_m"][0]
         if fields:
@@ -93,10 +97,7 @@ class CoSimulation:
                 R, D = ro[name]
                 out[name] = on_output(R @ Vs + D[:, None] * V_sp[None, :])
             out["q_C"] = on_output(q_sp)
-            out["kappa_1_m"] = d.curvature_per_charge * out["q_C"] if d.strain_lag_s is None else None
-            if out["kappa_1_m"] is None:
-                C_k = self._mech.readout(self._mech_readouts["kappa_1_m"].block, self._mech_readouts["kappa_1_m"].R)
-                out["kappa_1_m"] = self._mech.simulate(grid, q_grid, C_k)[:, np.searchsorted(grid, t_s)]
+            out["kappa_1_m"] = kappa_lagged if lagged else d.curvature_per_charge * out["q_C"]
         info = {"spice_time_s": t_spice, "spice_points": int(t_sp.size), "backend": self.backend.name}
         return Solution.from_arrays(d, t_s, out, wave=wave, solver=f"ngspice-{self.backend.name}", info=info)
 
