@@ -101,3 +101,15 @@ def test_import_is_light():
     code = "import sys, pyactuator; print('matplotlib' in sys.modules, 'PySpice' in sys.modules)"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.stdout.split() == ["False", "False"], proc.stdout + proc.stderr
+
+
+def test_effects_command(capsys):
+    assert main(["effects"]) == 0
+    out = capsys.readouterr().out
+    for name in ("leakage", "surface_resistance", "contact_resistance", "ion_diffusion",
+                 "nonlinear_capacitance", "strain_lag", "timoshenko", "large_deflection"):
+        assert name in out
+    assert main(["effects", "--show", "strain_lag"]) == 0
+    assert "strain_lag_time_s" in capsys.readouterr().out
+    assert main(["effects", "--show", "warp_drive"]) == 2
+    assert "allowed:" in capsys.readouterr().err
