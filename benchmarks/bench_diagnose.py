@@ -2,7 +2,7 @@
 
 Target (issue 6): ``diagnose --effects all`` on one 30 s record at 100 Hz (3001 samples of
 current and of tip displacement) in under 30 s on the 2-core machine.  The record is a
-synthetic bench measurement (pyactuator.synthetic.make_measurement: the paper's 9375 um
+synthetic bench measurement (pyactuator.inference.synthetic.make_measurement: the paper's 9375 um
 sample scattered 5 % around the preset, 40 cells, 5 uA / 0.3 um of white noise, 2 s of rest,
 then +/-1.5 V at 0.1 Hz) with a hidden ion diffusion.  A warm-up diagnose of a 4 s record
 excludes imports and first-call set-up; the model evaluations (all fits, screens and
@@ -30,7 +30,7 @@ CASES = ["none", "leakage", "surface_resistance", "contact_resistance", "ion_dif
 
 def records(case: str, seed: int, duration_s: float = 30.0, sample_rate_Hz: float = 100.0):
     import pyactuator as pa
-    from pyactuator.synthetic import make_measurement, make_measurements
+    from pyactuator.inference.synthetic import make_measurement, make_measurements
 
     nominal = pa.preset("paper-9375x2000x200")
     if case == "contact_resistance":
@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     import pyactuator as pa
-    from pyactuator.diagnose import diagnose
+    from pyactuator.inference.diagnose import diagnose
 
     # ------------------------------------------------------------------ timing
     nominal, ms = records("ion_diffusion", seed=100)

@@ -1,4 +1,4 @@
-"""Energy analysis (pyactuator.energy.analyse) against the simulation it analyses.
+"""Energy analysis (pyactuator.analysis.energy.analyse) against the simulation it analyses.
 
 The paper's case: 9375 um sample, +/-1.5 V square at 0.1 Hz, 20 s, sheet resistance 20 ohm/sq
 (assumed), output step 1 ms on a grid that contains the drive's breakpoints.  N = 10 (the
@@ -18,11 +18,11 @@ from __future__ import annotations
 import sys
 import time
 
-from pyactuator.energy import analyse, energy_time_grid
-from pyactuator.model import ActuatorModel
-from pyactuator.native import NativeSolver
-from pyactuator.parameters import preset
-from pyactuator.waveforms import SquareWave
+from pyactuator.analysis.energy import analyse, energy_time_grid
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.model.parameters import preset
+from pyactuator.model.waveforms import SquareWave
+from pyactuator.solvers.native import NativeSolver
 
 CASES = [(10, 1e-3), (100, 1e-3), (1000, 1e-2)]
 

@@ -19,7 +19,7 @@ import numpy as np
 
 def make_record(seed: int = 0):
     import pyactuator as pa
-    from pyactuator.measurement import Measurement, with_noise
+    from pyactuator.io.measurement import Measurement, with_noise
 
     truth = pa.preset("paper-9375x2000x200")
     t = np.arange(0.0, 30.0 + 1e-9, 0.01)
@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     import pyactuator as pa
-    from pyactuator.fit import fit_model
+    from pyactuator.inference.fit import fit_model
 
     free = ["through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"]
     truth, meas = make_record()

@@ -20,11 +20,11 @@ import tracemalloc
 
 import numpy as np
 
-from pyactuator.cosim import CoSimulation
-from pyactuator.model import ActuatorModel
-from pyactuator.native import NativeSolver, time_grid
-from pyactuator.parameters import preset
-from pyactuator.waveforms import SquareWave
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.model.parameters import preset
+from pyactuator.model.waveforms import SquareWave
+from pyactuator.solvers.cosim import CoSimulation
+from pyactuator.solvers.native import NativeSolver, time_grid
 
 
 def solve_ivp_reference(disc, wave, t):

@@ -15,12 +15,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from pyactuator.ladder import build_circuit
-from pyactuator.netlist import transient_deck
-from pyactuator.parameters import preset
+from pyactuator.model.circuit import build_circuit
+from pyactuator.model.parameters import preset
+from pyactuator.model.waveforms import SquareWave
 from pyactuator.spice import get_backend
+from pyactuator.spice.netlist import transient_deck
 from pyactuator.spice.subprocess_backend import SubprocessBackend
-from pyactuator.waveforms import SquareWave
 
 
 def best(fn, repeat):

@@ -18,7 +18,7 @@ def out_dir(argv, description: str) -> Path:
 
 def energy_example_args(argv, description: str):
     """``--out DIR`` and ``--sheet-resistance OHM_SQ`` of the energy figure examples: (out, R_sq)."""
-    from pyactuator.energy import PAPER_SHEET_RESISTANCE_OHM_SQ
+    from pyactuator.analysis.energy import PAPER_SHEET_RESISTANCE_OHM_SQ
 
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--out", default="demo-output", help="directory for the figure (default demo-output)")

@@ -1,6 +1,6 @@
-"""Diagnose (pyactuator.diagnose): find an effect hidden in a measurement and watch the error fall.
+"""Diagnose (pyactuator.inference.diagnose): find an effect hidden in a measurement and watch the error fall.
 
-A synthetic bench record (pyactuator.synthetic) of the paper's 9375 um sample, scattered 5 %
+A synthetic bench record (pyactuator.inference.synthetic) of the paper's 9375 um sample, scattered 5 %
 around the preset, simulated with 40 cells, 5 uA / 0.3 um of noise, 2 s of rest then +/-1.5 V
 at 0.1 Hz, carries a hidden electronic leakage through the membrane.  The script compares the
 preset with the data (the regions beyond the noise, by drive phase), diagnoses it (baseline
@@ -15,12 +15,12 @@ from __future__ import annotations
 import json
 import sys
 
-import pyactuator as pa
-from pyactuator.compare import compare
-from pyactuator.diagnose import diagnose
-from pyactuator.synthetic import make_measurement
-
 from _common import out_dir
+
+import pyactuator as pa
+from pyactuator.inference.compare import compare
+from pyactuator.inference.diagnose import diagnose
+from pyactuator.inference.synthetic import make_measurement
 
 CANDIDATES = ["leakage", "surface_resistance", "contact_resistance", "ion_diffusion", "strain_lag", "timoshenko",
               "large_deflection"]
@@ -63,7 +63,7 @@ def main(argv=None) -> int:
 
 
 def pa_label(channel: str) -> str:
-    from pyactuator.compare import channel_label
+    from pyactuator.inference.compare import channel_label
 
     return channel_label(channel)
 

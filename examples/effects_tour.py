@@ -20,7 +20,7 @@ import sys
 import numpy as np
 
 import pyactuator as pa
-from pyactuator.effects import registry
+from pyactuator.model.effects import registry
 from pyactuator.plotting import pyplot, save_figure
 
 BUILTIN = ("leakage", "surface_resistance", "contact_resistance", "ion_diffusion",

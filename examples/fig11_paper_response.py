@@ -15,11 +15,10 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from _common import out_dir
 
 import pyactuator as pa
 from pyactuator.plotting import pyplot, save_figure
-
-from _common import out_dir
 
 SHEET_OHM_SQ = 20.0  # assumption: not given in the paper
 

@@ -12,11 +12,10 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from _common import out_dir
 
 import pyactuator as pa
 from pyactuator.plotting import pyplot, save_figure
-
-from _common import out_dir
 
 VOLTAGES = (0.56, 1.22, 1.47, 2.06)
 

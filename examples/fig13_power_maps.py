@@ -6,7 +6,7 @@ coupling source's work on the beam), (c) stored electrochemical, (d) stored mech
 (mechanical), in W, not per unit length.
 
 Assumption: the electrodes' sheet resistance, which the paper never gives, is 20 ohm/sq
-(``pyactuator.energy.PAPER_SHEET_RESISTANCE_OHM_SQ``).  With 0 ohm/sq every cell sees the clamp
+(``pyactuator.analysis.energy.PAPER_SHEET_RESISTANCE_OHM_SQ``).  With 0 ohm/sq every cell sees the clamp
 voltage: the maps (a), (c), (e) become uniform along x and (a) is V i_clamp everywhere.
 """
 
@@ -15,7 +15,8 @@ from __future__ import annotations
 import sys
 
 from _common import energy_example_args
-from pyactuator.energy import paper_case, plot_power_maps
+
+from pyactuator.analysis.energy import paper_case, plot_power_maps
 
 
 def main(argv=None) -> int:

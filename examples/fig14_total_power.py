@@ -10,9 +10,9 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-
 from _common import energy_example_args
-from pyactuator.energy import paper_case, plot_total_powers
+
+from pyactuator.analysis.energy import paper_case, plot_total_powers
 
 
 def main(argv=None) -> int:

@@ -1,7 +1,7 @@
 """Paper fig. 15 a-c: instantaneous efficiencies (electrochemical, mechanical, global).
 
 eta_e = E_e,stored / E_e,injected, eta_m = E_m,stored / E_m,injected, eta_g = E_m,stored /
-E_e,injected, energies since t = 0 (``pyactuator.energy``).  The 9375 um sample, +/-1.5 V,
+E_e,injected, energies since t = 0 (``pyactuator.analysis.energy``).  The 9375 um sample, +/-1.5 V,
 0.1 Hz, N = 10, 20 s, sheet resistance 20 ohm/sq (assumed).  Both coupling readings are shown
 for the global efficiency: the mesh-independent free curvature (default) and the literal
 eq. 2.13, whose active moment is 6 dx / h = 28 times larger at N = 10 (mechanical energies 790x).
@@ -12,7 +12,8 @@ from __future__ import annotations
 import sys
 
 from _common import energy_example_args
-from pyactuator.energy import paper_case, plot_efficiencies
+
+from pyactuator.analysis.energy import paper_case, plot_efficiencies
 
 
 def main(argv=None) -> int:

@@ -1,4 +1,4 @@
-"""Full-model fit (pyactuator.fit): R, C and alpha fitted jointly to two bench records.
+"""Full-model fit (pyactuator.inference.fit): R, C and alpha fitted jointly to two bench records.
 
 Synthetic bench data from the paper's sample (645 ohm, 2.09 mF, 4.56e-10 m^3/C): +/-1.5 V at
 0.1 Hz for 30 s and +/-0.56 V at 0.05 Hz for 40 s, both sampled at 100 Hz (the drive is read
@@ -15,12 +15,11 @@ import json
 import sys
 
 import numpy as np
+from _common import out_dir
 
 import pyactuator as pa
-from pyactuator.fit import fit_model
-from pyactuator.measurement import Measurement, read_measurement, with_noise
-
-from _common import out_dir
+from pyactuator.inference.fit import fit_model
+from pyactuator.io.measurement import Measurement, read_measurement, with_noise
 
 FREE = ["through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"]
 

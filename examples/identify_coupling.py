@@ -12,12 +12,11 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from _common import out_dir
 
 import pyactuator as pa
-from pyactuator.identify import identify_coupling
-from pyactuator.measurement import Measurement, read_measurement, with_noise
-
-from _common import out_dir
+from pyactuator.inference.identify import identify_coupling
+from pyactuator.io.measurement import Measurement, read_measurement, with_noise
 
 
 def main(argv=None) -> int:

@@ -24,12 +24,11 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from _common import out_dir
 
 import pyactuator as pa
-from pyactuator.identify import identify_damping, simulate_release
-from pyactuator.measurement import Measurement, read_measurement, with_noise
-
-from _common import out_dir
+from pyactuator.inference.identify import identify_damping, simulate_release
+from pyactuator.io.measurement import Measurement, read_measurement, with_noise
 
 
 def pulse_record(params, t: np.ndarray) -> Measurement:

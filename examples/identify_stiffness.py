@@ -11,12 +11,11 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from _common import out_dir
 
 import pyactuator as pa
-from pyactuator.identify import identify_stiffness
-from pyactuator.measurement import read_force_displacement
-
-from _common import out_dir
+from pyactuator.inference.identify import identify_stiffness
+from pyactuator.io.measurement import read_force_displacement
 
 
 def main(argv=None) -> int:

@@ -1,5 +1,5 @@
 """Both coupling readings side by side: the paper's modulated source (MSe) and the
-energy-consistent transformer (TF, pyactuator.tf_coupling), for the paper's case.
+energy-consistent transformer (TF, pyactuator.solvers.transformer), for the paper's case.
 
 With the MSe the beam's power is not drawn from the electrical port: "stored mechanical" is the
 strain energy of the total curvature, 1/2 E I kappa^2.  With the TF (modulus chosen so that the
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pyactuator.energy import PAPER_SHEET_RESISTANCE_OHM_SQ, paper_case
+from pyactuator.analysis.energy import PAPER_SHEET_RESISTANCE_OHM_SQ, paper_case
 from pyactuator.plotting import pyplot, save_figure
 
 

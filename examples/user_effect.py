@@ -8,7 +8,7 @@ effects=["clamp_parasitic"])`` works with every solver.  Run it to compare both 
 import sys
 
 import pyactuator as pa
-from pyactuator.effects import Effect, EffectParameter, register
+from pyactuator.model.effects import Effect, EffectParameter, register
 
 
 @register

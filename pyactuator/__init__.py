@@ -13,14 +13,29 @@ Quickstart::
 Importing pyactuator is light: it imports neither matplotlib nor PySpice.
 """
 
-from .errors import (FitError, MeasurementError, NgspiceNotFoundError, ParameterError,
-                     PyActuatorError, SimulationError)
-from .model import ActuatorModel, Discretisation
-from .parameters import (ActuatorParameters, Coupling, Electrochemical, Geometry, Mechanical,
-                         load_parameters, preset, preset_names, save_parameters)
-from .simulation import Simulation
-from .solution import Solution
-from .waveforms import PiecewiseLinear, SineWave, SquareWave, StepWave
+from pyactuator.errors import (
+                     FitError,
+                     MeasurementError,
+                     NgspiceNotFoundError,
+                     ParameterError,
+                     PyActuatorError,
+                     SimulationError,
+)
+from pyactuator.model.actuator import ActuatorModel, Discretisation
+from pyactuator.model.parameters import (
+                     ActuatorParameters,
+                     Coupling,
+                     Electrochemical,
+                     Geometry,
+                     Mechanical,
+                     load_parameters,
+                     preset,
+                     preset_names,
+                     save_parameters,
+)
+from pyactuator.model.waveforms import PiecewiseLinear, SineWave, SquareWave, StepWave
+from pyactuator.simulation import Simulation
+from pyactuator.solvers.solution import Solution
 
 __version__ = "0.1.0"
 

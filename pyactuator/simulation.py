@@ -10,11 +10,11 @@ from functools import cached_property
 
 import numpy as np
 
-from .errors import ParameterError
-from .model import ActuatorModel
-from .parameters import ActuatorParameters
-from .solution import Solution
-from .waveforms import Waveform
+from pyactuator.errors import ParameterError
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.model.parameters import ActuatorParameters
+from pyactuator.model.waveforms import Waveform
+from pyactuator.solvers.solution import Solution
 
 __all__ = ["Simulation", "SOLVERS"]
 
@@ -30,7 +30,7 @@ class Simulation:
     cells : int
         Number of finite-difference cells N (default 10, as in the paper).
     solver : "native" (exact modal, default) or "ngspice" (co-simulation).
-    effects : names of physical effects to add (see ``pyactuator.effects.registry()``).
+    effects : names of physical effects to add (see ``pyactuator.model.effects.registry()``).
     coupling : "curvature" (default, mesh independent) or "paper" (literal eq. 2.13).
     layout : "centred" (default, O(1/N^2)) or "forward" (the paper's forward difference).
     backend : ngspice backend for solver="ngspice": "pyspice" (default) or "subprocess".
@@ -56,21 +56,21 @@ class Simulation:
     def solver(self):
         """The solver object (built on first use)."""
         if self.solver_name == "ngspice":
-            from .cosim import CoSimulation
+            from pyactuator.solvers.cosim import CoSimulation
 
             return CoSimulation(self.discretisation, self.backend)
         if not self.model.is_linear:
-            from .nonlinear import NonlinearSolver
+            from pyactuator.solvers.nonlinear import NonlinearSolver
 
             return NonlinearSolver(self.discretisation)
-        from .native import NativeSolver
+        from pyactuator.solvers.native import NativeSolver
 
         return NativeSolver(self.discretisation)
 
     def solve(self, wave: Waveform, duration_s: float | None = None, step_s: float = 1e-3,
               t_s: np.ndarray | None = None, fields: bool | str = "auto") -> Solution:
         """Simulate ``wave`` from rest on a uniform grid (or on the times ``t_s``)."""
-        from .native import time_grid
+        from pyactuator.solvers.native import time_grid
 
         if t_s is None:
             if duration_s is None:

@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 
-from pyactuator.parameters import preset
+from pyactuator.model.parameters import preset
 
 
 def ngspice_available() -> bool:

@@ -1,4 +1,4 @@
-"""The bond graph is a true description of what is simulated (pyactuator.bondgraph).
+"""The bond graph is a true description of what is simulated (pyactuator.analysis.bondgraph).
 
 State equations are derived from the assembled graph alone (junction structure + constitutive
 laws, energy variables of the C and I elements as states) and compared with
@@ -16,12 +16,17 @@ import numpy as np
 import pytest
 
 import pyactuator as pa
-from pyactuator.bondgraph import (BondGraph, build_bond_graph, cell_bond_graph, energy_coordinates,
-                                  word_bond_graph)
+from pyactuator.analysis.bondgraph import (
+    BondGraph,
+    build_bond_graph,
+    cell_bond_graph,
+    energy_coordinates,
+    word_bond_graph,
+)
 from pyactuator.cli import main
-from pyactuator.effects import Effect
 from pyactuator.errors import ParameterError, SimulationError
-from pyactuator.tf_coupling import tf_state_space
+from pyactuator.model.effects import Effect
+from pyactuator.solvers.transformer import tf_state_space
 
 
 def _compare(bg, A, B, T):
@@ -164,8 +169,8 @@ def test_check_refuses_wrong_ports():
 
 def test_bond_powers_along_a_simulation(paper_sheet):
     """Every junction's power sum vanishes; R bonds carry R i^2, the source V i_clamp."""
-    from pyactuator.energy import PowerModel
-    from pyactuator.native import NativeSolver
+    from pyactuator.analysis.energy import PowerModel
+    from pyactuator.solvers.native import NativeSolver
 
     disc = pa.ActuatorModel(paper_sheet).discretise(4)
     wave = pa.SquareWave(1.5, 0.5)

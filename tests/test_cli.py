@@ -7,10 +7,9 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import needs_ngspice
 
 from pyactuator.cli import build_parser, main
-
-from conftest import needs_ngspice
 
 
 def command_names():

@@ -10,12 +10,23 @@ import pytest
 
 from pyactuator import ActuatorModel, PiecewiseLinear, preset
 from pyactuator.cli import main
-from pyactuator.compare import compare, drive_phases, model_outputs, simplified_drive
 from pyactuator.errors import MeasurementError, ParameterError
-from pyactuator.fit import fit_model
-from pyactuator.measurement import Measurement, read_measurement
-from pyactuator.synthetic import (DEFAULT_NOISE, OUTSIDE_STRUCTURES, make_measurement, make_measurements,
-                                  sample_parameters, square_drive)
+from pyactuator.inference.compare import (
+    compare,
+    drive_phases,
+    model_outputs,
+    simplified_drive,
+)
+from pyactuator.inference.fit import fit_model
+from pyactuator.inference.synthetic import (
+    DEFAULT_NOISE,
+    OUTSIDE_STRUCTURES,
+    make_measurement,
+    make_measurements,
+    sample_parameters,
+    square_drive,
+)
+from pyactuator.io.measurement import Measurement, read_measurement
 
 PAPER = preset("paper-9375x2000x200")
 BASE = ["through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"]
@@ -58,7 +69,7 @@ def test_make_measurement_scatter_noise_and_metadata(control):
         assert true != PAPER.flat()[k] and abs(math.log(true / PAPER.flat()[k])) < 4 * 0.05
     assert m.meta["hidden_effect"] == "none"
     # measured-style noise at the requested level (estimated from the data alone)
-    from pyactuator.identify import noise_sigma
+    from pyactuator.inference.identify import noise_sigma
 
     assert noise_sigma(m.current_A) == pytest.approx(DEFAULT_NOISE["current_A"], rel=0.15)
     assert noise_sigma(m.tip_displacement_m) == pytest.approx(DEFAULT_NOISE["tip_displacement_m"], rel=0.15)

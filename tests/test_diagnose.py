@@ -1,6 +1,6 @@
 """diagnose: the hidden effect is named, adding it brings the residual to the noise, nothing is invented.
 
-Synthetic records (:mod:`pyactuator.synthetic`): a sample scattered 5 % around the paper's
+Synthetic records (:mod:`pyactuator.inference.synthetic`): a sample scattered 5 % around the paper's
 9375 um preset, 40 cells (the fits use 10), 5 uA / 0.3 um of white noise, 2 s of rest, then
 +/-1.5 V at 0.1 Hz; 20 s at 50 Hz here (the benchmark uses 30 s at 100 Hz).  The fast cases
 use the linear candidate effects (each diagnose is about 1 s); the non-linear capacitance
@@ -17,11 +17,20 @@ import pytest
 
 from pyactuator import ActuatorModel, preset
 from pyactuator.cli import main
-from pyactuator.diagnose import (DELTA_BIC_THRESHOLD, baseline_free, diagnose, residual_features,
-                                 residual_tests)
 from pyactuator.errors import ParameterError
-from pyactuator.measurement import Measurement
-from pyactuator.synthetic import OUTSIDE_STRUCTURES, make_measurement, make_measurements
+from pyactuator.inference.diagnose import (
+    DELTA_BIC_THRESHOLD,
+    baseline_free,
+    diagnose,
+    residual_features,
+    residual_tests,
+)
+from pyactuator.inference.synthetic import (
+    OUTSIDE_STRUCTURES,
+    make_measurement,
+    make_measurements,
+)
+from pyactuator.io.measurement import Measurement
 
 PAPER = preset("paper-9375x2000x200")
 #: A sample whose electrode sheet resistance is known (e.g. measured with a four-point probe):

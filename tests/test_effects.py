@@ -9,16 +9,26 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import needs_ngspice
+
 from pyactuator import SquareWave, StepWave
-from pyactuator.beam import Beam
-from pyactuator.effects import Effect, EffectParameter, get_effect, register, registry, unregister
 from pyactuator.errors import ParameterError, SimulationError
-from pyactuator.model import ActuatorModel
-from pyactuator.native import NativeSolver, time_grid
-from pyactuator.timoshenko import (TimoshenkoBeam, euler_bernoulli_cantilever_frequencies_Hz,
-                                   timoshenko_cantilever_frequencies_Hz)
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.model.beam import Beam
+from pyactuator.model.effects import (
+    Effect,
+    EffectParameter,
+    get_effect,
+    register,
+    registry,
+    unregister,
+)
+from pyactuator.model.timoshenko import (
+    TimoshenkoBeam,
+    euler_bernoulli_cantilever_frequencies_Hz,
+    timoshenko_cantilever_frequencies_Hz,
+)
+from pyactuator.solvers.native import NativeSolver, time_grid
 
 DESIGN_NAMES = ("leakage", "surface_resistance", "contact_resistance", "ion_diffusion",
                 "nonlinear_capacitance", "strain_lag", "timoshenko", "large_deflection")
@@ -246,7 +256,7 @@ def test_large_deflection_tip_is_the_exact_arc(paper):
 
 # ---------------------------------------------------------------------------- backends
 def _agreement(params, effects, wave, t, cells=10, **cosim_options):
-    from pyactuator.cosim import CoSimulation
+    from pyactuator.solvers.cosim import CoSimulation
 
     disc = ActuatorModel(params, effects=effects).discretise(cells)
     a = NativeSolver(disc).solve(wave, t, fields=False)
@@ -327,7 +337,7 @@ class _FakeEntryPoint:
 def test_entry_point_effects_are_loaded(monkeypatch):
     import importlib.metadata
 
-    import pyactuator.effects as effects_mod
+    import pyactuator.model.effects.base as effects_mod
 
     class PluginEffect(Effect):
         """A plug-in effect that changes nothing."""

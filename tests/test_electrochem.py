@@ -8,16 +8,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from pyactuator.cosim import CoSimulation
-from pyactuator.ladder import build_circuit
-from pyactuator.model import ActuatorModel
-from pyactuator.native import NativeSolver, time_grid
-from pyactuator.netlist import ac_deck, transient_deck
-from pyactuator.spice import get_backend
-from pyactuator.waveforms import SquareWave
-
 from conftest import needs_ngspice
+
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.model.circuit import build_circuit
+from pyactuator.model.waveforms import SquareWave
+from pyactuator.solvers.cosim import CoSimulation
+from pyactuator.solvers.native import NativeSolver, time_grid
+from pyactuator.spice import get_backend
+from pyactuator.spice.netlist import ac_deck, transient_deck
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -176,7 +175,7 @@ def test_node_names_are_documented_and_probeable(paper_sheet):
 
 
 def test_netlists_folder_is_fresh():
-    from pyactuator.commands.simulate import PAPER_NETLISTS, paper_netlist
+    from pyactuator.cli.simulate import PAPER_NETLISTS, paper_netlist
 
     for name in PAPER_NETLISTS:
         stored = (ROOT / "netlists" / name).read_text()

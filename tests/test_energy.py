@@ -1,4 +1,4 @@
-"""Power and energy bookkeeping (pyactuator.energy): balances as invariants, closed-form anchors."""
+"""Power and energy bookkeeping (pyactuator.analysis.energy): balances as invariants, closed-form anchors."""
 
 from __future__ import annotations
 
@@ -6,14 +6,13 @@ import json
 
 import numpy as np
 import pytest
+from conftest import needs_ngspice
 
 import pyactuator as pa
-from pyactuator import energy as en
+from pyactuator.analysis import energy as en
 from pyactuator.cli import main
 from pyactuator.errors import ParameterError, SimulationError
-from pyactuator.native import NativeSolver, time_grid
-
-from conftest import needs_ngspice
+from pyactuator.solvers.native import NativeSolver, time_grid
 
 
 def measured_style_drive(duration_s: float, seed: int = 3) -> pa.PiecewiseLinear:

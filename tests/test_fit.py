@@ -10,12 +10,12 @@ import pytest
 
 from pyactuator import ActuatorModel, PiecewiseLinear, Simulation, SquareWave
 from pyactuator.cli import main
-from pyactuator.effects import Effect, EffectParameter
 from pyactuator.errors import FitError, MeasurementError, ParameterError
-from pyactuator.fit import fit_model
-from pyactuator.measurement import Measurement, with_noise
-from pyactuator.native import NativeSolver
-from pyactuator.parameters import load_parameters, preset
+from pyactuator.inference.fit import fit_model
+from pyactuator.io.measurement import Measurement, with_noise
+from pyactuator.model.effects import Effect, EffectParameter
+from pyactuator.model.parameters import load_parameters, preset
+from pyactuator.solvers.native import NativeSolver
 
 PAPER = preset("paper-9375x2000x200")
 FREE = ["through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"]

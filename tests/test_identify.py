@@ -14,13 +14,20 @@ import numpy as np
 import pytest
 
 from pyactuator import Simulation, SquareWave
-from pyactuator.beam import Beam
 from pyactuator.cli import main
 from pyactuator.errors import MeasurementError, ParameterError
-from pyactuator.identify import (find_switches, identify_coupling, identify_damping, identify_rc,
-                                 identify_stiffness, noise_sigma, simulate_release)
-from pyactuator.measurement import Measurement, with_noise
-from pyactuator.parameters import load_parameters, preset
+from pyactuator.inference.identify import (
+    find_switches,
+    identify_coupling,
+    identify_damping,
+    identify_rc,
+    identify_stiffness,
+    noise_sigma,
+    simulate_release,
+)
+from pyactuator.io.measurement import Measurement, with_noise
+from pyactuator.model.beam import Beam
+from pyactuator.model.parameters import load_parameters, preset
 
 PAPER = preset("paper-9375x2000x200")
 R_TRUE, C_TRUE, ALPHA_TRUE = 645.0, 2.09e-3, 4.56e-10
@@ -218,7 +225,7 @@ def test_stiffness_linearity_check_and_geometry_uncertainty():
 
 
 def test_stiffness_from_csv(tmp_path):
-    from pyactuator.measurement import read_force_displacement
+    from pyactuator.io.measurement import read_force_displacement
 
     k, x, F = flexure_ramp(seed=3)
     p = tmp_path / "fd.csv"

@@ -9,13 +9,17 @@ import pytest
 
 from pyactuator import PiecewiseLinear, Simulation, SquareWave
 from pyactuator.errors import MeasurementError
-from pyactuator.measurement import (Measurement, read_force_displacement, read_measurement,
-                                    with_noise)
+from pyactuator.io.measurement import (
+    Measurement,
+    read_force_displacement,
+    read_measurement,
+    with_noise,
+)
 
 
 @pytest.fixture(scope="module")
 def solution():
-    from pyactuator.parameters import preset
+    from pyactuator.model.parameters import preset
 
     t = np.arange(0, 4.0001, 0.01)
     return Simulation(preset("paper-9375x2000x200")).solve(SquareWave(1.5, 0.5), t_s=t, fields=True)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pyactuator.model import ActuatorModel
-from pyactuator.native import NativeSolver, merged_grid, time_grid
-from pyactuator.solution import Solution
-from pyactuator.waveforms import PiecewiseLinear, SineWave, SquareWave
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.model.waveforms import PiecewiseLinear, SineWave, SquareWave
+from pyactuator.solvers.native import NativeSolver, merged_grid, time_grid
+from pyactuator.solvers.solution import Solution
 
 
 def test_modal_eigenvalues_equal_state_space(paper_sheet):

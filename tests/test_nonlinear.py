@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import needs_ngspice
+
 from pyactuator import Simulation, SquareWave, StepWave
 from pyactuator.errors import ParameterError, SimulationError
-from pyactuator.model import ActuatorModel
-from pyactuator.native import NativeSolver, time_grid
-from pyactuator.netlist import transient_deck
-from pyactuator.nonlinear import NonlinearSolver
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.solvers.native import NativeSolver, time_grid
+from pyactuator.solvers.nonlinear import NonlinearSolver
+from pyactuator.spice.netlist import transient_deck
 
 NAMES = ["current_A", "tip_displacement_m"]
 
@@ -65,7 +65,7 @@ def test_plateau_charge_grows_faster_than_linearly(paper):
                                      ["nonlinear_capacitance", "surface_resistance", "strain_lag", "large_deflection"]],
                          ids=["alone", "with_sheet_lag_large_deflection"])
 def test_nonlinear_solver_matches_ngspice_behavioural_capacitor(paper, effects):
-    from pyactuator.cosim import CoSimulation
+    from pyactuator.solvers.cosim import CoSimulation
 
     p = paper.with_effect_parameters("nonlinear_capacitance", beta_1_V2=0.3)
     disc = ActuatorModel(p, effects=effects).discretise(10)

@@ -7,7 +7,12 @@ import math
 import pytest
 
 from pyactuator.errors import ParameterError
-from pyactuator.parameters import ActuatorParameters, load_parameters, preset, preset_names
+from pyactuator.model.parameters import (
+    ActuatorParameters,
+    load_parameters,
+    preset,
+    preset_names,
+)
 
 GOOD = """name = "x"
 [geometry]

@@ -1,4 +1,4 @@
-"""Energy-consistent transformer coupling (pyactuator.tf_coupling)."""
+"""Energy-consistent transformer coupling (pyactuator.solvers.transformer)."""
 
 from __future__ import annotations
 
@@ -6,11 +6,16 @@ import numpy as np
 import pytest
 
 import pyactuator as pa
-from pyactuator.energy import analyse, energy_time_grid
+from pyactuator.analysis.energy import analyse, energy_time_grid
 from pyactuator.errors import ParameterError
-from pyactuator.native import NativeSolver
-from pyactuator.tf_coupling import (TFCoupling, TFSolution, coupling_voltage_map, tf_modulus_rad_C,
-                                    tf_state_space)
+from pyactuator.solvers.native import NativeSolver
+from pyactuator.solvers.transformer import (
+    TFCoupling,
+    TFSolution,
+    coupling_voltage_map,
+    tf_modulus_rad_C,
+    tf_state_space,
+)
 
 
 @pytest.fixture

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import pytest
-
-from pyactuator.validation import CASES, format_table, run_validation
-
 from conftest import ngspice_available
+
+from pyactuator.analysis.validation import CASES, format_table, run_validation
 
 
 @pytest.mark.parametrize("case", list(CASES))

@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import needs_ngspice
 
 from pyactuator.errors import ParameterError
-from pyactuator.ladder import Circuit
+from pyactuator.model.waveforms import (
+    PiecewiseLinear,
+    SineWave,
+    SquareWave,
+    StepWave,
+    make_waveform,
+)
 from pyactuator.spice import get_backend
-from pyactuator.waveforms import PiecewiseLinear, SineWave, SquareWave, StepWave, make_waveform
-
-from conftest import needs_ngspice
 
 WAVES = [
     SquareWave(1.5, 0.1),

@@ -1,0 +1,67 @@
+"""Command-line interface: ``pyactuator COMMAND ...`` (a thin layer over the library).
+
+Each command lives in a module of this package that provides
+``register(subparsers)``; every command has ``--help``.  Exit codes: 0 success,
+2 usage or input errors (bad option, bad parameter or data file), 1 failures
+(simulation or fit failed, a validation case did not pass).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from pyactuator.errors import MeasurementError, ParameterError, PyActuatorError
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every registered command."""
+    from pyactuator import __version__
+    from pyactuator.cli import (
+        bondgraph,
+        compare,
+        diagnose,
+        effects,
+        energy,
+        fit,
+        identify,
+        simulate,
+        validate,
+    )
+
+    parser = argparse.ArgumentParser(
+        prog="pyactuator",
+        description="Simulate, identify and diagnose ionic polymer trilayer bending actuators.",
+    )
+    parser.add_argument("--version", action="version", version=f"pyactuator {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for mod in (simulate, validate, identify, fit, effects, energy, bondgraph, compare, diagnose):
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (0 ok, 1 failure, 2 usage / input error)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = args.func(args)
+    except (ParameterError, MeasurementError) as exc:
+        print(f"pyactuator {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except PyActuatorError as exc:
+        print(f"pyactuator {args.command}: failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"pyactuator {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # output piped into e.g. `head`, which closed early
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    return int(code or 0)
+

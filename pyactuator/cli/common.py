@@ -1,0 +1,126 @@
+"""Options shared by several commands: which sample, which model, which drive, which output."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from pyactuator.errors import ParameterError
+
+__all__ = ["add_model_args", "model_from_args", "add_wave_args", "wave_from_args", "positive_int",
+           "positive_float", "params_from_args"]
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
+    return v
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite")
+    return v
+
+
+def add_model_args(p: argparse.ArgumentParser, effects: bool = True, cells_default: int = 10,
+                   required: bool = True) -> None:
+    """--preset/--params, --set, --cells, --layout, --coupling and --add."""
+    from pyactuator.model.parameters import preset_names
+
+    g = p.add_mutually_exclusive_group(required=required)
+    g.add_argument("--preset", metavar="NAME", help="built-in parameter set: " + ", ".join(preset_names()))
+    g.add_argument("--params", metavar="FILE", help="parameter TOML file (DESIGN.md section 4)")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                   help="override one parameter, e.g. --set sheet_resistance_ohm_sq=20 (repeatable)")
+    p.add_argument("--cells", type=positive_int, default=cells_default,
+                   help=f"finite-difference cells N (default {cells_default})")
+    p.add_argument("--layout", choices=["centred", "forward"], default="centred",
+                   help="ladder layout: cell-centred O(1/N^2) (default) or the paper's forward difference")
+    p.add_argument("--coupling", choices=["curvature", "paper"], default="curvature",
+                   help="coupling reading: mesh-independent free curvature (default) or literal eq. 2.13")
+    if effects:
+        p.add_argument("--add", metavar="EFFECT", action="append", default=[],
+                       help="add a physical effect (repeatable); see `pyactuator effects`")
+
+
+def params_from_args(args):
+    """The parameter set chosen by --preset/--params with the --set overrides applied."""
+    from pyactuator.model.parameters import load_parameters, preset
+
+    if not (args.preset or args.params):
+        raise ParameterError("give the sample: --preset NAME or --params FILE")
+    params = preset(args.preset) if args.preset else load_parameters(args.params)
+    overrides = {}
+    for item in args.set:
+        if "=" not in item:
+            raise ParameterError(f"--set {item!r}: expected KEY=VALUE")
+        key, _, value = item.partition("=")
+        try:
+            overrides[key.strip()] = float(value)
+        except ValueError:
+            raise ParameterError(f"--set {item!r}: {value!r} is not a number") from None
+    return params.replace(**overrides) if overrides else params
+
+
+def model_from_args(args):
+    """ActuatorModel from the model options."""
+    from pyactuator.model.actuator import ActuatorModel
+
+    return ActuatorModel(params_from_args(args), tuple(getattr(args, "add", []) or ()), args.coupling)
+
+
+def add_wave_args(p: argparse.ArgumentParser) -> None:
+    """--wave/--amplitude/--frequency/--offset/--rise-time, --drive CSV, --duration, --step."""
+    p.add_argument("--wave", choices=["square", "sine", "step"], default="square", help="drive shape (default square)")
+    p.add_argument("--amplitude", type=finite_float, default=1.5, metavar="V", help="amplitude [V] (default 1.5)")
+    p.add_argument("--frequency", type=positive_float, default=0.1, metavar="HZ", help="frequency [Hz] (default 0.1)")
+    p.add_argument("--offset", type=finite_float, default=0.0, metavar="V", help="offset [V] (default 0)")
+    p.add_argument("--rise-time", type=positive_float, default=1e-4, metavar="S",
+                   help="rise time of each switch [s] (default 1e-4)")
+    p.add_argument("--drive", metavar="CSV", help="measured drive: use the time_s, voltage_V columns of this CSV "
+                   "(overrides --wave; duration and step default to the file's)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="simulated time [s] (default 20)")
+    p.add_argument("--step", type=positive_float, default=None, metavar="S", help="output step [s] (default 1e-3)")
+
+
+def wave_from_args(args):
+    """(waveform, output times) from the drive options."""
+    from pyactuator.model.waveforms import PiecewiseLinear, make_waveform
+    from pyactuator.solvers.native import time_grid
+
+    if args.drive:
+        from pyactuator.io.measurement import read_measurement
+
+        meas = read_measurement(args.drive)
+        wave = PiecewiseLinear(meas.t_s, meas.voltage_V)
+        if args.duration is None and args.step is None:
+            return wave, meas.t_s
+        duration = args.duration or float(meas.t_s[-1])
+        step = args.step or float(np.median(np.diff(meas.t_s)))
+        return wave, time_grid(duration, step)
+    wave = make_waveform(args.wave, args.amplitude, args.frequency, args.offset, args.rise_time)
+    return wave, time_grid(args.duration or 20.0, args.step or 1e-3)

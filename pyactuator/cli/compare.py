@@ -1,0 +1,46 @@
+"""Command ``compare``: the model against measurement CSVs, channel by channel, with the regions it misses."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from pyactuator.cli.common import add_model_args, model_from_args, positive_float
+
+
+def register(sub) -> None:
+    """Add the ``compare`` command to the CLI."""
+    p = sub.add_parser(
+        "compare", help="compare the model with measurements: errors per channel and where they exceed the noise",
+        description="Simulate the model with each file's measured voltage (from rest at t = 0; the native solver, "
+        "or the non-linear one for non-linear effects) and compare it with every measured channel (current_A, "
+        "tip_displacement_m, displacement_m@X): RMSE, NRMSE (RMS residual / measured range), the largest error "
+        "with its time and drive phase, the noise level estimated from the data, and the regions where the "
+        "smoothed residual leaves the noise band, labelled by drive phase (rest, after switch, plateau). "
+        "Exit codes: 0 done, 2 bad input.")
+    p.add_argument("files", nargs="+", metavar="DATA.csv", help="measurement CSV file(s) (DESIGN.md section 4)")
+    add_model_args(p)
+    p.add_argument("--band-sigma", type=positive_float, default=3.0, metavar="Z",
+                   help="half-width of the noise band in sigmas of the smoothed residual (default 3)")
+    p.add_argument("--plot", metavar="FILE.png", help="plot model vs data with residual panels and the noise band")
+    p.add_argument("--json", metavar="FILE", help="write the comparison (metrics and regions) as JSON")
+    p.set_defaults(func=run_compare)
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    """Compare and print the summary; exit 0."""
+    from pyactuator.inference.compare import compare
+    from pyactuator.io.measurement import read_measurement
+
+    model = model_from_args(args)
+    meas = [read_measurement(f) for f in args.files]
+    cmp = compare(meas, model, args.cells, layout=args.layout, band_sigma=args.band_sigma)
+    print(cmp.summary())
+    if args.json:
+        Path(args.json).write_text(json.dumps(cmp.to_dict(), indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
+    if args.plot:
+        cmp.plot(args.plot)
+        print(f"wrote {args.plot}")
+    return 0

@@ -1,0 +1,85 @@
+"""Command ``diagnose``: which physical effect is the model missing (ranking by BIC, residual test)?"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from pyactuator.cli.common import add_model_args, model_from_args, positive_int
+
+
+def register(sub) -> None:
+    """Add the ``diagnose`` command to the CLI."""
+    p = sub.add_parser(
+        "diagnose", help="find the physical effect the model is missing (BIC ranking of candidate effects)",
+        description="Fit the baseline parameters (R and C with a current, alpha with a displacement) to the "
+        "measurement CSVs jointly, then refit with each candidate effect added (every registered effect by "
+        "default), rank the candidates by delta BIC (noise estimated from the data, the same for every fit; "
+        "significant below -10 with identifiable parameters), describe the residual's features in words, and "
+        "test whether the residual of the chosen model is consistent with the noise. --json writes the object "
+        "of DESIGN.md section 4 (baseline, candidates, missing_effect, residual_explained, plus extra keys); "
+        "--report a self-contained HTML report. Progress goes to stderr. Exit codes: 0 done, 2 bad input, "
+        "1 the baseline could not be fitted, 130 interrupted.")
+    p.add_argument("files", nargs="+", metavar="DATA.csv", help="measurement CSV file(s), fitted jointly")
+    add_model_args(p)
+    p.add_argument("--effects", default="all", metavar="all|NAME,...",
+                   help="candidate effects: all (default: every registered effect not in the model) or a "
+                   "comma-separated list")
+    p.add_argument("--steps", type=positive_int, default=1, metavar="K",
+                   help="add up to K effects stepwise, refitting after each (default 1)")
+    p.add_argument("--max-nfev", type=positive_int, default=300, metavar="N",
+                   help="model-evaluation budget of each linear fit (default 300; a fifth for non-linear fits)")
+    p.add_argument("--json", metavar="FILE", help="write the diagnosis as JSON (DESIGN.md section 4)")
+    p.add_argument("--report", metavar="FILE.html", help="write a self-contained HTML report")
+    p.add_argument("--plot-steps", metavar="FILE.png", help="plot the error and BIC at each step")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=run_diagnose)
+
+
+class _Progress:
+    """One line on stderr per stage (baseline, each candidate), with the evaluations so far."""
+
+    def __init__(self, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.t0 = time.perf_counter()
+
+    def __call__(self, info: dict) -> None:
+        stage = info.get("stage")
+        if stage == "baseline":
+            msg = f"baseline fit ({', '.join(info.get('free', []))})"
+        elif stage == "candidate":
+            msg = (f"step {info['step']}: candidate {info['index']}/{info['total']} {info['effect']}")
+        elif stage == "done":
+            msg = "done"
+        else:
+            return
+        self.stream.write(f"diagnose: {msg}  [{info.get('nfev', 0)} evaluations, {info.get('elapsed_s', 0.0):.1f} s]\n")
+        self.stream.flush()
+
+
+def run_diagnose(args: argparse.Namespace) -> int:
+    """Diagnose; print the summary; write JSON / HTML / plot when asked."""
+    from pyactuator.inference.diagnose import diagnose
+    from pyactuator.io.measurement import read_measurement
+
+    model = model_from_args(args)
+    meas = [read_measurement(f) for f in args.files]
+    effects = args.effects.strip()
+    res = diagnose(meas, model, effects=effects if effects == "all" else [e.strip() for e in effects.split(",")
+                                                                           if e.strip()],
+                   cells=args.cells, steps=args.steps, progress=None if args.quiet else _Progress(),
+                   layout=args.layout, max_nfev=args.max_nfev)
+    print(res.summary())
+    if args.json:
+        Path(args.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
+    if args.plot_steps:
+        res.plot_steps(args.plot_steps)
+        print(f"wrote {args.plot_steps}")
+    if args.report:
+        res.report(args.report)
+        print(f"wrote {args.report}")
+    return 0

@@ -1,0 +1,99 @@
+"""Command ``energy``: power and energy bookkeeping of one run (figs. 13-15)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pyactuator.cli.common import (
+    add_model_args,
+    add_wave_args,
+    model_from_args,
+    wave_from_args,
+)
+
+
+def register(sub) -> None:
+    """Add the command to the CLI."""
+    p = sub.add_parser(
+        "energy", help="where the energy goes: powers, energies, efficiencies and the energy balance",
+        description="Simulate from rest on a grid that contains every breakpoint of the drive and print "
+        "the power bookkeeping along the bond graph: peak and mean injected, stored and dissipated "
+        "powers per domain, energies over the run and per cycle, maximum efficiencies (fig. 15), where "
+        "along the length the power is lost, and the energy-balance residuals.  --json writes the same "
+        "summary; --plot writes figs. 13 (power maps), 14 (totals) and 15 (efficiencies).")
+    add_model_args(p)
+    add_wave_args(p)
+    p.add_argument("--solver", choices=["native", "ngspice"], default="native",
+                   help="native exact modal solver (default) or ngspice co-simulation (port mse only)")
+    p.add_argument("--backend", choices=["pyspice", "subprocess"], default="pyspice",
+                   help="ngspice backend (default pyspice shared library)")
+    p.add_argument("--port", choices=["mse", "tf"], default="mse",
+                   help="coupling port: the paper's modulated effort source (default) or the "
+                   "energy-consistent transformer (pyactuator.solvers.transformer)")
+    p.add_argument("--integration", choices=["auto", "exact", "mixed", "hermite", "trapezoid"], default="auto",
+                   help="time integration of the powers (default auto: exact up to 200 states, else mixed)")
+    p.add_argument("--json", metavar="FILE", help="write the summary and balance residuals as JSON")
+    p.add_argument("--plot", metavar="DIR", help="write fig13_power_maps.png, fig14_total_power.png, "
+                   "fig15_efficiency.png into DIR")
+    p.add_argument("--compare-paper", action="store_true",
+                   help="also print this run's numbers beside the paper's section 4.2 values")
+    p.set_defaults(func=run_energy)
+
+
+def run_energy(args: argparse.Namespace) -> int:
+    """Run ``pyactuator energy``: simulate, analyse power and energy, print the summary; returns the exit code."""
+    import time
+
+    from pyactuator.analysis.energy import analyse, paper_comparison, with_breakpoints
+    from pyactuator.errors import ParameterError
+    from pyactuator.solvers.native import NativeSolver
+
+    model = model_from_args(args)
+    wave, t_out = wave_from_args(args)
+    if args.port == "tf" and args.solver == "ngspice":
+        raise ParameterError("--port tf is one linear system solved natively; use --solver native")
+    t = with_breakpoints(t_out, wave)          # the drive is linear between samples
+    period = None if args.drive else (1.0 / args.frequency if args.wave in ("square", "sine") else None)
+    disc = model.discretise(args.cells, args.layout)
+    t0 = time.perf_counter()
+    if args.port == "tf":
+        from pyactuator.solvers.transformer import TFCoupling
+
+        sol = TFCoupling(disc).solve(wave, t)
+    elif args.solver == "ngspice":
+        from pyactuator.solvers.cosim import CoSimulation
+
+        sol = CoSimulation(disc, args.backend).solve(wave, t, fields=True)
+    else:
+        sol = NativeSolver(disc).solve(wave, t, fields=True)
+    t_sim = time.perf_counter() - t0
+    an = analyse(sol, port=args.port, integration=args.integration, wave=wave)
+    an.timing["simulation_s"] = t_sim
+    print(an.table(period))
+    print(f"(simulation {t_sim:.3g} s, analysis {an.timing['total_s']:.3g} s)")
+    if args.compare_paper:
+        print("\nbeside the paper (section 4.2); tolerance '-' = informational, see docs/energy.md")
+        for case, expected, obtained, tol, passed in paper_comparison(cells=args.cells, coupling=args.coupling,
+                                                                      layout=args.layout, analysis=an):
+            ob = f"{obtained:.4g}" if isinstance(obtained, float) else str(obtained)
+            ex = f"{expected:.4g}" if isinstance(expected, float) else str(expected)
+            verdict = "-" if passed is None else ("pass" if passed else "FAIL")
+            print(f"  {case}: paper {ex}, model {ob} [{verdict}]")
+    if args.json:
+        an.to_json(args.json, period)
+        print(f"wrote {args.json}")
+    if args.plot:
+        from pyactuator.analysis.energy import (
+            plot_efficiencies,
+            plot_power_maps,
+            plot_total_powers,
+        )
+
+        out = Path(args.plot)
+        out.mkdir(parents=True, exist_ok=True)
+        plot_power_maps(an, out / "fig13_power_maps.png")
+        plot_total_powers(an, out / "fig14_total_power.png")
+        plot_efficiencies(an, out / "fig15_efficiency.png")
+        print(f"wrote fig13_power_maps.png, fig14_total_power.png, fig15_efficiency.png in {out}")
+    return 0

@@ -1,0 +1,114 @@
+"""Command ``fit``: least-squares fit of the full model to one or several measurement CSVs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from pyactuator.cli.common import add_model_args, model_from_args, positive_int
+from pyactuator.errors import ParameterError
+
+
+def register(sub) -> None:
+    """Add the ``fit`` command to the CLI."""
+    p = sub.add_parser(
+        "fit", help="fit model parameters to measurements (current and displacement)",
+        description="Fit chosen parameters of the model to one or several measurement CSVs jointly "
+        "(DESIGN.md section 4: time_s, voltage_V, current_A, tip_displacement_m, displacement_m@X). The "
+        "measured voltage drives the native solver from rest at t = 0; residuals are weighted by each "
+        "channel's noise (estimated from the data); parameters are fitted in log space within "
+        "[1e-3, 1e3] x their start. Prints values with standard uncertainties, correlations, NRMSE and "
+        "identifiability warnings; progress goes to stderr. Exit codes: 0 converged, 1 not converged "
+        "(the best point is still written), 2 bad input, 130 interrupted (Ctrl-C; best point written).")
+    p.add_argument("files", nargs="+", metavar="DATA.csv", help="measurement CSV file(s), fitted jointly")
+    add_model_args(p)
+    p.add_argument("--free", required=True, metavar="KEYS",
+                   help="comma-separated parameters to fit: flat parameter keys (e.g. through_resistance_ohm,"
+                   "capacitance_F,strain_to_charge_m3_C) or EFFECT.PARAM of an --add'ed effect")
+    p.add_argument("--bounds", metavar="KEY=LO:HI", action="append", default=[],
+                   help="bounds of one free parameter in SI, e.g. capacitance_F=1e-3:5e-3 (repeatable)")
+    p.add_argument("--channels", metavar="NAMES",
+                   help="comma-separated channels to fit (default all present: current_A,tip_displacement_m,"
+                   "displacement_m@X)")
+    p.add_argument("--max-nfev", type=positive_int, default=500, metavar="N",
+                   help="budget of model evaluations (default 500)")
+    p.add_argument("--out", metavar="FITTED.toml", help="write the fitted parameter set (for simulate --params)")
+    p.add_argument("--json", metavar="FILE", help="write the fit result as JSON")
+    p.add_argument("--plot", metavar="FILE.png", help="plot model against measurement with residuals")
+    p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
+    p.set_defaults(func=run_fit)
+
+
+def _parse_bounds(items: list[str]) -> dict[str, tuple[float, float]]:
+    out = {}
+    for item in items:
+        key, eq, rng = item.partition("=")
+        lo, colon, hi = rng.partition(":")
+        if not (eq and colon):
+            raise ParameterError(f"--bounds {item!r}: expected KEY=LO:HI, e.g. capacitance_F=1e-3:5e-3")
+        try:
+            out[key.strip()] = (float(lo), float(hi))
+        except ValueError:
+            raise ParameterError(f"--bounds {item!r}: LO and HI must be numbers") from None
+    return out
+
+
+class _Progress:
+    """Progress line on stderr, at most 5 updates per second."""
+
+    def __init__(self, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.last = 0.0
+        self.shown = False
+
+    def __call__(self, info: dict) -> None:
+        now = time.perf_counter()
+        if now - self.last < 0.2:
+            return
+        self.last = now
+        vals = ", ".join(f"{k}={v:.5g}" for k, v in info["values"].items())
+        self.stream.write(f"\rfit: {info['nfev']:4d} evaluations, best cost {info['best_cost']:.6g}, "
+                          f"{info['elapsed_s']:.1f} s  [{vals}]\x1b[K")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        """End the progress line."""
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def run_fit(args: argparse.Namespace) -> int:
+    """Fit the model to the files; exit 0 converged, 1 not converged, 130 interrupted."""
+    from pyactuator.inference.fit import fit_model
+    from pyactuator.io.measurement import read_measurement
+
+    model = model_from_args(args)
+    meas = [read_measurement(f) for f in args.files]
+    free = [s.strip() for s in args.free.split(",") if s.strip()]
+    channels = [s.strip() for s in args.channels.split(",")] if args.channels else None
+    progress = None if args.quiet else _Progress()
+    try:
+        res = fit_model(meas, model, free, cells=args.cells, bounds=_parse_bounds(args.bounds),
+                        progress=progress, max_nfev=args.max_nfev, channels=channels, layout=args.layout)
+    finally:
+        if progress is not None:
+            progress.close()
+    print(res.summary())
+    if args.out:
+        res.save_params(args.out)
+        print(f"wrote {args.out}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
+    if args.plot:
+        res.plot(args.plot)
+        print(f"wrote {args.plot}")
+    if res.status == "interrupted":
+        return 130
+    return 0 if res.success else 1
+

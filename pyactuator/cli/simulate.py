@@ -1,0 +1,125 @@
+"""Commands ``simulate``, ``netlist`` and ``presets``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pyactuator.cli.common import (
+    add_model_args,
+    add_wave_args,
+    model_from_args,
+    wave_from_args,
+)
+
+PAPER_NETLISTS = {
+    "paper-9375x2000x200_N10.cir": "paper-9375x2000x200",
+    "paper-10000x3000x200_N10.cir": "paper-10000x3000x200",
+}
+
+
+def register(sub) -> None:
+    """Add the commands to the CLI."""
+    p = sub.add_parser("simulate", help="simulate an actuator and write the result CSV",
+                       description="Simulate from rest and write time, voltage, clamp current and tip "
+                       "displacement as the result CSV of DESIGN.md section 4.")
+    add_model_args(p)
+    add_wave_args(p)
+    p.add_argument("--solver", choices=["native", "ngspice"], default="native",
+                   help="native exact modal solver (default) or ngspice co-simulation")
+    p.add_argument("--backend", choices=["pyspice", "subprocess"], default="pyspice",
+                   help="ngspice backend (default pyspice shared library)")
+    p.add_argument("--out", "-o", required=True, metavar="FILE.csv", help="result CSV")
+    p.add_argument("--at", metavar="X_M", type=float, action="append", default=[],
+                   help="also write displacement_m@X at X metres from the clamp (repeatable)")
+    p.add_argument("--fields", metavar="FILE.npz", help="also save every field (lossless .npz)")
+    p.add_argument("--plot", metavar="FILE.png", help="plot voltage, current and tip displacement")
+    p.set_defaults(func=run_simulate)
+
+    n = sub.add_parser("netlist", help="write a self-contained ngspice netlist (.cir)",
+                       description="Write the N-cell ladder with the drive, a transient analysis and a "
+                       ".control block that saves the clamp current and every cell's charge; run it "
+                       "with `ngspice -b FILE.cir` (results in FILE.out.txt).")
+    add_model_args(n, effects=True, required=False)
+    add_wave_args(n)
+    n.add_argument("--out", "-o", metavar="FILE.cir", help="netlist file to write")
+    n.add_argument("--refresh-paper", metavar="DIR",
+                   help="instead, (re)write the paper samples' netlists (N = 10) into DIR")
+    n.set_defaults(func=run_netlist)
+
+    pr = sub.add_parser("presets", help="list the built-in parameter sets",
+                        description="List the built-in parameter sets (paper Table 1 and fig. 12).")
+    pr.add_argument("--show", metavar="NAME", help="print one preset as TOML")
+    pr.set_defaults(func=run_presets)
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    """Run ``pyactuator simulate``: simulate and write the result CSV (and plot); returns the exit code."""
+    from pyactuator.simulation import Simulation
+
+    model = model_from_args(args)
+    wave, t_s = wave_from_args(args)
+    sim = Simulation(model.params, args.cells, args.solver, model.effects, model.coupling, args.layout, args.backend)
+    fields = True if (args.at or args.fields) else "auto"
+    sol = sim.solve(wave, t_s=t_s, fields=fields)
+    sol.to_csv(args.out, displacement_at_m=args.at)
+    print(f"wrote {args.out}: {sol.t_s.size} samples, peak current {abs(sol.current_A).max() * 1e3:.4g} mA, "
+          f"tip displacement {sol.tip_displacement_m.min() * 1e6:.4g} .. {sol.tip_displacement_m.max() * 1e6:.4g} um "
+          f"({sol.solver}, {args.cells} cells)")
+    if args.fields:
+        sol.save(args.fields)
+        print(f"wrote {args.fields}")
+    if args.plot:
+        sol.plot(args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def paper_netlist(filename: str) -> str:
+    """Text of one of the netlists kept in ``netlists/`` (paper samples, N = 10, +/-1.5 V 0.1 Hz)."""
+    from pyactuator.model.circuit import build_circuit
+    from pyactuator.model.parameters import preset
+    from pyactuator.model.waveforms import SquareWave
+    from pyactuator.spice.netlist import standalone_netlist
+
+    ckt = build_circuit(preset(PAPER_NETLISTS[filename]), 10)
+    return standalone_netlist(ckt, SquareWave(1.5, 0.1), 20.0, 1e-3, Path(filename).stem + ".out.txt")
+
+
+def run_netlist(args: argparse.Namespace) -> int:
+    """Run ``pyactuator netlist``: write a standalone netlist (or refresh netlists/); returns the exit code."""
+    from pyactuator.spice.netlist import standalone_netlist
+
+    if args.refresh_paper:
+        out = Path(args.refresh_paper)
+        out.mkdir(parents=True, exist_ok=True)
+        for name in PAPER_NETLISTS:
+            (out / name).write_text(paper_netlist(name), encoding="utf-8")
+            print(f"wrote {out / name}")
+        return 0
+    if not args.out:
+        from pyactuator.errors import ParameterError
+
+        raise ParameterError("--out FILE.cir is required (or --refresh-paper DIR)")
+    model = model_from_args(args)
+    wave, t_s = wave_from_args(args)
+    disc = model.discretise(args.cells, args.layout)
+    out = Path(args.out)
+    text = standalone_netlist(disc.circuit, wave, float(t_s[-1]), float(t_s[1] - t_s[0]), out.stem + ".out.txt")
+    out.write_text(text, encoding="utf-8")
+    print(f"wrote {out} ({args.cells} cells); run: ngspice -b {out}  -> {out.stem}.out.txt")
+    return 0
+
+
+def run_presets(args: argparse.Namespace) -> int:
+    """Run ``pyactuator presets``: list the presets or print one as TOML; returns the exit code."""
+    from pyactuator.model.parameters import preset, preset_names
+
+    if args.show:
+        sys.stdout.write(preset(args.show).to_toml())
+        return 0
+    for name in preset_names():
+        g = preset(name).geometry
+        print(f"{name:34s} {g.length_m * 1e6:.0f} x {g.width_m * 1e6:.0f} x {g.thickness_m * 1e6:.0f} um")
+    return 0

@@ -1,0 +1,679 @@
+"""Compare a model with measurements: where, when and by how much the model fails.
+
+:func:`compare` drives the model with each file's measured voltage (from rest at t = 0,
+as a fit does) and compares every measured channel (``current_A``, ``tip_displacement_m``,
+``displacement_m@X``) with the model::
+
+    from pyactuator.io.measurement import read_measurement
+    from pyactuator.inference.compare import compare
+    cmp = compare([read_measurement("run1.csv")], ActuatorModel(preset("paper-9375x2000x200")))
+    print(cmp.summary()); cmp.plot("compare.png")
+
+Definitions (per channel, per file and pooled over the files):
+
+* residual r = model - data (NaN where the data have no sample);
+* ``rmse`` = sqrt(mean r^2); ``nrmse`` = rmse / (max - min of the measured channel), the
+  NRMSE of DESIGN.md section 4; ``max_abs_error`` = max |r| with its time and drive phase;
+* ``noise_sigma``: the channel's white-noise level estimated from the data alone,
+  :func:`pyactuator.inference.identify.noise_sigma` (robust MAD of second differences);
+* **regions beyond the noise band**: the residual smoothed by a centred moving average of
+  ``w`` samples (w = 2 % of a half period of the drive, at least 5 samples) is compared with
+  the band +/- ``band_sigma`` sigma / sqrt(w) (the band of smoothed white noise); a region
+  is a run of samples outside the band within one drive phase and of one sign (gaps
+  shorter than w bridged), at least w samples long, whose mean raw residual is significant
+  at 4 sigma (|mean| sqrt(m) / sigma >= 4 over its
+  m samples), so that white noise alone almost never makes one.
+* **drive phases** (from the measured voltage, :func:`pyactuator.inference.identify.find_switches`):
+  ``rest``: drive ~0 V (|V| <= 2 % of max |V|) before the first switch, or after a switch
+  to ~0 V once its after-switch window is over; ``after switch``: the first ``X`` seconds
+  after each voltage switch, X = 3 tau (at most half the median half period), tau the decay
+  time of the current after a switch (time for the switch-aligned mean current, minus its
+  end level, to fall to 1/e of its first value), from the measured current when there is
+  one, else from the model's; ``plateau``: the rest of each half period.
+
+Model outputs: :func:`model_outputs` (the native exact solver; the non-linear solver for a
+model with non-linear effects, routed by :class:`pyactuator.simulation.Simulation`, driven
+by :func:`simplified_drive`, the same piecewise-linear drive with collinear samples removed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pyactuator.errors import MeasurementError, ParameterError
+from pyactuator.io.measurement import Measurement
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.model.parameters import ActuatorParameters
+
+__all__ = ["compare", "Comparison", "FileComparison", "ChannelComparison", "Region", "model_outputs",
+           "simplified_drive", "drive_phases", "channel_label", "PHASES", "DEFAULT_BAND_SIGMA"]
+
+#: Labels of the drive phases.
+PHASES = ("rest", "after switch", "plateau")
+#: Half-width of the noise band, in standard deviations of the smoothed residual.
+DEFAULT_BAND_SIGMA = 3.0
+#: A region must have a mean residual significant at this many sigma.
+REGION_MIN_Z = 4.0
+#: |V| at or below this fraction of max |V| counts as ~0 V (rest).
+REST_FRACTION = 0.02
+#: Smoothing window: this fraction of a half period (at least MIN_WINDOW samples).
+WINDOW_FRACTION = 0.02
+MIN_WINDOW = 5
+
+
+def channel_label(name: str) -> str:
+    """Short channel name: "current", "tip_displacement", "displacement@X" (as in NRMSE keys)."""
+    from pyactuator.inference.fit import channel_label as _label
+
+    return _label(name)
+
+
+# ===================================================================== model outputs
+def simplified_drive(t_s: np.ndarray, voltage_V: np.ndarray):
+    """The piecewise-linear drive through (t_s, voltage_V) with collinear samples removed.
+
+    An interior sample is dropped when it lies on the straight line through its two
+    neighbours (to 1e-12 of max |V|), so the function is the same, up to rounding, as
+    ``PiecewiseLinear(t_s, voltage_V)``; a sampled square wave keeps only the samples around
+    its switches.  Solvers that restart at every breakpoint (the non-linear integrator) run
+    much faster on it (measured: 0.9 s instead of 3.0 s for 30 s at 100 Hz).
+    """
+    from pyactuator.model.waveforms import PiecewiseLinear
+
+    t = np.asarray(t_s, dtype=float).ravel()
+    v = np.asarray(voltage_V, dtype=float).ravel()
+    if t.size <= 2:
+        return PiecewiseLinear(t, v)
+    dt1 = t[1:-1] - t[:-2]
+    dt2 = t[2:] - t[1:-1]
+    line = v[:-2] + (v[2:] - v[:-2]) * dt1 / (dt1 + dt2)
+    span = float(np.max(np.abs(v)))
+    tol = 1e-12 * span if span > 0 else 0.0
+    keep = np.r_[True, np.abs(v[1:-1] - line) > tol, True]
+    return PiecewiseLinear(t[keep], v[keep])
+
+
+class _SimplifiedDriveMeasurement(Measurement):
+    """A Measurement whose :meth:`drive` is :func:`simplified_drive` (same function, fewer breakpoints)."""
+
+    def drive(self):
+        super().drive()      # the same checks (voltage present, t >= 0)
+        return simplified_drive(self.t_s, self.voltage_V)
+
+
+def with_simplified_drive(meas: Measurement) -> Measurement:
+    """A view of ``meas`` (same arrays) whose ``drive()`` is :func:`simplified_drive`."""
+    if isinstance(meas, _SimplifiedDriveMeasurement):
+        return meas
+    return _SimplifiedDriveMeasurement(meas.t_s, meas.voltage_V, meas.current_A, meas.tip_displacement_m,
+                                       dict(meas.displacements_m), meas.meta, meas.conversions, meas.source)
+
+
+def _as_model(model) -> ActuatorModel:
+    if isinstance(model, ActuatorParameters):
+        return ActuatorModel(model)
+    if not isinstance(model, ActuatorModel):
+        raise ParameterError(f"model: expected an ActuatorModel or ActuatorParameters, got {type(model).__name__}")
+    return model
+
+
+def _as_list(measurements) -> list[Measurement]:
+    meas = [measurements] if isinstance(measurements, Measurement) else list(measurements)
+    if not meas:
+        raise ParameterError("no measurement given")
+    for j, m in enumerate(meas):
+        if not isinstance(m, Measurement):
+            raise ParameterError(f"measurement {j}: expected a Measurement, got {type(m).__name__}")
+        if m.voltage_V is None:
+            raise MeasurementError(f"{m.source or f'measurement {j}'}: no voltage_V column: the model needs the drive")
+    return meas
+
+
+def _interp_nodes(v_nodes: np.ndarray, x_m: float, length_m: float) -> np.ndarray:
+    n = v_nodes.shape[0] - 1
+    xs = np.linspace(0.0, length_m, n + 1)
+    j = max(min(int(np.searchsorted(xs, x_m, side="right")) - 1, n - 1), 0)
+    w = (x_m - xs[j]) / (xs[j + 1] - xs[j])
+    return (1 - w) * v_nodes[j] + w * v_nodes[j + 1]
+
+
+def model_outputs(measurements, model, cells: int = 10, layout: str = "centred",
+                  solver=None) -> list[dict[str, np.ndarray]]:
+    """The model's output on every measured channel of every file, ``[{channel: (T,) array}]``.
+
+    Each file's measured voltage drives the model from rest at t = 0
+    (:meth:`Measurement.drive`, here :func:`simplified_drive`).  ``solver``: a solver object
+    for the model's discretisation to reuse (default: built through
+    :class:`pyactuator.simulation.Simulation`, i.e. the native solver, or the non-linear one
+    for non-linear effects).
+    """
+    meas = _as_list(measurements)
+    model = _as_model(model)
+    if solver is None:
+        from pyactuator.simulation import Simulation
+
+        sim = Simulation(model.params, cells=cells, effects=model.effects, coupling=model.coupling, layout=layout)
+        solver = sim.solver
+    L = model.params.geometry.length_m
+    outs = []
+    for j, m in enumerate(meas):
+        chans = m.channels()
+        names = ["current_A"]             # always: it sets the phases' decay time without a measured current
+        if "tip_displacement_m" in chans:
+            names.append("tip_displacement_m")
+        if any(c.startswith("displacement_m@") for c in chans):
+            names.append("v_m")
+        for c in chans:
+            if c.startswith("displacement_m@"):
+                x = float(c.split("@", 1)[1])
+                if not 0 <= x <= L * (1 + 1e-9):
+                    raise MeasurementError(f"{m.source or f'measurement {j}'}: column {c} is at x = {x!r} m, "
+                                           f"outside the beam [0, {L!r}] m")
+        r = solver.response(simplified_drive(m.t_s, m.voltage_V), m.t_s, names)
+        o = {}
+        for c in chans:
+            if c.startswith("displacement_m@"):
+                o[c] = _interp_nodes(r["v_m"], float(c.split("@", 1)[1]), L)
+            else:
+                o[c] = np.asarray(r[c][0], dtype=float)
+        if "current_A" not in o:
+            o["_model_current_A"] = np.asarray(r["current_A"][0], dtype=float)
+        outs.append(o)
+    return outs
+
+
+# ===================================================================== drive phases
+@dataclass
+class DrivePhases:
+    """Phase label of every sample and the switches of one file's drive."""
+
+    labels: np.ndarray              # (T,) index into PHASES
+    switch_times_s: list[float]
+    switch_index: np.ndarray        # (T,) index of the last switch at or before the sample, -1 before
+    after_switch_s: float           # length X of the "after switch" window [s]
+    decay_time_s: float             # tau used for X [s] (nan when not measurable)
+    half_period_s: float            # median spacing of the switches [s] (nan for < 2 switches)
+    rest_level: bool                # whether a ~0 V level exists
+
+    def label(self, k: int) -> str:
+        """Phase name of sample k."""
+        return PHASES[int(self.labels[k])]
+
+
+def _decay_time(t: np.ndarray, current: np.ndarray | None, switches) -> float:
+    """Decay time of the switch-aligned mean current (to 1/e of its first value above the end level)."""
+    if current is None or not switches:
+        return math.nan
+    taus = []
+    for j, s in enumerate(switches):
+        a = s.last + 1
+        b = switches[j + 1].first if j + 1 < len(switches) else t.size - 1
+        if b - a < 20:
+            continue
+        seg = current[a:b + 1]
+        ok = np.isfinite(seg)
+        if ok.sum() < 20:
+            continue
+        sign = math.copysign(1.0, s.after_V - s.before_V)
+        y = sign * seg
+        tail = np.nanmean(y[-max(3, y.size // 10):])
+        y0 = y[0] - tail
+        if not (np.isfinite(y0) and y0 > 0):
+            continue
+        below = np.flatnonzero(np.isfinite(y) & (y - tail <= y0 / math.e))
+        if below.size:
+            taus.append(float(t[a + below[0]] - t[a]))
+    return float(np.median(taus)) if taus else math.nan
+
+
+def drive_phases(t_s: np.ndarray, voltage_V: np.ndarray, current_A: np.ndarray | None = None,
+                 after_switch_s: float | None = None) -> DrivePhases:
+    """Label each sample "rest", "after switch" or "plateau" (definitions in the module docstring).
+
+    ``current_A`` (measured or model) sets the decay time; ``after_switch_s`` overrides X.
+    """
+    from pyactuator.inference.identify import find_switches
+
+    t = np.asarray(t_s, dtype=float)
+    V = np.asarray(voltage_V, dtype=float)
+    sw = find_switches(t, V, 0.05)
+    vmax = float(np.max(np.abs(V))) if V.size else 0.0
+    near0 = np.abs(V) <= REST_FRACTION * vmax if vmax > 0 else np.ones(V.size, bool)
+    times = [s.time_s for s in sw]
+    half = float(np.median(np.diff(times))) if len(times) >= 2 else math.nan
+    tau = _decay_time(t, current_A, sw)
+    if after_switch_s is not None:
+        X = float(after_switch_s)
+    else:
+        if math.isfinite(tau):
+            X = 3.0 * tau
+        elif math.isfinite(half):
+            X = 0.1 * half
+        else:
+            X = 0.1 * float(t[-1] - t[0])
+        if math.isfinite(half):
+            X = min(X, 0.5 * half)
+    labels = np.full(t.size, 2, dtype=int)           # plateau
+    idx = np.full(t.size, -1, dtype=int)
+    if not sw:
+        labels[near0] = 0
+        return DrivePhases(labels, [], idx, X, tau, half, bool(near0.any()))
+    first = sw[0].first
+    labels[:first + 1][near0[:first + 1]] = 0
+    for j, s in enumerate(sw):
+        a = s.first + 1
+        b = sw[j + 1].first + 1 if j + 1 < len(sw) else t.size
+        idx[a:b] = j
+        seg_t = t[a:b]
+        after = seg_t < s.time_s + X
+        lab = np.where(after, 1, 2)
+        if abs(s.after_V) <= REST_FRACTION * vmax:
+            lab = np.where(after, 1, 0)
+        labels[a:b] = lab
+    return DrivePhases(labels, times, idx, X, tau, half, bool(near0.any()))
+
+
+# ===================================================================== results
+@dataclass
+class Region:
+    """A stretch of one channel where the smoothed residual leaves the noise band."""
+
+    channel: str
+    file_index: int
+    start_s: float
+    end_s: float
+    phase: str
+    switch_index: int          # which switch's half period (-1: before the first switch)
+    samples: int
+    mean_residual: float       # model - data, SI unit of the channel
+    peak_residual: float       # largest |smoothed residual| (signed) in the region
+    z: float                   # |mean| sqrt(samples) / sigma
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict."""
+        from pyactuator.inference.identify import _jsonable
+
+        return _jsonable(dict(self.__dict__))
+
+    def describe(self, unit_scale: float = 1.0, unit: str = "") -> str:
+        """One line: where, which phase, how large."""
+        sign = "above" if self.mean_residual > 0 else "below"
+        return (f"{channel_label(self.channel)} {self.start_s:.2f}-{self.end_s:.2f} s ({self.phase}): model "
+                f"{sign} data by {abs(self.mean_residual) * unit_scale:.3g} {unit} on average ({self.z:.0f} sigma)")
+
+
+@dataclass
+class ChannelComparison:
+    """Model against data for one channel of one file (or pooled over the files)."""
+
+    channel: str
+    rmse: float
+    nrmse: float
+    max_abs_error: float
+    time_of_max_s: float
+    phase_of_max: str
+    noise_sigma: float
+    samples: int
+    regions: list[Region] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict."""
+        from pyactuator.inference.identify import _jsonable
+
+        d = {k: v for k, v in self.__dict__.items() if k != "regions"}
+        d["regions"] = [r.to_dict() for r in self.regions]
+        return _jsonable(d)
+
+
+@dataclass
+class FileComparison:
+    """One measurement file: data, model, residuals, phases and per-channel metrics."""
+
+    source: str
+    t_s: np.ndarray
+    voltage_V: np.ndarray
+    data: dict[str, np.ndarray]
+    model: dict[str, np.ndarray]
+    residual: dict[str, np.ndarray]
+    smoothed: dict[str, np.ndarray]
+    window: int
+    phases: DrivePhases
+    channels: dict[str, ChannelComparison]
+
+
+_SCALES = {"current_A": (1e3, "mA", 1e6, "uA")}
+_PHASE_COLOURS = {"after switch": "#d95f02", "plateau": "#7570b3", "rest": "#1b9e77"}
+_DISP = (1e6, "um", 1e6, "um")
+
+
+def _scales(channel: str) -> tuple[float, str, float, str]:
+    return _SCALES.get(channel, _DISP)
+
+
+@dataclass
+class Comparison:
+    """Result of :func:`compare`; see the module docstring for the definitions.
+
+    ``files`` holds one :class:`FileComparison` per measurement; ``channels`` the metrics
+    pooled over the files (NRMSE over the pooled range, the largest error of any file).
+    """
+
+    model: ActuatorModel
+    cells: int
+    band_sigma: float
+    files: list[FileComparison]
+    channels: dict[str, ChannelComparison]
+
+    @property
+    def nrmse(self) -> dict[str, float]:
+        """Pooled NRMSE per channel, keyed by short label ("current", "tip_displacement", ...)."""
+        return {channel_label(c): v.nrmse for c, v in self.channels.items()}
+
+    @property
+    def regions(self) -> list[Region]:
+        """Every region beyond the noise band, all files and channels, in time order per file."""
+        return [r for f in self.files for c in f.channels.values() for r in c.regions]
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (no time series)."""
+        from pyactuator.inference.identify import _jsonable
+
+        return _jsonable({
+            "model": {"effects": self.model.effect_names, "coupling": self.model.coupling, "cells": self.cells,
+                      "parameters": self.model.params.flat()},
+            "band_sigma": self.band_sigma,
+            "nrmse": self.nrmse,
+            "channels": {channel_label(c): v.to_dict() for c, v in self.channels.items()},
+            "files": [{"source": f.source, "samples": int(f.t_s.size), "after_switch_s": f.phases.after_switch_s,
+                       "decay_time_s": f.phases.decay_time_s, "smoothing_samples": f.window,
+                       "channels": {channel_label(c): v.to_dict() for c, v in f.channels.items()}}
+                      for f in self.files],
+        })
+
+    def summary(self) -> str:
+        """Text report: errors per channel, noise, and where the model leaves the noise band."""
+        eff = ", ".join(self.model.effect_names) or "no effects"
+        lines = [f"comparison of {len(self.files)} file(s) with the model ({self.cells} cells, {eff})",
+                 f"  {'channel':22s} {'RMSE':>11s} {'NRMSE':>9s} {'max |err|':>11s} {'at':>22s} {'noise':>10s}"]
+        for c, v in self.channels.items():
+            _, _, rs, ru = _scales(c)
+            lines.append(f"  {channel_label(c):22s} {v.rmse * rs:8.4g} {ru:2s} {v.nrmse:9.3g} "
+                         f"{v.max_abs_error * rs:8.4g} {ru:2s} {f'{v.time_of_max_s:.3f} s ({v.phase_of_max})':>22s} "
+                         f"{v.noise_sigma * rs:7.3g} {ru}")
+        regs = self.regions
+        if not regs:
+            lines.append(f"  the residual stays within the noise band (+/-{self.band_sigma:g} sigma, smoothed) everywhere")
+        else:
+            by_phase: dict[str, int] = {}
+            for r in regs:
+                by_phase[r.phase] = by_phase.get(r.phase, 0) + r.samples
+            lines.append(f"  {len(regs)} region(s) beyond the noise band (+/-{self.band_sigma:g} sigma, smoothed); "
+                         "samples by phase: " + ", ".join(f"{k} {v}" for k, v in by_phase.items()))
+            for r in sorted(regs, key=lambda r: -r.z)[:12]:
+                _, _, rs, ru = _scales(r.channel)
+                where = f"[{Path(self.files[r.file_index].source).name or f'file {r.file_index}'}] " if len(self.files) > 1 else ""
+                lines.append(f"    {where}{r.describe(rs, ru)}")
+            if len(regs) > 12:
+                lines.append(f"    ... {len(regs) - 12} more")
+        return "\n".join(lines)
+
+    def plot(self, path: str | Path | None = None, title: str | None = None):
+        """Model against data per channel, with a residual panel under each.
+
+        The residual panel shows the raw residual (dots), the smoothed residual (line), the
+        noise band of the smoothed residual (shaded), and the regions beyond it (red spans,
+        labelled with their drive phase).  "after switch" windows are tinted in the signal
+        panels, "rest" in grey.  One column per file.
+        """
+        from pyactuator.plotting import pyplot, save_figure
+
+        plt = pyplot()
+        chans: list[str] = []
+        for f in self.files:
+            for c in f.data:
+                if c not in chans:
+                    chans.append(c)
+        ncol = len(self.files)
+        nrow = 2 * len(chans)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(max(10.0, 6.5 * ncol), 2.1 * nrow + 0.6), sharex="col",
+                                 squeeze=False, gridspec_kw={"height_ratios": [1.6, 1.0] * len(chans)})
+        for j, f in enumerate(self.files):
+            t = f.t_s
+            spans = _phase_spans(t, f.phases)
+            for i, c in enumerate(chans):
+                ax, axr = axes[2 * i, j], axes[2 * i + 1, j]
+                s, unit, rs, ru = _scales(c)
+                if c not in f.data:
+                    ax.set_visible(False)
+                    axr.set_visible(False)
+                    continue
+                for (a, b, ph) in spans:
+                    if ph == "after switch":
+                        ax.axvspan(a, b, color="#fff2cc", lw=0, zorder=0)
+                    elif ph == "rest":
+                        ax.axvspan(a, b, color="#e8e8e8", lw=0, zorder=0)
+                ax.plot(t, f.data[c] * s, ".", ms=1.6, color="0.45", label="measured")
+                ax.plot(t, f.model[c] * s, "-", lw=1.1, color="C3", label="model")
+                ax.set_ylabel(f"{channel_label(c)} [{unit}]", fontsize=8)
+                ax.grid(True, alpha=0.3)
+                cc = f.channels[c]
+                sig_s = cc.noise_sigma / math.sqrt(f.window)
+                band = self.band_sigma * sig_s * rs
+                axr.axhspan(-band, band, color="#c9e7c9", lw=0, zorder=0,
+                            label=f"noise band +/-{self.band_sigma:g} sigma (smoothed over {f.window} samples)")
+                axr.plot(t, f.residual[c] * rs, ".", ms=1.0, color="#9ab8d8", zorder=1)
+                axr.plot(t, f.smoothed[c] * rs, "-", lw=0.9, color="C0", zorder=2, label="residual (model - data), smoothed")
+                finite = f.smoothed[c][np.isfinite(f.smoothed[c])]
+                lim = max(4 * band, 1.3 * float(np.max(np.abs(finite))) * rs if finite.size else 4 * band)
+                axr.set_ylim(-lim, lim)
+                regs = sorted(cc.regions, key=lambda r: -r.z)
+                seen = set()
+                for k, r in enumerate(regs):
+                    col = _PHASE_COLOURS[r.phase]
+                    lab = None
+                    if r.phase not in seen:
+                        seen.add(r.phase)
+                        lab = f"beyond the noise: {r.phase}"
+                    axr.axvspan(r.start_s, r.end_s, color=col, alpha=0.22, lw=0, zorder=0, label=lab)
+                    if k < 3:
+                        axr.annotate(f"{r.phase}: {r.mean_residual * rs:+.3g} {ru}", (0.5 * (r.start_s + r.end_s), 0.0),
+                                     xytext=(0.5 * (r.start_s + r.end_s),
+                                             (1 if r.mean_residual < 0 else -1) * (0.82 if k != 1 else 0.6) * lim),
+                                     fontsize=6.5, ha="center", va="center", color=col,
+                                     bbox=dict(boxstyle="round,pad=0.15", fc="white", ec=col, lw=0.5, alpha=0.9))
+                axr.set_ylabel(f"resid. [{ru}]", fontsize=8)
+                axr.grid(True, alpha=0.3)
+                name = Path(f.source).name if f.source else f"file {j}"
+                stats = (f"NRMSE {cc.nrmse:.3g}, max |err| {cc.max_abs_error * rs:.3g} {ru} at "
+                         f"{cc.time_of_max_s:.2f} s ({cc.phase_of_max}); {len(cc.regions)} region(s) beyond noise")
+                if ncol > 1:
+                    ax.set_title(f"{name}: {channel_label(c)}\n{stats}", fontsize=7)
+                else:
+                    ax.set_title(f"{name}: {channel_label(c)} {stats}", fontsize=8)
+            axes[-1, j].set_xlabel("time [s]")
+        eff = ", ".join(self.model.effect_names) or "no effects"
+        fig.suptitle(title or f"model ({self.cells} cells, {eff}) vs measurement", fontsize=9)
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
+
+        handles = [Line2D([], [], ls="", marker=".", color="0.45", label="measured"),
+                   Line2D([], [], color="C3", label="model"),
+                   Patch(color="#fff2cc", label="after switch (signal panels)"),
+                   Patch(color="#e8e8e8", label="rest (signal panels)"),
+                   Line2D([], [], color="C0", label="residual = model - data (smoothed; dots: raw)"),
+                   Patch(color="#c9e7c9", label=f"noise band +/-{self.band_sigma:g} sigma of the smoothed residual")]
+        handles += [Patch(color=col, alpha=0.35, label=f"beyond the noise: {ph}") for ph, col in _PHASE_COLOURS.items()]
+        fig.legend(handles=handles, loc="lower center", ncol=5 if ncol > 1 else 3, fontsize=7, frameon=False)
+        rows = 2 if ncol > 1 else 3
+        height_in = fig.get_size_inches()[1]
+        fig.tight_layout(rect=(0, (0.17 * rows + 0.12) / height_in, 1, 1))
+        if path is not None:
+            save_figure(fig, path)
+        return axes
+
+
+def _phase_spans(t: np.ndarray, phases: DrivePhases) -> list[tuple[float, float, str]]:
+    lab = phases.labels
+    out = []
+    k = 0
+    n = lab.size
+    while k < n:
+        m = k
+        while m + 1 < n and lab[m + 1] == lab[k]:
+            m += 1
+        out.append((float(t[k]), float(t[min(m + 1, n - 1)]), PHASES[int(lab[k])]))
+        k = m + 1
+    return out
+
+
+# ===================================================================== compare
+def _moving_average(r: np.ndarray, w: int) -> np.ndarray:
+    """Centred moving average over w samples, NaN-aware (NaN where the window has no sample)."""
+    ok = np.isfinite(r)
+    x = np.where(ok, r, 0.0)
+    k = np.ones(w)
+    num = np.convolve(x, k, mode="same")
+    den = np.convolve(ok.astype(float), k, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = num / den
+    out[den < 0.5 * w] = np.nan
+    return out
+
+
+def _regions(channel: str, j: int, t: np.ndarray, r: np.ndarray, sm: np.ndarray, sigma: float, w: int,
+             band_sigma: float, phases: DrivePhases) -> list[Region]:
+    """Runs of the smoothed residual outside the band (same phase, same sign, gaps < w bridged)."""
+    if not (sigma > 0 and math.isfinite(sigma)):
+        return []
+    band = band_sigma * sigma / math.sqrt(w)
+    out_mask = np.isfinite(sm) & (np.abs(sm) > band)
+    n = t.size
+    runs = []                      # (first, last, sign, phase)
+    k = 0
+    while k < n:
+        if not out_mask[k]:
+            k += 1
+            continue
+        m = k
+        sign = np.sign(sm[k])
+        while (m + 1 < n and out_mask[m + 1] and phases.labels[m + 1] == phases.labels[k]
+               and np.sign(sm[m + 1]) == sign):
+            m += 1
+        if runs and runs[-1][2] == sign and runs[-1][3] == phases.labels[k] and k - runs[-1][1] <= w \
+                and np.all(phases.labels[runs[-1][1]:k + 1] == phases.labels[k]):
+            runs[-1] = (runs[-1][0], m, sign, phases.labels[k])
+        else:
+            runs.append((k, m, sign, phases.labels[k]))
+        k = m + 1
+    regs = []
+    for k, m, sign, lab in runs:
+        seg = r[k:m + 1]
+        ok = np.isfinite(seg)
+        cnt = int(ok.sum())
+        if cnt < w:
+            continue
+        mean = float(np.mean(seg[ok]))
+        z = abs(mean) * math.sqrt(cnt) / sigma
+        if z < REGION_MIN_Z or np.sign(mean) != sign:
+            continue
+        sseg = sm[k:m + 1]
+        p = int(np.nanargmax(np.abs(sseg)))
+        regs.append(Region(channel, j, float(t[k]), float(t[m]), PHASES[int(lab)], int(phases.switch_index[k]), cnt,
+                           mean, float(sseg[p]), z))
+    return regs
+
+
+def _metrics(channel: str, residuals: list[np.ndarray], data: list[np.ndarray], times: list[np.ndarray],
+             phase_list: list[DrivePhases], sigma: float) -> ChannelComparison:
+    r = np.concatenate(residuals)
+    y = np.concatenate(data)
+    ok = np.isfinite(r)
+    if not ok.any():
+        return ChannelComparison(channel, math.nan, math.nan, math.nan, math.nan, "", sigma, 0)
+    rmse = float(np.sqrt(np.mean(r[ok] ** 2)))
+    span = float(np.nanmax(y) - np.nanmin(y))
+    nrmse = rmse / span if span > 0 else math.inf
+    best, where = -1.0, (math.nan, "")
+    for rr, tt, ph in zip(residuals, times, phase_list):
+        okk = np.isfinite(rr)
+        if not okk.any():
+            continue
+        k = int(np.nanargmax(np.abs(np.where(okk, rr, np.nan))))
+        if abs(rr[k]) > best:
+            best, where = float(abs(rr[k])), (float(tt[k]), ph.label(k))
+    return ChannelComparison(channel, rmse, nrmse, best, where[0], where[1], sigma, int(ok.sum()))
+
+
+def compare(measurements, model, cells: int = 10, *, layout: str = "centred", band_sigma: float = DEFAULT_BAND_SIGMA,
+            outputs: list[dict[str, np.ndarray]] | None = None) -> Comparison:
+    """Compare ``model`` with ``measurements`` channel by channel (see the module docstring).
+
+    Parameters
+    ----------
+    measurements : one :class:`Measurement` or a list (each driven by its own voltage).
+    model : :class:`ActuatorModel` (or :class:`ActuatorParameters`: no effects).
+    cells : finite-difference cells N of the model.
+    layout : ladder layout.
+    band_sigma : half-width of the noise band in standard deviations of the smoothed residual.
+    outputs : model outputs already computed (as :func:`model_outputs` returns them), to
+        skip the simulation (e.g. a fit's ``model_outputs``).
+    """
+    from pyactuator.inference.identify import noise_sigma
+
+    meas = _as_list(measurements)
+    model = _as_model(model)
+    if not (math.isfinite(band_sigma) and band_sigma > 0):
+        raise ParameterError(f"band_sigma = {band_sigma!r}: must be a finite number > 0")
+    outs = model_outputs(meas, model, cells, layout) if outputs is None else outputs
+    if len(outs) != len(meas):
+        raise ParameterError(f"outputs: {len(outs)} entries for {len(meas)} measurements")
+    files: list[FileComparison] = []
+    pooled: dict[str, dict[str, list]] = {}
+    for j, (m, o) in enumerate(zip(meas, outs)):
+        chans = m.channels()
+        if not chans:
+            raise MeasurementError(f"{m.source or f'measurement {j}'}: no current or displacement samples to compare")
+        cur = chans.get("current_A")
+        if cur is None:
+            cur = o.get("_model_current_A")
+        phases = drive_phases(m.t_s, m.voltage_V, cur)
+        dt = float(np.median(np.diff(m.t_s)))
+        half = phases.half_period_s if math.isfinite(phases.half_period_s) else m.duration_s
+        w = max(MIN_WINDOW, int(round(WINDOW_FRACTION * half / dt)))
+        w = min(w, max(MIN_WINDOW, m.t_s.size // 10))
+        data, mod, res, smo, per = {}, {}, {}, {}, {}
+        for c, y in chans.items():
+            if c not in o:
+                raise ParameterError(f"outputs[{j}] has no channel {c!r}")
+            yy = np.asarray(y, dtype=float)
+            mo = np.asarray(o[c], dtype=float)
+            r = np.where(np.isfinite(yy), mo - yy, np.nan)
+            sig = noise_sigma(yy)
+            sm = _moving_average(r, w)
+            data[c], mod[c], res[c], smo[c] = yy, mo, r, sm
+            cc = _metrics(c, [r], [yy], [m.t_s], [phases], sig)
+            cc.regions = _regions(c, j, m.t_s, r, sm, sig, w, band_sigma, phases)
+            per[c] = cc
+            pl = pooled.setdefault(c, {"r": [], "y": [], "t": [], "ph": [], "sig": [], "n": [], "regions": []})
+            pl["r"].append(r)
+            pl["y"].append(yy)
+            pl["t"].append(m.t_s)
+            pl["ph"].append(phases)
+            pl["sig"].append(sig)
+            pl["n"].append(int(np.isfinite(yy).sum()))
+            pl["regions"] += cc.regions
+        files.append(FileComparison(m.source, m.t_s, m.voltage_V, data, mod, res, smo, w, phases, per))
+    channels = {}
+    for c, pl in pooled.items():
+        sig = pl["sig"]
+        n = np.asarray(pl["n"], dtype=float)
+        s2 = np.asarray([s if math.isfinite(s) else 0.0 for s in sig]) ** 2
+        pooled_sigma = float(math.sqrt(np.sum(n * s2) / np.sum(n))) if np.sum(n) > 0 else math.nan
+        cc = _metrics(c, pl["r"], pl["y"], pl["t"], pl["ph"], pooled_sigma)
+        cc.regions = list(pl["regions"])
+        channels[c] = cc
+    return Comparison(model, int(cells), float(band_sigma), files, channels)

@@ -1,0 +1,532 @@
+"""Measured signals: the CSV of DESIGN.md section 4 read into a :class:`Measurement`.
+
+A :class:`Measurement` has the same signal interface as a :class:`pyactuator.solvers.solution.Solution`
+(``t_s``, ``voltage_V``, ``current_A``, ``tip_displacement_m``, ``displacement_at(x_m)``,
+``meta``, ``to_csv``, ``plot``), so model and data are handled alike.
+
+File format (read by :func:`read_measurement`)::
+
+    # key = value            <- metadata lines (any number), before the header
+    time_s,voltage_V,current_A,tip_displacement_m,displacement_m@0.005
+    0.0,0.0,0.0,0.0,0.0
+    0.01,1.5,0.00455,,1.1e-06   <- an empty cell is a missing sample (NaN)
+
+Columns and accepted units (the file's values are converted to SI on read and each
+conversion is recorded in :attr:`Measurement.conversions`; nothing is printed):
+
+=====================  =========================================  ====================
+quantity               accepted headers                           missing cells
+=====================  =========================================  ====================
+time (required)        ``time_s``, ``time_ms``, ``time_us``       not allowed
+voltage (required)     ``voltage_V``, ``voltage_mV``              not allowed
+clamp current          ``current_A``, ``current_mA``, ``current_uA``  allowed (NaN)
+tip displacement       ``tip_displacement_m``, ``_mm``, ``_um``   allowed (NaN)
+displacement at X      ``displacement_m@X``, ``_mm@X``, ``_um@X`` allowed (NaN)
+=====================  =========================================  ====================
+
+``u`` may also be written ``µ`` or ``μ`` (``current_µA``).  The position X of a
+``displacement_*@X`` column is in **metres** unless it carries its own unit suffix:
+``displacement_um@5mm`` is the displacement in micrometres at 5 mm from the clamp
+(``@0.005``, ``@0.005m``, ``@5mm`` and ``@5000um`` are the same position).  The
+displacement unit (before ``@``) and the position unit (after ``@``) are independent.
+
+The clamp current and the displacement columns may be absent (the attribute is then
+None).  The literal text ``nan`` in those columns is a missing sample as well.  Comma is
+the delimiter; a header with no comma but tabs or semicolons selects that delimiter.
+Blank lines and ``#`` lines after the header are skipped.
+
+Errors (:class:`pyactuator.errors.MeasurementError`) name the file, the line number and
+the column: unknown column, unit not accepted (with the accepted ones), duplicated
+quantity, non-numeric or non-finite cell, missing time or voltage, a row with the wrong
+number of cells, time not strictly increasing (duplicated or decreasing), fewer than 3
+samples.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from pyactuator.errors import MeasurementError, ParameterError
+
+__all__ = ["Measurement", "read_measurement", "with_noise", "MIN_SAMPLES", "ForceDisplacement",
+           "read_force_displacement"]
+
+#: Fewest samples a measurement may have.
+MIN_SAMPLES = 3
+
+_MICRO = str.maketrans({"\u00b5": "u", "\u03bc": "u"})
+
+# quantity -> (SI unit, {unit: factor to SI}, missing cells allowed)
+_MEASUREMENT_QUANTITIES: dict[str, tuple[str, dict[str, float], bool]] = {
+    "time": ("s", {"s": 1.0, "ms": 1e-3, "us": 1e-6}, False),
+    "voltage": ("V", {"V": 1.0, "mV": 1e-3}, False),
+    "current": ("A", {"A": 1.0, "mA": 1e-3, "uA": 1e-6}, True),
+    "tip_displacement": ("m", {"m": 1.0, "mm": 1e-3, "um": 1e-6}, True),
+    "displacement": ("m", {"m": 1.0, "mm": 1e-3, "um": 1e-6}, True),
+}
+_FORCE_QUANTITIES: dict[str, tuple[str, dict[str, float], bool]] = {
+    "displacement": ("m", {"m": 1.0, "mm": 1e-3, "um": 1e-6}, False),
+    "force": ("N", {"N": 1.0, "mN": 1e-3, "uN": 1e-6}, False),
+}
+_POSITION_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6}
+_POSITION_RE = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(m|mm|um)?\s*$")
+
+
+# ===================================================================== Measurement
+@dataclass
+class Measurement:
+    """Measured (or simulated) signals on one time grid, SI units.
+
+    Attributes
+    ----------
+    t_s : (T,) time [s], strictly increasing.
+    voltage_V : (T,) drive at the clamp [V]; None only for purely mechanical records
+        (``read_measurement(..., require_voltage=False)``, e.g. a free-decay laser record).
+    current_A : (T,) clamp current [A] or None when not measured; NaN = missing sample.
+    tip_displacement_m : (T,) v(L, t) [m] or None; NaN = missing sample.
+    displacements_m : {x [m]: (T,) displacement at x metres from the clamp [m]}.
+    meta : ``# key = value`` metadata of the file (strings).
+    conversions : what was converted on read, e.g. ``"current_mA -> current_A (x 0.001)"``.
+    source : the file it was read from ("" when built in memory).
+    """
+
+    t_s: np.ndarray
+    voltage_V: np.ndarray | None
+    current_A: np.ndarray | None = None
+    tip_displacement_m: np.ndarray | None = None
+    displacements_m: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+    conversions: list = field(default_factory=list)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        self.t_s = np.asarray(self.t_s, dtype=float).ravel()
+        n = self.t_s.size
+        where = self.source or "measurement"
+
+        def arr(name, value):
+            if value is None:
+                return None
+            a = np.asarray(value, dtype=float).ravel()
+            if a.size != n:
+                raise MeasurementError(f"{where}: {name} has {a.size} samples but time_s has {n}")
+            return a
+
+        self.voltage_V = arr("voltage_V", self.voltage_V)
+        self.current_A = arr("current_A", self.current_A)
+        self.tip_displacement_m = arr("tip_displacement_m", self.tip_displacement_m)
+        self.displacements_m = {float(x): arr(f"displacement_m@{x}", v) for x, v in self.displacements_m.items()}
+        if n < MIN_SAMPLES:
+            raise MeasurementError(f"{where}: {n} samples; at least {MIN_SAMPLES} are needed")
+        if not np.all(np.isfinite(self.t_s)) or np.any(np.diff(self.t_s) <= 0):
+            raise MeasurementError(f"{where}: time_s must be finite and strictly increasing")
+        if self.voltage_V is not None and not np.all(np.isfinite(self.voltage_V)):
+            k = int(np.flatnonzero(~np.isfinite(self.voltage_V))[0])
+            raise MeasurementError(f"{where}: voltage_V sample {k} (t = {self.t_s[k]!r} s) is missing or not finite")
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_solution(cls, sol, displacement_at_m: Sequence[float] = ()) -> "Measurement":
+        """The signals of a :class:`~pyactuator.solvers.solution.Solution` as a Measurement (copies)."""
+        disp = {float(x): np.array(sol.displacement_at(float(x))) for x in displacement_at_m}
+        return cls(np.array(sol.t_s), np.array(sol.voltage_V), np.array(sol.current_A),
+                   np.array(sol.tip_displacement_m), disp, dict(sol.meta), [], "")
+
+    # ------------------------------------------------------------------ signal interface
+    @property
+    def solver(self) -> str:
+        """Label used by :func:`pyactuator.plotting.plot_signals` ("measurement")."""
+        return "measurement"
+
+    @property
+    def duration_s(self) -> float:
+        """Last time minus first time [s]."""
+        return float(self.t_s[-1] - self.t_s[0])
+
+    @property
+    def sample_step_s(self) -> float:
+        """Median sampling step [s]."""
+        return float(np.median(np.diff(self.t_s)))
+
+    @property
+    def positions_m(self) -> list[float]:
+        """Positions X [m] of the ``displacement_m@X`` columns."""
+        return sorted(self.displacements_m)
+
+    def displacement_at(self, x_m: float) -> np.ndarray:
+        """Measured displacement [m] at ``x_m`` metres from the clamp (a ``displacement_m@X`` column).
+
+        The tip displacement is returned for x equal to the ``length_m`` metadata when there
+        is no column at that position.  Matching is to 1e-9 m.
+        """
+        x = float(x_m)
+        for key, v in self.displacements_m.items():
+            if abs(key - x) <= 1e-9:
+                return v
+        length = self.meta.get("length_m")
+        if length is not None and self.tip_displacement_m is not None:
+            try:
+                if abs(float(length) - x) <= 1e-9:
+                    return self.tip_displacement_m
+            except ValueError:
+                pass
+        have = ", ".join(f"{k:g}" for k in self.positions_m) or "none"
+        raise MeasurementError(f"{self.source or 'measurement'}: no displacement column at x = {x!r} m "
+                               f"(displacement_m@X columns at: {have})")
+
+    def channels(self) -> dict[str, np.ndarray]:
+        """The measured output channels present, by model output name.
+
+        Keys: ``current_A``, ``tip_displacement_m`` and ``displacement_m@X`` (X as written
+        by :meth:`to_csv`), each only when the column exists and has at least one sample.
+        """
+        out = {}
+        if self.current_A is not None and np.any(np.isfinite(self.current_A)):
+            out["current_A"] = self.current_A
+        if self.tip_displacement_m is not None and np.any(np.isfinite(self.tip_displacement_m)):
+            out["tip_displacement_m"] = self.tip_displacement_m
+        for x in self.positions_m:
+            v = self.displacements_m[x]
+            if np.any(np.isfinite(v)):
+                out[f"displacement_m@{x:.6g}"] = v
+        return out
+
+    def drive(self):
+        """The measured voltage as a :class:`~pyactuator.model.waveforms.PiecewiseLinear` drive.
+
+        Linear between samples.  The model starts from rest at t = 0: when the file starts
+        later, the first sample's voltage is held from t = 0; a non-zero first voltage is a
+        step from 0 V at t = 0.  Negative times are refused (shift the time axis first).
+        """
+        from pyactuator.model.waveforms import PiecewiseLinear
+
+        if self.voltage_V is None:
+            raise MeasurementError(f"{self.source or 'measurement'}: no voltage_V column, so no drive")
+        if self.t_s[0] < 0:
+            raise MeasurementError(
+                f"{self.source or 'measurement'}: time starts at {self.t_s[0]!r} s; the model's rest state is "
+                "at t = 0, so shift the time axis to start at >= 0")
+        try:
+            return PiecewiseLinear(self.t_s, self.voltage_V)
+        except ParameterError as exc:
+            raise MeasurementError(f"{self.source or 'measurement'}: {exc}") from None
+
+    def charge_C(self, leakage_resistance_ohm: float = math.inf) -> np.ndarray:
+        """Charge delivered at the clamp since the first sample [C] (trapezoid rule).
+
+        Missing current samples are bridged by linear interpolation.  With a finite
+        ``leakage_resistance_ohm`` the leakage current V / R_cc is subtracted first, so that
+        the result is the charge stored in the electrodes (the strain charge).
+        """
+        from scipy.integrate import cumulative_trapezoid
+
+        if self.current_A is None:
+            raise MeasurementError(f"{self.source or 'measurement'}: no current column, so no charge")
+        i = _bridge_nan(self.t_s, self.current_A, "current_A", self.source)
+        if math.isfinite(leakage_resistance_ohm) and self.voltage_V is not None:
+            i = i - self.voltage_V / leakage_resistance_ohm
+        return cumulative_trapezoid(i, self.t_s, initial=0.0)
+
+    # ------------------------------------------------------------------ I/O
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the CSV of DESIGN.md section 4 in SI columns (floats as repr; NaN -> empty)."""
+        from pyactuator.solvers.solution import write_signal_csv
+
+        cols: dict[str, np.ndarray] = {"time_s": self.t_s}
+        if self.voltage_V is not None:
+            cols["voltage_V"] = self.voltage_V
+        if self.current_A is not None:
+            cols["current_A"] = self.current_A
+        if self.tip_displacement_m is not None:
+            cols["tip_displacement_m"] = self.tip_displacement_m
+        for x in self.positions_m:
+            cols[f"displacement_m@{x:.6g}"] = self.displacements_m[x]
+        return write_signal_csv(path, cols, self.meta)
+
+    def plot(self, path: str | Path | None = None, axes=None, label: str | None = None):
+        """Voltage, clamp current and tip displacement against time (via plot_signals).
+
+        A record without voltage (a mechanical free decay) is drawn as one displacement panel.
+        Returns the axes; with ``path`` the figure is saved there.
+        """
+        from pyactuator.plotting import plot_signals, pyplot, save_figure
+
+        if self.voltage_V is not None:
+            return plot_signals(self, path=path, axes=axes, label=label or "measurement", style=".-"
+                                if self.t_s.size < 200 else "-")
+        plt = pyplot()
+        if axes is None:
+            fig, ax = plt.subplots(1, 1, figsize=(8, 3.5))
+            axes = [ax]
+        fig = axes[0].figure
+        if self.tip_displacement_m is not None:
+            axes[0].plot(self.t_s, self.tip_displacement_m * 1e6, label=label or "tip")
+        for x in self.positions_m:
+            axes[0].plot(self.t_s, self.displacements_m[x] * 1e6, label=f"x = {x * 1e3:g} mm")
+        axes[0].set_xlabel("time [s]")
+        axes[0].set_ylabel("displacement [um]")
+        axes[0].grid(True, alpha=0.3)
+        axes[0].legend(loc="best", fontsize=8)
+        if path is not None:
+            save_figure(fig, path)
+        return axes
+
+
+def with_noise(meas: Measurement, current_A: float = 0.0, displacement_m: float = 0.0,
+               seed: int | None = 0) -> Measurement:
+    """A copy of ``meas`` with white Gaussian noise of the given standard deviations added.
+
+    ``current_A`` [A] is added to the current, ``displacement_m`` [m] to the tip and every
+    ``displacement_m@X`` column; ``seed`` fixes the generator (synthetic bench data).
+    """
+    rng = np.random.default_rng(seed)
+
+    def noisy(a, s):
+        if a is None or s == 0:
+            return None if a is None else a.copy()
+        return a + rng.normal(0.0, s, a.size)
+
+    meta = dict(meas.meta)
+    meta["noise"] = f"current {current_A:g} A, displacement {displacement_m:g} m (seed {seed})"
+    return Measurement(meas.t_s.copy(), None if meas.voltage_V is None else meas.voltage_V.copy(),
+                       noisy(meas.current_A, current_A), noisy(meas.tip_displacement_m, displacement_m),
+                       {x: noisy(v, displacement_m) for x, v in meas.displacements_m.items()},
+                       meta, list(meas.conversions), meas.source)
+
+
+def _bridge_nan(t: np.ndarray, y: np.ndarray, name: str, source: str) -> np.ndarray:
+    ok = np.isfinite(y)
+    if ok.all():
+        return y
+    if ok.sum() < 2:
+        raise MeasurementError(f"{source or 'measurement'}: {name} has fewer than 2 samples")
+    return np.interp(t, t[ok], y[ok])
+
+
+# ===================================================================== CSV parsing
+@dataclass
+class _Column:
+    header: str         # as written in the file
+    quantity: str       # time, voltage, current, tip_displacement, displacement, force
+    factor: float       # to SI
+    si_name: str        # e.g. current_A, displacement_m@0.005
+    missing_ok: bool
+    position_m: float | None = None
+
+
+@dataclass
+class _Table:
+    path: str
+    header_line: int
+    columns: list[_Column]
+    data: dict[str, np.ndarray]     # si_name -> values (SI)
+    lines: np.ndarray               # file line of each row
+    meta: dict[str, str]
+    conversions: list[str]
+
+
+def _fail(path: str, line: int, msg: str) -> MeasurementError:
+    return MeasurementError(f"{path}:{line}: {msg}")
+
+
+def _parse_header_cell(raw: str, quantities: dict, path: str, line: int) -> _Column:
+    name = raw.strip()
+    norm = name.translate(_MICRO)
+    base, at, pos_text = norm.partition("@")
+    allowed = ", ".join(_allowed_headers(quantities))
+    if not name:
+        raise _fail(path, line, f"empty column name in the header; allowed columns: {allowed}")
+    quantity = None
+    for q in sorted(quantities, key=len, reverse=True):
+        if base == q or base.startswith(q + "_"):
+            quantity = q
+            break
+    if quantity is None:
+        close = difflib.get_close_matches(norm, _allowed_headers(quantities), n=1)
+        hint = f" (did you mean {close[0]}?)" if close else ""
+        raise _fail(path, line, f"column {name!r}: unknown column{hint}; allowed columns: {allowed}")
+    si_unit, units, missing_ok = quantities[quantity]
+    unit = base[len(quantity) + 1:]
+    accepted = ", ".join(f"{quantity}_{u}" for u in units)
+    if unit not in units:
+        what = f"unit {unit!r} is not accepted" if unit else "the header gives no unit"
+        raise _fail(path, line, f"column {name!r}: {what} for {quantity.replace('_', ' ')}; "
+                                f"accepted: {accepted}" + (" (with @X)" if quantity == "displacement" and at else ""))
+    position = None
+    if at:
+        if quantity != "displacement" or quantities is _FORCE_QUANTITIES:
+            raise _fail(path, line, f"column {name!r}: only displacement columns take a position '@X'")
+        m = _POSITION_RE.match(pos_text)
+        if not m:
+            raise _fail(path, line, f"column {name!r}: position {pos_text!r} after '@' must be a number of metres "
+                                    "or a number with unit m, mm or um (e.g. @0.005 or @5mm)")
+        position = float(m.group(1)) * _POSITION_UNITS[m.group(2) or "m"]
+        if position < 0:
+            raise _fail(path, line, f"column {name!r}: position {position!r} m must be >= 0")
+        si_name = f"displacement_m@{position:.6g}"
+    elif quantity == "displacement" and quantities is _MEASUREMENT_QUANTITIES:
+        raise _fail(path, line, f"column {name!r}: a displacement column needs its position, "
+                                f"e.g. displacement_m@0.005 (metres) or displacement_um@5mm; "
+                                "for the tip use tip_displacement_m")
+    else:
+        si_name = f"{quantity}_{si_unit}"
+    return _Column(name, quantity, units[unit], si_name, missing_ok, position)
+
+
+def _allowed_headers(quantities: dict) -> list[str]:
+    out = []
+    for q, (_, units, _) in quantities.items():
+        suffix = "@X" if (q == "displacement" and quantities is _MEASUREMENT_QUANTITIES) else ""
+        out += [f"{q}_{u}{suffix}" for u in units]
+    return out
+
+
+def _read_table(path: str | Path, quantities: dict, required: Sequence[str]) -> _Table:
+    p = Path(path)
+    where = str(p)
+    try:
+        text = p.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise MeasurementError(f"{where}: cannot read the file: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise MeasurementError(f"{where}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+    lines = text.splitlines()
+    meta: dict[str, str] = {}
+    header_line = 0
+    for n, raw in enumerate(lines, start=1):
+        s = raw.strip()
+        if not s:
+            continue
+        if s.startswith("#"):
+            key, eq, value = s[1:].partition("=")
+            if eq and key.strip():
+                meta[key.strip()] = value.strip()
+            continue
+        header_line = n
+        break
+    if header_line == 0:
+        raise MeasurementError(f"{where}: no header row found (expected e.g. "
+                               f"{','.join(_allowed_headers(quantities)[:1] + ['...'])} after the # metadata lines)")
+    header = lines[header_line - 1]
+    delim = "," if "," in header else ("\t" if "\t" in header else (";" if ";" in header else ","))
+    cols = [_parse_header_cell(c, quantities, where, header_line) for c in header.split(delim)]
+    seen: dict[str, _Column] = {}
+    for c in cols:
+        key = c.si_name if c.position_m is not None else c.quantity
+        if key in seen:
+            raise _fail(where, header_line, f"column {c.header!r}: the same quantity is already given by column "
+                                            f"{seen[key].header!r}")
+        seen[key] = c
+    for q in required:
+        if q not in seen:
+            _, units, _ = quantities[q]
+            raise _fail(where, header_line, f"missing column {q}_{next(iter(units))} (or "
+                                            + ", ".join(f"{q}_{u}" for u in list(units)[1:]) + ")")
+    ncol = len(cols)
+    values = [[] for _ in cols]
+    line_no: list[int] = []
+    for n in range(header_line + 1, len(lines) + 1):
+        s = lines[n - 1].strip()
+        if not s or s.startswith("#"):
+            continue
+        cells = s.split(delim)
+        if len(cells) != ncol:
+            raise _fail(where, n, f"{len(cells)} cells but the header (line {header_line}) has {ncol} columns "
+                                  f"({', '.join(c.header for c in cols)})")
+        for j, (cell, c) in enumerate(zip(cells, cols)):
+            cell = cell.strip()
+            if cell == "" or cell.lower() == "nan":
+                if not c.missing_ok:
+                    raise _fail(where, n, f"column {c.header!r}: missing value ({'empty cell' if cell == '' else 'NaN'}); "
+                                          f"{c.quantity} must be present on every line")
+                values[j].append(math.nan)
+                continue
+            try:
+                v = float(cell)
+            except ValueError:
+                raise _fail(where, n, f"column {c.header!r}: {cell!r} is not a number") from None
+            if not math.isfinite(v):
+                raise _fail(where, n, f"column {c.header!r}: {cell!r} is not a finite number")
+            values[j].append(v)
+        line_no.append(n)
+    nrows = len(line_no)
+    if nrows < MIN_SAMPLES:
+        raise _fail(where, header_line, f"{nrows} data row(s) after the header; at least {MIN_SAMPLES} samples "
+                                        "are needed")
+    data: dict[str, np.ndarray] = {}
+    conversions: list[str] = []
+    for c, vals in zip(cols, values):
+        a = np.asarray(vals, dtype=float)
+        if c.factor != 1.0:
+            a = a * c.factor
+            conversions.append(f"{c.header} -> {c.si_name} (x {c.factor:g})")
+        elif c.position_m is not None and c.header.translate(_MICRO) != c.si_name:
+            conversions.append(f"{c.header} -> {c.si_name}")
+        data[c.si_name] = a
+    return _Table(where, header_line, cols, data, np.asarray(line_no), meta, conversions)
+
+
+def _check_increasing(table: _Table, name: str) -> None:
+    t = table.data[name]
+    d = np.diff(t)
+    bad = np.flatnonzero(d <= 0)
+    if bad.size:
+        k = int(bad[0]) + 1
+        col = next(c.header for c in table.columns if c.si_name == name)
+        kind = "duplicated time" if d[k - 1] == 0 else "time goes backwards"
+        raise _fail(table.path, int(table.lines[k]),
+                    f"column {col!r}: {kind}: {float(t[k])!r} s follows {float(t[k - 1])!r} s on line {int(table.lines[k - 1])}; "
+                    "time must be strictly increasing")
+
+
+def read_measurement(path: str | Path, require_voltage: bool = True) -> Measurement:
+    """Read a measurement / result CSV (DESIGN.md section 4; see the module docstring).
+
+    Values are converted to SI; conversions are listed in ``Measurement.conversions``.
+    ``require_voltage=False`` accepts a purely mechanical record (time and displacement,
+    e.g. a laser free decay); its ``voltage_V`` is then None.  Raises
+    :class:`~pyactuator.errors.MeasurementError` naming the file, line and column.
+    """
+    required = ["time", "voltage"] if require_voltage else ["time"]
+    table = _read_table(path, _MEASUREMENT_QUANTITIES, required)
+    _check_increasing(table, "time_s")
+    d = table.data
+    disp = {c.position_m: d[c.si_name] for c in table.columns if c.position_m is not None}
+    if not require_voltage and "voltage_V" not in d and "tip_displacement_m" not in d and not disp:
+        raise _fail(table.path, table.header_line, "no displacement column (tip_displacement_m or displacement_m@X)")
+    return Measurement(d["time_s"], d.get("voltage_V"), d.get("current_A"), d.get("tip_displacement_m"),
+                       disp, table.meta, table.conversions, table.path)
+
+
+@dataclass
+class ForceDisplacement:
+    """A force-displacement ramp of the flexure test (paper section 3.4, fig. 9b), SI.
+
+    ``displacement_m`` is the probe's displacement (the beam's deflection at the probe),
+    ``force_N`` the force it reads.
+    """
+
+    displacement_m: np.ndarray
+    force_N: np.ndarray
+    meta: dict = field(default_factory=dict)
+    conversions: list = field(default_factory=list)
+    source: str = ""
+
+
+def read_force_displacement(path: str | Path) -> ForceDisplacement:
+    """Read a flexure-test CSV: columns ``displacement_m`` (or ``_mm``, ``_um``) and ``force_N``
+    (or ``_mN``, ``_uN``), ``# key = value`` metadata before the header; no missing cells.
+
+    Raises :class:`~pyactuator.errors.MeasurementError` naming file, line and column.
+    """
+    table = _read_table(path, _FORCE_QUANTITIES, ["displacement", "force"])
+    return ForceDisplacement(table.data["displacement_m"], table.data["force_N"], table.meta,
+                             table.conversions, table.path)
+

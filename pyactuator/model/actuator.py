@@ -1,0 +1,299 @@
+"""The actuator model: parameters + physical effects + coupling reading -> discretisation.
+
+:class:`ActuatorModel` is what a user builds; :meth:`ActuatorModel.discretise` turns it into
+a :class:`Discretisation` with N cells: the electrochemical circuit (:mod:`pyactuator.model.circuit`),
+the beam (:mod:`pyactuator.model.beam`) and the charge-to-curvature map of the coupling
+(eqs. 2.13-2.14).  Both solver backends consume a Discretisation.
+
+Coupling readings (DESIGN.md section 2):
+
+``"curvature"`` (default)
+    free curvature kappa_a = 2 alpha rho_c / h, mesh independent; rho_c = q_k / (w h dx).
+``"paper"``
+    the literal eq. 2.13, active moment E A dx eps with eps = alpha rho_c, i.e.
+    kappa_a = A dx alpha rho_c / I = 12 dx alpha rho_c / h^2: it shrinks with dx, so the
+    tip displacement depends on N (6 dx / h times the default: 28 at N = 10 for the paper's
+    9375 um sample).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from pyactuator.errors import ParameterError
+from pyactuator.model.beam import Beam, BeamModel
+from pyactuator.model.circuit import LAYOUTS, MNA, Circuit, build_circuit
+from pyactuator.model.parameters import ActuatorParameters
+
+__all__ = ["ActuatorModel", "Discretisation", "COUPLINGS"]
+
+COUPLINGS = ("curvature", "paper")
+
+
+@dataclass(frozen=True)
+class ActuatorModel:
+    """Parameters, the set of active effects and the coupling reading of one actuator.
+
+    ``effects`` are names or :class:`pyactuator.model.effects.Effect` objects; their parameters
+    come from ``params.effects[name]`` (or the effect's defaults).
+    """
+
+    params: ActuatorParameters
+    effects: tuple = ()
+    coupling: str = "curvature"
+
+    def __post_init__(self) -> None:
+        if self.coupling not in COUPLINGS:
+            raise ParameterError(f"coupling = {self.coupling!r}: unknown; allowed: {', '.join(COUPLINGS)}")
+        from pyactuator.model.effects import resolve_effects
+
+        object.__setattr__(self, "effects", tuple(resolve_effects(self.effects)))
+
+    def with_params(self, params: ActuatorParameters) -> "ActuatorModel":
+        """Same model with another parameter set."""
+        return ActuatorModel(params, self.effects, self.coupling)
+
+    def with_effects(self, *effects) -> "ActuatorModel":
+        """Same model with more effects added."""
+        return ActuatorModel(self.params, self.effects + tuple(effects), self.coupling)
+
+    @property
+    def effect_names(self) -> list[str]:
+        """Names of the active effects."""
+        return [e.name for e in self.effects]
+
+    @property
+    def is_linear(self) -> bool:
+        """True when every active effect keeps the response linear in the drive."""
+        return all(e.linear for e in self.effects)
+
+    @property
+    def has_linear_dynamics(self) -> bool:
+        """True when the state equations stay linear (the exact modal solver applies).
+
+        Differs from :attr:`is_linear` for output non-linearities (``large_deflection``).
+        """
+        return all(e.has_linear_dynamics for e in self.effects)
+
+    @cached_property
+    def effective_params(self) -> ActuatorParameters:
+        """The base parameters after every effect's ``modify_params`` hook (base-key effects)."""
+        p = self.params
+        for eff in self.effects:
+            p = eff.modify_params(p)
+        for eff in self.effects:   # validate every effect's own parameters early
+            eff.values(p)
+        return p
+
+    def discretise(self, cells: int, layout: str = "centred") -> "Discretisation":
+        """Discretise into ``cells`` cells with ``layout`` ('centred' or 'forward').
+
+        Applies the effects' hooks in order: ``modify_params`` (see :attr:`effective_params`),
+        ``modify_circuit`` on the ladder, ``modify_beam`` on the beam.
+        """
+        if layout not in LAYOUTS:
+            raise ParameterError(f"layout = {layout!r}: unknown; allowed: {', '.join(LAYOUTS)}")
+        params = self.effective_params
+        ckt = build_circuit(params, cells, layout)
+        for eff in self.effects:
+            eff.modify_circuit(ckt, params)
+        beam = Beam(params.geometry, params.mechanical, max(int(cells), 2))
+        for eff in self.effects:
+            beam = eff.modify_beam(beam, params)
+        return Discretisation(self, ckt, beam)
+
+
+@dataclass
+class Discretisation:
+    """An N-cell actuator: circuit + beam + coupling map, ready for a solver.
+
+    The beam has the same N cells as the circuit (cell k of the circuit drives beam
+    segment k); a single-cell circuit drives a two-segment beam with the same curvature.
+    """
+
+    model: ActuatorModel
+    circuit: Circuit
+    beam: BeamModel
+
+    @property
+    def cells(self) -> int:
+        """Number of electrochemical cells N."""
+        return self.circuit.cells
+
+    @property
+    def params(self) -> ActuatorParameters:
+        """The parameter set the discretisation was built from (after the effects' ``modify_params``)."""
+        return self.model.effective_params
+
+    # ------------------------------------------------------------------ non-linear pieces
+    @cached_property
+    def deflection_effect(self):
+        """The active effect that transforms the beam deflection (large deflection), or None."""
+        for e in self.model.effects:
+            if e.transforms_deflection:
+                return e
+        return None
+
+    @cached_property
+    def nonlinear_capacitors(self) -> list:
+        """The circuit's voltage-dependent capacitors, as (capacitor, state index) pairs."""
+        col = {n: i for i, n in enumerate(self.mna.state_nodes)}
+        return [(c, col[c.node]) for c in self.circuit.capacitors if not c.is_linear]
+
+    def cell_charges(self, state_V: np.ndarray) -> np.ndarray:
+        """Cell strain charges q_k [C] (N, ...) from capacitor node voltages (ns, ...), non-linear capacitors included."""
+        Vs = np.asarray(state_V, dtype=float)
+        q = np.tensordot(self.charge_map, Vs, axes=1)
+        for c, i in self.nonlinear_capacitors:
+            if c.strain and c.cell is not None:
+                q[c.cell] += c.charge_C_at(Vs[i]) - c.C_F * Vs[i]
+        return q
+
+    @cached_property
+    def mna(self) -> MNA:
+        """Nodal matrices of the circuit."""
+        return self.circuit.mna()
+
+    @cached_property
+    def charge_map(self) -> np.ndarray:
+        """S (N x n_states): cell strain charge q_k [C] from the state node voltages [V]."""
+        mna = self.mna
+        S = np.zeros((self.cells, len(mna.state_nodes)))
+        col = {n: i for i, n in enumerate(mna.state_nodes)}
+        for c in self.circuit.capacitors:
+            if c.strain and c.cell is not None:
+                S[c.cell, col[c.node]] += c.C_F
+        return S
+
+    @cached_property
+    def curvature_per_charge(self) -> float:
+        """kappa_a / q for one cell [1/(m C)] (same for all cells), per the coupling reading."""
+        g = self.params.geometry
+        alpha = self.params.coupling.strain_to_charge_m3_C
+        dx = g.length_m / self.cells
+        rho_per_q = 1.0 / (g.width_m * g.thickness_m * dx)           # rho_c = q / (w h dx)
+        if self.model.coupling == "curvature":
+            return 2.0 * alpha * rho_per_q / g.thickness_m
+        return g.cross_section_m2 * dx * alpha * rho_per_q / g.second_moment_m4
+
+    @cached_property
+    def beam_map(self) -> np.ndarray:
+        """B (beam cells x N): active curvature of beam segments from circuit cells."""
+        nb = self.beam.cells
+        if nb == self.cells:
+            return np.eye(self.cells)
+        return np.ones((nb, self.cells))  # one circuit cell spread over the 2-segment beam
+
+    @cached_property
+    def strain_lag_s(self) -> float | None:
+        """Time constant of the strain_lag effect [s], or None."""
+        taus = [e.strain_lag_time_s(self.params) for e in self.model.effects]
+        taus = [t for t in taus if t is not None]
+        return taus[0] if taus else None
+
+    def state_space(self) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """Physical-coordinate state equations dx/dt = A x + B V of the linear model.
+
+        States, in order: the capacitor node voltages (``mna.state_nodes``) [V], the
+        strain-lag curvatures kappa_k [1/m] when ``strain_lag`` is active, the beam
+        DOFs (v_1 .. v_N [m]; for a Timoshenko beam also psi_1 .. psi_N [rad]) and their
+        velocities.  Returns (A, B, state names).  This is the system the native solver
+        diagonalises (and the bond graph describes); non-linear capacitors enter with
+        their capacitance at 0 V.
+        """
+        A, B, names, _ = self.state_space_charge_form()
+        return A, B, names
+
+    def state_space_charge_form(self) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
+        """``(A, B, names, E)``: :meth:`state_space` plus the charge input matrix E.
+
+        The states after the electrical ones depend on the capacitor voltages only through
+        the cell charges: ``A[:, :ns] = E @ charge_map`` on those rows (E is zero on the
+        electrical rows), so with non-linear capacitors ``dx/dt = A_x x + E q(v) + B V``
+        where A_x is A without those columns.  Used by :mod:`pyactuator.solvers.nonlinear`.
+        """
+        mna, beam = self.mna, self.beam
+        ns, nb, n = len(mna.state_nodes), beam_dofs(beam), self.cells
+        lag = self.strain_lag_s
+        nl = n if lag is not None else 0
+        size = ns + nl + 2 * nb
+        A = np.zeros((size, size))
+        B = np.zeros(size)
+        A[:ns, :ns] = -mna.G_eff / mna.C_s[:, None]
+        B[:ns] = mna.b_eff / mna.C_s
+        kappa_from_v = self.curvature_per_charge * self.charge_map          # (N, ns)
+        E = np.zeros((size, n))
+        if lag is not None:
+            E[ns:ns + n] = self.curvature_per_charge * np.eye(n) / lag
+            A[ns:ns + n, :ns] = kappa_from_v / lag
+            A[ns:ns + n, ns:ns + n] = -np.eye(n) / lag
+        iv, iw = ns + nl, ns + nl + nb
+        m = beam.mass_diagonal
+        force = beam.active_force_operator @ self.beam_map                 # (nb, N) per curvature
+        A[iv:iw, iw:] = np.eye(nb)
+        A[iw:, iv:iw] = -beam.stiffness / m[:, None]
+        A[iw:, iw:] = -2.0 * beam.decay_rate_1_s * np.eye(nb)
+        if lag is not None:
+            A[iw:, ns:ns + n] = force / m[:, None]
+        else:
+            E[iw:] = force * self.curvature_per_charge / m[:, None]
+            A[iw:, :ns] = (force @ kappa_from_v) / m[:, None]
+        dofs = beam_dof_names(beam)
+        names = ([f"v({s})" for s in mna.state_nodes] + [f"kappa{k}" for k in range(nl)]
+                 + dofs + [re.sub(r"^([A-Za-z_]+)", r"\1dot", d) for d in dofs])
+        return A, B, names, E
+
+    def electrical_readouts(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Linear maps (rows over state voltages, column over V) of the electrical outputs.
+
+        ``current_A`` (clamp current, 1 row), ``u_V`` (rail voltage of each cell), ``i_A``
+        (current along the electrode into each cell), ``q_C`` (cell charges).
+        """
+        mna, ckt = self.mna, self.circuit
+        ns = len(mna.state_nodes)
+        clamp = np.zeros(ns); clamp_v = 0.0
+        entry = np.zeros((self.cells, ns)); entry_v = np.zeros(self.cells)
+        for r in ckt.resistors:
+            row, rv = mna.resistor_current_map(r)
+            if r.n1 == "clamp":
+                clamp += row; clamp_v += rv
+            elif r.n2 == "clamp":
+                clamp -= row; clamp_v -= rv
+            if r.entry and r.cell is not None:
+                sign = 1.0 if r.n1 == ckt.rail[r.cell] else -1.0
+                entry[r.cell] += sign * row; entry_v[r.cell] += sign * rv
+        along = np.cumsum(entry[::-1], axis=0)[::-1]
+        along_v = np.cumsum(entry_v[::-1])[::-1]
+        u = np.zeros((self.cells, ns)); u_v = np.zeros(self.cells)
+        for k, node in enumerate(ckt.rail):
+            u[k], u_v[k] = mna.node_voltage_map(node)
+        return {
+            "current_A": (clamp[None, :], np.array([clamp_v])),
+            "u_V": (u, u_v),
+            "i_A": (along, along_v),
+            "q_C": (self.charge_map, np.zeros(self.cells)),
+        }
+
+
+def beam_dofs(beam) -> int:
+    """Number of DOFs of a beam discretisation (N for Euler-Bernoulli, 2N for Timoshenko)."""
+    return int(np.asarray(beam.mass_diagonal).size)
+
+
+def beam_dof_names(beam) -> list[str]:
+    """Names of a beam's DOFs (``beam.dof_names``)."""
+    return list(beam.dof_names)
+
+
+def beam_displacement_operator(beam) -> np.ndarray:
+    """(N+1, DOFs): transverse displacement v_0 .. v_N from a beam's DOF vector."""
+    return np.asarray(beam.displacement_operator)
+
+
+def beam_slope_operator(beam) -> np.ndarray:
+    """(N+1, DOFs): centreline slope dv/dx at the nodes from a beam's DOF vector."""
+    return np.asarray(beam.slope_operator)

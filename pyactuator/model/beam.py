@@ -1,0 +1,255 @@
+"""Finite-difference Euler-Bernoulli cantilever (paper eqs. 2.5, 2.9-2.12).
+
+Grid: nodes x_j = j dx, j = 0 .. N (dx = L / N, the electrochemical cell length); the
+clamp is node 0 (v = 0, slope 0), the free tip node N.  Unknowns are v_1 .. v_N.
+
+Curvature at node j is the central second difference, with the clamp's ghost node
+v_{-1} = v_1 (zero slope); the free end carries no moment (M_N = 0) and no shear.
+Written as an energy, with trapezoid weights w = (1/2, 1, ..., 1) on nodes 0 .. N-1,
+
+    U = (E I dx / 2) sum_j w_j (kappa_j - kappa_a,j)^2,   kappa = D v,
+
+which gives the symmetric stiffness ``K = E I dx D^T W D`` and the force of an active
+(free) curvature ``f = E I dx D^T W kappa_a``.  This is exactly the ghost-point finite
+difference of eqs. 2.10-2.12; the mass is lumped, rho A dx per node (half at the tip),
+and the viscous damping xi dx per node (eq. 2.5) is proportional to the mass, so the
+damping is modal with the same decay rate ``gamma = xi / (2 rho A)`` for every mode.
+
+The active curvature is given per electrochemical cell (cell k spans nodes k .. k+1);
+node j takes the mean of its two neighbouring cells (node 0 takes cell 0's).  A uniform
+curvature is reproduced exactly: v_j = kappa x_j^2 / 2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from pyactuator.errors import ParameterError
+from pyactuator.model.parameters import Geometry, Mechanical
+
+__all__ = ["Beam", "BeamConstants", "BeamModel", "fd_slope_matrix"]
+
+
+@runtime_checkable
+class BeamModel(Protocol):
+    """What every beam discretisation offers the solvers (Euler-Bernoulli, Timoshenko).
+
+    Matrices act on the beam's DOF vector (``dofs`` entries named ``dof_names``); the
+    mass is diagonal (``mass_diagonal`` [kg or kg m^2]), the damping is ``2 gamma M``.
+    """
+
+    geometry: Geometry
+    mechanical: Mechanical
+    cells: int
+
+    @property
+    def dx_m(self) -> float: ...
+    @property
+    def x_nodes_m(self) -> np.ndarray: ...
+    @property
+    def decay_rate_1_s(self) -> float: ...
+    @property
+    def bending_stiffness_N_m2(self) -> float: ...
+    @property
+    def dof_names(self) -> list[str]: ...
+    @property
+    def mass_diagonal(self) -> np.ndarray: ...
+    @property
+    def stiffness(self) -> np.ndarray: ...
+    @property
+    def active_force_operator(self) -> np.ndarray: ...
+    @property
+    def displacement_operator(self) -> np.ndarray: ...
+    @property
+    def slope_operator(self) -> np.ndarray: ...
+    @property
+    def curvature_operator(self) -> np.ndarray: ...
+    @property
+    def modes(self) -> tuple[np.ndarray, np.ndarray]: ...
+    def natural_frequencies_Hz(self, count: int = 3) -> np.ndarray:
+        """The lowest ``count`` undamped natural frequencies [Hz]."""
+
+    def static_displacement(self, active_curvature_cells=None, nodal_force_N=None) -> np.ndarray:
+        """Static v_0 .. v_N [m] under an active cell curvature [1/m] and/or nodal forces [N]."""
+
+
+def fd_slope_matrix(cells: int, dx_m: float) -> np.ndarray:
+    """(N+1, N+1): slope at nodes 0 .. N from v_0 .. v_N (0 at the clamp, central inside,
+    second-order one-sided at the tip), the same rule as ``Solution.psi_rad``."""
+    n = int(cells)
+    S = np.zeros((n + 1, n + 1))
+    for j in range(1, n):
+        S[j, j - 1], S[j, j + 1] = -0.5 / dx_m, 0.5 / dx_m
+    if n >= 2:
+        S[n, n], S[n, n - 1], S[n, n - 2] = 1.5 / dx_m, -2.0 / dx_m, 0.5 / dx_m
+    else:
+        S[n, n], S[n, n - 1] = 1.0 / dx_m, -1.0 / dx_m
+    return S
+
+
+class BeamConstants:
+    """Constants shared by the beam models (needs ``geometry``, ``mechanical``, ``cells``)."""
+
+    @property
+    def dx_m(self) -> float:
+        """Node spacing L / N [m]."""
+        return self.geometry.length_m / self.cells
+
+    @property
+    def bending_stiffness_N_m2(self) -> float:
+        """E I [N m^2]."""
+        return self.mechanical.young_modulus_Pa * self.geometry.second_moment_m4
+
+    @property
+    def mass_per_length_kg_m(self) -> float:
+        """rho A [kg/m]."""
+        return self.mechanical.density_kg_m3 * self.geometry.cross_section_m2
+
+    @property
+    def decay_rate_1_s(self) -> float:
+        """gamma = xi / (2 rho A) [1/s], the decay rate of every mode."""
+        return self.mechanical.damping_N_s_m2 / (2.0 * self.mass_per_length_kg_m)
+
+    @property
+    def x_nodes_m(self) -> np.ndarray:
+        """Node positions x_0 .. x_N [m]."""
+        return np.arange(self.cells + 1) * self.dx_m
+
+    @cached_property
+    def weights(self) -> np.ndarray:
+        """Trapezoid weights of the curvature nodes 0 .. N-1."""
+        w = np.ones(self.cells)
+        w[0] = 0.5
+        return w
+
+    @cached_property
+    def cell_to_node(self) -> np.ndarray:
+        """P (N x N): active curvature at nodes 0 .. N-1 from the N cell values."""
+        n = self.cells
+        P = np.zeros((n, n))
+        P[0, 0] = 1.0
+        for j in range(1, n):
+            P[j, j - 1] = P[j, j] = 0.5
+        return P
+
+
+@dataclass(frozen=True)
+class Beam(BeamConstants):
+    """Discrete cantilever of ``cells`` segments; matrices act on v_1 .. v_N [m]."""
+
+    geometry: Geometry
+    mechanical: Mechanical
+    cells: int
+
+    def __post_init__(self) -> None:
+        if int(self.cells) < 2:
+            raise ParameterError(f"beam cells = {self.cells!r}: must be >= 2 (a cantilever needs a curvature node)")
+
+    # ------------------------------------------------------------------ operators
+    @property
+    def dof_names(self) -> list[str]:
+        """Names of the DOFs: v1 .. vN (transverse displacement of nodes 1 .. N)."""
+        return [f"v{j}" for j in range(1, self.cells + 1)]
+
+    @cached_property
+    def displacement_operator(self) -> np.ndarray:
+        """(N+1, N): v_0 .. v_N from the DOF vector (v_0 = 0 at the clamp)."""
+        return np.vstack([np.zeros((1, self.cells)), np.eye(self.cells)])
+
+    @cached_property
+    def slope_operator(self) -> np.ndarray:
+        """(N+1, N): centreline slope dv/dx at the nodes from the DOF vector."""
+        return fd_slope_matrix(self.cells, self.dx_m) @ self.displacement_operator
+
+    @cached_property
+    def curvature_operator(self) -> np.ndarray:
+        """D (N x N): curvature at nodes 0 .. N-1 [1/m] from v_1 .. v_N."""
+        n, h2 = self.cells, self.dx_m**2
+        D = np.zeros((n, n))
+        D[0, 0] = 2.0 / h2                      # ghost v_-1 = v_1, v_0 = 0
+        for j in range(1, n):
+            if j - 2 >= 0:
+                D[j, j - 2] = 1.0 / h2
+            D[j, j - 1] = -2.0 / h2
+            D[j, j] = 1.0 / h2
+        return D
+
+    @cached_property
+    def mass_diagonal(self) -> np.ndarray:
+        """Lumped mass of nodes 1 .. N [kg] (half a cell at the tip)."""
+        m = np.full(self.cells, self.mass_per_length_kg_m * self.dx_m)
+        m[-1] *= 0.5
+        return m
+
+    @cached_property
+    def stiffness(self) -> np.ndarray:
+        """K = E I dx D^T W D [N/m] (symmetric positive definite)."""
+        D = self.curvature_operator
+        K = self.bending_stiffness_N_m2 * self.dx_m * D.T @ (self.weights[:, None] * D)
+        return 0.5 * (K + K.T)
+
+    @cached_property
+    def active_force_operator(self) -> np.ndarray:
+        """F_a (N x N): nodal force [N] from active cell curvature [1/m]."""
+        D = self.curvature_operator
+        return self.bending_stiffness_N_m2 * self.dx_m * D.T @ (self.weights[:, None] * self.cell_to_node)
+
+    # ------------------------------------------------------------------ analyses
+    @cached_property
+    def modes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(omega [rad/s], Phi) with K Phi = M Phi omega^2 and Phi^T M Phi = I."""
+        from scipy.linalg import eig_banded
+
+        # M is diagonal: K~ = M^-1/2 K M^-1/2 is symmetric pentadiagonal -> banded solver
+        s = 1.0 / np.sqrt(self.mass_diagonal)
+        Kt = self.stiffness * s[:, None] * s[None, :]
+        n = self.cells
+        band = np.zeros((3, n))
+        for d in range(3):
+            band[d, : n - d] = np.diagonal(Kt, -d)
+        w2, psi = eig_banded(band, lower=True)
+        return np.sqrt(np.maximum(w2, 0.0)), psi * s[:, None]
+
+    def natural_frequencies_Hz(self, count: int = 3) -> np.ndarray:
+        """The lowest ``count`` undamped natural frequencies [Hz]."""
+        return self.modes[0][:count] / (2 * np.pi)
+
+    def static_displacement(self, active_curvature_cells: np.ndarray | None = None,
+                            nodal_force_N: np.ndarray | None = None) -> np.ndarray:
+        """Static v_0 .. v_N [m] under an active cell curvature [1/m] and/or nodal forces [N]."""
+        f = np.zeros(self.cells)
+        if active_curvature_cells is not None:
+            f = f + self.active_force_operator @ np.broadcast_to(active_curvature_cells, (self.cells,))
+        if nodal_force_N is not None:
+            f = f + np.asarray(nodal_force_N, dtype=float)
+        return np.r_[0.0, np.linalg.solve(self.stiffness, f)]
+
+    # ------------------------------------------------------------------ fields
+    def curvature(self, v_nodes: np.ndarray) -> np.ndarray:
+        """Curvature at nodes 0 .. N [1/m] from v_0 .. v_N (rows = nodes, any trailing axes)."""
+        k = np.tensordot(self.curvature_operator, v_nodes[1:], axes=1)
+        return np.concatenate([k, k[-1:] * 0.0], axis=0)
+
+    def slope(self, v_nodes: np.ndarray) -> np.ndarray:
+        """Slope psi at nodes 0 .. N [rad]: central differences, 0 at the clamp, one-sided at the tip."""
+        h = self.dx_m
+        psi = np.empty_like(v_nodes)
+        psi[0] = 0.0
+        psi[1:-1] = (v_nodes[2:] - v_nodes[:-2]) / (2 * h)
+        psi[-1] = (3 * v_nodes[-1] - 4 * v_nodes[-2] + v_nodes[-3]) / (2 * h)
+        return psi
+
+    def moment(self, v_nodes: np.ndarray, active_curvature_cells: np.ndarray) -> np.ndarray:
+        """Bending moment M = E I (kappa - kappa_a) at nodes 0 .. N [N m]; M_N = 0."""
+        ka = np.tensordot(self.cell_to_node, active_curvature_cells, axes=1)
+        k = np.tensordot(self.curvature_operator, v_nodes[1:], axes=1)
+        M = self.bending_stiffness_N_m2 * (k - ka)
+        return np.concatenate([M, M[-1:] * 0.0], axis=0)
+
+    def shear(self, moment_nodes: np.ndarray) -> np.ndarray:
+        """Shear force F = -dM/dx at cell centres [N] (eq. 2.9)."""
+        return -(moment_nodes[1:] - moment_nodes[:-1]) / self.dx_m

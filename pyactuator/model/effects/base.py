@@ -1,0 +1,243 @@
+"""The effect protocol and registry (see :mod:`pyactuator.model.effects` for the guide)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar, Iterable
+
+from pyactuator.errors import ParameterError
+
+__all__ = ["Effect", "EffectParameter", "register", "registry", "get_effect", "resolve_effects",
+           "ENTRY_POINT_GROUP"]
+
+#: Entry-point group read by :func:`registry`.
+ENTRY_POINT_GROUP = "pyactuator.effects"
+
+
+@dataclass(frozen=True)
+class EffectParameter:
+    """One parameter of an effect: name (with SI unit), starting value, bounds, meaning.
+
+    ``default`` is the value for the paper's 9375 um sample; an effect whose default depends
+    on the other parameters overrides :meth:`Effect.defaults`.  ``log_scale`` tells a fit to
+    work on log(value) (positive quantities spanning decades).
+    """
+
+    name: str
+    default: float
+    lower: float
+    upper: float
+    doc: str = ""
+    log_scale: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.name.isidentifier():
+            raise ParameterError(f"effect parameter {self.name!r}: must be an identifier with its SI unit")
+        if not (self.lower <= self.default <= self.upper):
+            raise ParameterError(f"effect parameter {self.name}: default {self.default!r} outside "
+                                 f"[{self.lower!r}, {self.upper!r}]")
+        if self.log_scale and not self.lower > 0:
+            raise ParameterError(f"effect parameter {self.name}: log_scale needs lower > 0")
+
+
+class Effect:
+    """Base class of physical effects; subclasses set ``name`` and ``parameters``.
+
+    See the module docstring for the hooks, flags and how parameter values are resolved.
+    Instances are stateless: every hook receives the parameters it needs.
+    """
+
+    name: ClassVar[str] = ""
+    parameters: ClassVar[tuple[EffectParameter, ...]] = ()
+    #: The response is linear in the drive (superposition holds).
+    linear: ClassVar[bool] = True
+    #: The state equations are linear (the exact modal solver applies); None = ``linear``.
+    linear_dynamics: ClassVar[bool | None] = None
+    #: Base-parameter keys (flat TOML keys) that this effect sets, when it is expressed by a
+    #: base parameter instead of extra ones (leakage, surface resistance, contact).  Each must
+    #: also be the name of one of ``parameters``.
+    base_keys: ClassVar[tuple[str, ...]] = ()
+    #: One sentence: what the effect looks like in a residual (for diagnose).
+    signature: ClassVar[str] = ""
+
+    # ------------------------------------------------------------------ parameters
+    @property
+    def has_linear_dynamics(self) -> bool:
+        """True when the state equations stay linear with this effect."""
+        return self.linear if self.linear_dynamics is None else bool(self.linear_dynamics)
+
+    def parameter(self, name: str) -> EffectParameter:
+        """The :class:`EffectParameter` called ``name``."""
+        for p in self.parameters:
+            if p.name == name:
+                return p
+        raise ParameterError(f"effect {self.name!r} has no parameter {name!r}; allowed: "
+                             + ", ".join(p.name for p in self.parameters))
+
+    def defaults(self, params) -> dict[str, float]:
+        """Default value of each parameter for ``params`` (override for parameter-dependent defaults)."""
+        return {p.name: p.default for p in self.parameters}
+
+    def values(self, params) -> dict[str, float]:
+        """This effect's parameter values in ``params`` (resolution order in the module doc)."""
+        given = dict(params.effects.get(self.name, {}))
+        unknown = set(given) - {p.name for p in self.parameters}
+        if unknown:
+            raise ParameterError(
+                f"[effects.{self.name}] unknown key(s) {sorted(unknown)}; allowed: "
+                + ", ".join(p.name for p in self.parameters))
+        defaults = None
+        out = {}
+        for p in self.parameters:
+            if p.name in given:
+                v, src = float(given[p.name]), f"[effects.{self.name}] {p.name}"
+            elif p.name in self.base_keys and _base_is_set(params, p.name):
+                v, src = float(params.flat()[p.name]), f"{p.name} (base value, effect {self.name} active)"
+            else:
+                defaults = self.defaults(params) if defaults is None else defaults
+                v, src = float(defaults[p.name]), f"[effects.{self.name}] {p.name} (default)"
+            if math.isnan(v) or not (p.lower <= v <= p.upper):
+                raise ParameterError(f"{src} = {v!r}: must be in [{p.lower!r}, {p.upper!r}]")
+            out[p.name] = v
+        return out
+
+    # ------------------------------------------------------------------ hooks
+    def modify_params(self, params):
+        """Hook: the base parameters seen by the model (default: set each base key to its value)."""
+        if not self.base_keys:
+            return params
+        vals = self.values(params)
+        return params.replace(**{k: vals[k] for k in self.base_keys})
+
+    def modify_circuit(self, circuit, params) -> None:  # noqa: D401 - hook
+        """Hook: change the ladder in place (default: nothing)."""
+
+    def strain_lag_time_s(self, params) -> float | None:
+        """Hook: time constant of a charge-to-strain lag [s] (default: None)."""
+        return None
+
+    def modify_beam(self, beam, params):
+        """Hook: return the beam discretisation to use (default: ``beam`` unchanged).
+
+        The result must offer the interface of :class:`pyactuator.model.beam.Beam` that the solvers
+        use: ``cells``, ``dx_m``, ``modes`` (mass-normalised), ``mass_diagonal``,
+        ``stiffness``, ``active_force_operator``, ``decay_rate_1_s``,
+        ``displacement_operator``, ``slope_operator``, ``dof_names``,
+        ``bending_stiffness_N_m2``.
+        """
+        return beam
+
+    #: True for effects that implement :meth:`transform_deflection`.
+    transforms_deflection: ClassVar[bool] = False
+
+    def transform_deflection(self, beam, v_m, slope_rad, vdot_m_s=None, slope_rate_rad_s=None):
+        """Hook (output non-linearity): transformed transverse displacement from the linear beam.
+
+        ``v_m`` (N+1, T) is the linear beam's displacement at its nodes, ``slope_rad`` its
+        centreline slope dv/dx there (``beam.slope_operator`` applied to the DOFs);
+        ``vdot_m_s`` and ``slope_rate_rad_s`` their time derivatives, or None.  Returns
+        ``(v_m, vdot_m_s)`` at the nodes (vdot None when the rates are None).  Only effects
+        with ``transforms_deflection = True`` are asked.
+        """
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"<effect {self.name}>"
+
+
+def _base_is_set(params, key: str) -> bool:
+    from pyactuator.model.parameters import OPTIONAL_KEYS
+
+    value = params.flat()[key]
+    off = OPTIONAL_KEYS.get(key)
+    return off is None or value != off
+
+
+_REGISTRY: dict[str, type[Effect]] = {}
+_ENTRY_POINTS_LOADED = False
+
+
+def register(cls: type[Effect]) -> type[Effect]:
+    """Class decorator: add an effect to the registry under ``cls.name``.
+
+    Refuses a name that is not an identifier, a name already registered by another class,
+    and base keys that are not parameters of the effect.  Registering a class with the same
+    module and qualified name again (a re-import or reload) replaces the old one.
+    """
+    if not (isinstance(cls, type) and issubclass(cls, Effect)):
+        raise ParameterError(f"register: {cls!r} is not a subclass of pyactuator.model.effects.Effect")
+    if not cls.name or not cls.name.isidentifier():
+        raise ParameterError(f"effect class {cls.__name__}: name {cls.name!r} must be an identifier")
+    old = _REGISTRY.get(cls.name)
+    if old is not None and old is not cls and (old.__module__, old.__qualname__) != (cls.__module__, cls.__qualname__):
+        raise ParameterError(f"effect {cls.name!r} is already registered by "
+                             f"{old.__module__}.{old.__qualname__}; choose another name")
+    names = [p.name for p in cls.parameters]
+    if len(set(names)) != len(names):
+        raise ParameterError(f"effect {cls.name!r}: duplicate parameter names {names}")
+    missing = [k for k in cls.base_keys if k not in names]
+    if missing:
+        raise ParameterError(f"effect {cls.name!r}: base keys {missing} must also be parameters of the effect")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def unregister(name: str) -> None:
+    """Remove an effect from the registry (for tests and interactive sessions)."""
+    _REGISTRY.pop(name, None)
+
+
+def _load_entry_points() -> None:
+    global _ENTRY_POINTS_LOADED
+    if _ENTRY_POINTS_LOADED:
+        return
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            cls = ep.load()
+        except Exception as exc:  # report which plug-in broke, never swallow it
+            raise ParameterError(f"entry point {ep.name} = {ep.value!r} (group {ENTRY_POINT_GROUP}) "
+                                 f"failed to load: {type(exc).__name__}: {exc}") from exc
+        if not (isinstance(cls, type) and issubclass(cls, Effect)):
+            raise ParameterError(f"entry point {ep.name} = {ep.value!r} (group {ENTRY_POINT_GROUP}): "
+                                 f"{cls!r} is not a subclass of pyactuator.model.effects.Effect")
+        if _REGISTRY.get(cls.name) is not cls:
+            register(cls)
+    _ENTRY_POINTS_LOADED = True
+
+
+def registry() -> dict[str, type[Effect]]:
+    """All registered effects, ``{name: class}`` (built-ins, entry points, user registrations)."""
+
+    _load_entry_points()
+    return dict(_REGISTRY)
+
+
+def get_effect(name: str) -> Effect:
+    """An instance of the effect registered as ``name``; unknown names list what exists."""
+    reg = registry()
+    if name not in reg:
+        raise ParameterError(f"effect {name!r}: unknown; allowed: {', '.join(sorted(reg))}")
+    return reg[name]()
+
+
+def resolve_effects(effects: Iterable) -> list[Effect]:
+    """Turn names or Effect objects into a list of Effect instances (no duplicates)."""
+    if isinstance(effects, (str, Effect)):
+        effects = [effects]
+    out: list[Effect] = []
+    for e in effects:
+        if isinstance(e, type) and issubclass(e, Effect):
+            e = e()
+        eff = get_effect(e) if isinstance(e, str) else e
+        if not isinstance(eff, Effect):
+            raise ParameterError(f"effect {e!r}: not an effect name or Effect instance")
+        if any(o.name == eff.name for o in out):
+            raise ParameterError(f"effect {eff.name!r} given twice")
+        out.append(eff)
+    deflect = [e.name for e in out if e.transforms_deflection]
+    if len(deflect) > 1:
+        raise ParameterError(f"effects {deflect} all transform the beam deflection; at most one may")
+    return out

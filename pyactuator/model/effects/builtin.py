@@ -1,0 +1,285 @@
+"""Built-in physical effects (stable names of DESIGN.md section 4).
+
+=========================  ======  ==========================================================
+name                       linear  where it acts
+=========================  ======  ==========================================================
+``leakage``                yes     base key ``leakage_resistance_ohm`` (R_cc, paper 2.1)
+``surface_resistance``     yes     base key ``sheet_resistance_ohm_sq`` (paper 2.1, 4.1)
+``contact_resistance``     yes     base key ``contact_resistance_ohm`` (clamp)
+``ion_diffusion``          yes     circuit: a slow R_d + C_d branch per cell (strains)
+``nonlinear_capacitance``  no      circuit: C(v) = C0 (1 + beta v^2) on each C_eq
+``strain_lag``             yes     first-order lag between charge and strain
+``timoshenko``             yes     beam: shear + rotary inertia (eqs. 2.6-2.7)
+``large_deflection``       no*     readout: inextensible arc v(s) = int sin(psi) ds
+=========================  ======  ==========================================================
+
+(*) linear dynamics, non-linear readout: the exact modal solver still applies.
+
+Base-key effects take their value from ``params.effects[name][key]``, else from the base key
+when it is set, else from their default (see :mod:`pyactuator.model.effects`), and write it into
+the base key, so a fit can free ``"leakage.leakage_resistance_ohm"`` and so on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pyactuator.model.effects.base import Effect, EffectParameter, register
+
+__all__ = ["Leakage", "SurfaceResistance", "ContactResistance", "IonDiffusion",
+           "NonlinearCapacitance", "StrainLag", "Timoshenko", "LargeDeflection"]
+
+
+@register
+class Leakage(Effect):
+    """Electronic leakage R_cc through the membrane (paper section 2.1, eq. 2.1, fig. 3).
+
+    Local short circuits between the two PEDOT electrodes: per cell a resistor R_cc N from
+    the shunt node (after 2 R_e,t) to the other electrode, in parallel with R_EHM + C_eq.
+    After the RC decay a constant current remains, V / (R_contact + 2 R_e,t + R_cc) for a
+    sample without sheet resistance, and the capacitor charges only to the divider
+    voltage V R_cc / (2 R_e,t + R_cc).  The paper's samples showed none (fig. 7a).
+
+    Base key ``leakage_resistance_ohm`` (whole sample; inf = none).  Default when neither the
+    effect parameter nor the base key is set: 10 x the through resistance.
+    """
+
+    name = "leakage"
+    base_keys = ("leakage_resistance_ohm",)
+    parameters = (
+        EffectParameter("leakage_resistance_ohm", 6450.0, 1.0, 1e9,
+                        "R_cc of the whole sample [ohm] (cells carry R_cc N); default 10 x "
+                        "through_resistance_ohm (6450 ohm for the paper's sample)"),
+    )
+    signature = ("the current does not decay to zero but to a plateau that follows the drive level, "
+                 "V/(R_a + R_cc); charge and displacement drop only where series resistance divides the voltage")
+
+    def defaults(self, params) -> dict[str, float]:
+        return {"leakage_resistance_ohm": 10.0 * params.electrochemical.through_resistance_ohm}
+
+
+@register
+class SurfaceResistance(Effect):
+    """Sheet resistance of the PEDOT electrodes along the length (paper 2.1, eq. 2.2, 4.1).
+
+    Each cell gets a series resistor 2 R_sq dx / w along the rail (both electrodes), so the
+    actuator is an RC transmission line: the current enters mostly near the clamp and the
+    far end charges later (paper figs. 11a, 13a).  The initial (resistive) input resistance
+    rises from R_t to sqrt(R_s R_t) coth(sqrt(R_s / R_t)) with R_s = 2 R_sq L / w, so the
+    current peak falls; the decay is faster than one exponential at first, slower later.
+
+    Base key ``sheet_resistance_ohm_sq``.  The paper gives no value (its gold clamps removed
+    the effect from the measurement); the default 20 ohm/sq is an assumption.
+    """
+
+    name = "surface_resistance"
+    base_keys = ("sheet_resistance_ohm_sq",)
+    parameters = (
+        EffectParameter("sheet_resistance_ohm_sq", 20.0, 1e-3, 1e5,
+                        "sheet resistance of each electrode [ohm/sq] (assumed default: the paper gives none)"),
+    )
+    signature = ("a lower, sharper current peak followed by a non-exponential (sqrt-t like) early "
+                 "decay and a slower tail; the tip displacement lags the charge slightly")
+
+
+@register
+class ContactResistance(Effect):
+    """Series resistance at the clamp (gold contacts, wiring), in front of the whole ladder.
+
+    For a sample without sheet resistance the response stays a single RC decay with
+    R = R_t + R_contact: peak current V / (R_t + R_contact), time constant (R_t + R_contact) C.
+    On its own it is indistinguishable from a larger through resistance; with sheet
+    resistance it is not (it does not scale with the electrode geometry).
+
+    Base key ``contact_resistance_ohm``.
+    """
+
+    name = "contact_resistance"
+    base_keys = ("contact_resistance_ohm",)
+    parameters = (
+        EffectParameter("contact_resistance_ohm", 20.0, 1e-3, 1e5,
+                        "series resistance between the source and the electrodes at x = 0 [ohm]"),
+    )
+    signature = ("a lower current peak V/(R + R_contact) with a proportionally longer single "
+                 "time constant; no change of the plateau charge")
+
+
+@register
+class IonDiffusion(Effect):
+    """Slow ion diffusion into the polymer bulk: a second, slower charging path.
+
+    The double layer C_eq charges through R_EHM in about R C; ions then diffuse further into
+    the PEDOT / PEO-NBR network, which a finite-length Warburg element describes.  Here it
+    is approximated by its dominant pole, one branch R_d + C_d per cell from the shunt node
+    m{k} (in parallel with R_EHM + C_eq; cell values R_d N and C_d / N), with
+    tau_d = R_d C_d.  The diffused charge also strains (``strain=True``: it is part of the
+    cell charge that drives the beam), so both the current and the displacement get a slow
+    tail after the RC decay.  For a sample without sheet resistance a step V gives exactly
+    i(t) = (V / R) e^{-t / RC} + (V / R_d) e^{-t / tau_d}.  (Single-RC Warburg
+    approximation: e.g. Bisquert, Electrochim. Acta 47 (2002) 2435 for the ladder form.)
+
+    Nodes and elements: ``d{k}``, ``Rd{k}`` (m{k} - d{k}), ``Cd{k}`` (d{k} - ground).
+    """
+
+    name = "ion_diffusion"
+    parameters = (
+        EffectParameter("diffusion_capacitance_F", 1.045e-3, 1e-7, 1.0,
+                        "C_d of the whole sample [F]; default half the double-layer capacitance"),
+        EffectParameter("diffusion_time_s", 10.0, 1e-2, 1e4,
+                        "tau_d = R_d C_d [s], the time constant of the slow tail"),
+    )
+    signature = ("a slow tail in the current after the RC decay (a second, longer time constant) "
+                 "and a displacement that keeps creeping within each half period")
+
+    def defaults(self, params) -> dict[str, float]:
+        return {"diffusion_capacitance_F": 0.5 * params.electrochemical.capacitance_F,
+                "diffusion_time_s": 10.0}
+
+    def modify_circuit(self, circuit, params) -> None:
+        vals = self.values(params)
+        n = circuit.cells
+        C_d = vals["diffusion_capacitance_F"]
+        R_d = vals["diffusion_time_s"] / C_d
+        for k in range(n):
+            node = circuit.shunt_node(k)
+            circuit.add_resistor(f"Rd{k}", node, f"d{k}", R_d * n, cell=k, entry=(node == circuit.rail[k]))
+            circuit.add_capacitor(f"Cd{k}", f"d{k}", C_d / n, cell=k, strain=True)
+
+
+@register
+class NonlinearCapacitance(Effect):
+    """Voltage-dependent double-layer capacitance C(v) = C0 (1 + beta v^2) on each cell's C_eq.
+
+    The pseudo-capacitance of a conducting polymer grows with the oxidation level away from
+    the neutral state; the lowest-order symmetric (sign-independent) law is quadratic.
+    v is the voltage across the cell's capacitor, C0 = C / N its value at 0 V, and the
+    charge is Q(v) = C0 (v + beta v^3 / 3), so the plateau charge C0 (V + beta V^3 / 3)
+    grows faster than linearly with the drive amplitude (visible across amplitudes, e.g.
+    the paper's fig. 12 set), and the charging slows at high voltage.  beta < 0 (allowed
+    down to -0.1 1/V^2) is a saturating capacitance; C(v) must stay > 0 for the voltages
+    reached (|v| < 1 / sqrt(-beta)), the non-linear solver checks it.  Applies to the
+    double-layer capacitors ``C{k}`` only (not to ``ion_diffusion``'s ``Cd{k}``).
+
+    Non-linear: ngspice gets behavioural capacitors ``C{k} c{k} 0 C='C0*(1 + beta*v(c{k})^2)'``
+    (ngspice manual, "Capacitors, dependent on expressions"), the native side uses
+    :class:`pyactuator.solvers.nonlinear.NonlinearSolver`.  beta = 0 is the linear model.
+    """
+
+    name = "nonlinear_capacitance"
+    linear = False
+    parameters = (
+        EffectParameter("beta_1_V2", 0.1, -0.1, 10.0,
+                        "beta in C(v) = C0 (1 + beta v^2) [1/V^2]", log_scale=False),
+    )
+    signature = ("charge and displacement plateaus grow faster than linearly with the drive "
+                 "amplitude, and the current decays more slowly at high voltage")
+
+    def modify_circuit(self, circuit, params) -> None:
+        beta = self.values(params)["beta_1_V2"]
+        for k in range(circuit.cells):
+            circuit.replace_capacitor(f"C{k}", voltage_coefficients=(0.0, beta))
+
+
+@register
+class StrainLag(Effect):
+    """Strain follows the charge with first-order kinetics: tau d(kappa_a)/dt = c q - kappa_a.
+
+    Ion insertion changes the electrode volume only as the polymer chains reorganise (a
+    viscoelastic / conformational relaxation), so the free curvature of eqs. 2.13-2.14
+    lags the transferred charge by ``strain_lag_time_s``.  The displacement lags the charge:
+    at quasi-static drive, tau d(tip)/dt + tip = tip without lag.  Handled exactly by the
+    modal solvers (a lag block between the electrical and mechanical modes).
+    """
+
+    name = "strain_lag"
+    parameters = (
+        EffectParameter("strain_lag_time_s", 0.5, 1e-4, 1e3,
+                        "time constant of the charge-to-strain lag [s]"),
+    )
+    signature = ("the displacement lags the charge (a delayed, rounded rise after each switch) "
+                 "while the current is unchanged")
+
+    def strain_lag_time_s(self, params) -> float:
+        return self.values(params)["strain_lag_time_s"]
+
+
+@register
+class Timoshenko(Effect):
+    """Shear deformation and rotary inertia of the beam (paper eqs. 2.5-2.8, before 2.9).
+
+    Replaces the Euler-Bernoulli finite-difference beam by
+    :class:`pyactuator.model.timoshenko.TimoshenkoBeam` (DOFs v and psi, shear coefficient
+    k = 5/6 of a rectangle, G = E / (2 (1 + nu))).  The natural frequencies drop by a
+    relative amount of order (h / L)^2 (E / (k G) + 1); for the paper's L / h = 47 it is
+    0.038 % for the first mode (129.96 -> 129.91 Hz), 0.27 % and 0.63 % for the next two.  Under active curvature alone the static deflection is
+    unchanged (no shear force), so only the dynamics after a switch change.
+
+    ``poisson_ratio``: 0.4 by default, an assumption for the PEO-NBR / PEDOT composite
+    (elastomer-like network swollen by ionic liquid; rubbers approach 0.5).
+    """
+
+    name = "timoshenko"
+    parameters = (
+        EffectParameter("poisson_ratio", 0.4, 0.0, 0.5,
+                        "Poisson's ratio nu, giving G = E / (2 (1 + nu)) [-]", log_scale=False),
+    )
+    signature = ("slightly lower mechanical resonance: the ringing after each switch is a little "
+                 "slower; quasi-static displacement unchanged")
+
+    def modify_beam(self, beam, params):
+        from pyactuator.model.timoshenko import TimoshenkoBeam
+
+        return TimoshenkoBeam(beam.geometry, beam.mechanical, beam.cells, self.values(params)["poisson_ratio"])
+
+
+@register
+class LargeDeflection(Effect):
+    """Geometric non-linearity of large deflection (paper 4.1; inextensible beam).
+
+    Pragmatic model: the linear beam gives the rotation angle psi(s, t) along the arc
+    length s (its slope dv/dx; under the active moments alone the curvature, hence psi,
+    does not depend on the deformed geometry), and the inextensible beam's transverse
+    position is v(s) = int_0^s sin(psi) ds.  It is applied as a correction to the linear
+    displacement, v(s) = v_lin(s) + int_0^s (sin psi - psi) ds, with psi linear between the
+    nodes so that each segment integrates exactly (dx [sin(psi_m) sinc(dpsi / 2) - psi_m],
+    psi_m the segment mean, dpsi its change): small deflections stay exactly the linear
+    ones, and a uniform curvature kappa gives the exact arc, tip (1 - cos kappa L) / kappa,
+    instead of kappa L^2 / 2 (DESIGN.md section 3).  vdot is the exact time derivative.
+
+    Validity: an output non-linearity, exact quasi-statically (drive far below the first
+    resonance, about 130 Hz for the paper's sample) and for tip angles where the linear
+    curvature field still holds; inertia forces of the large motion and the axial
+    shortening's dynamics are neglected.  ``v_m`` is given at the nodes' arc lengths
+    ``x_nodes_m`` (material points), whose horizontal position is int cos(psi) ds.
+    """
+
+    name = "large_deflection"
+    linear = False
+    linear_dynamics = True
+    transforms_deflection = True
+    parameters = ()
+    signature = ("the tip displacement saturates at large amplitude (1 - cos kappa L)/kappa "
+                 "instead of kappa L^2/2: sub-linear in the drive, current unchanged")
+
+    def transform_deflection(self, beam, v_m, slope_rad, vdot_m_s=None, slope_rate_rad_s=None):
+        psi = np.asarray(slope_rad, dtype=float)
+        dx = beam.dx_m
+        m = 0.5 * (psi[1:] + psi[:-1])
+        d = 0.5 * (psi[1:] - psi[:-1])
+        sinc = np.sinc(d / np.pi)                        # sin(d) / d
+        # exact arc of each segment minus its small-angle value dx * m: only the O(psi^3)
+        # correction is added to the linear v, so small deflections stay exactly linear
+        corr = dx * (np.sin(m) * sinc - m)
+        zero = np.zeros((1,) + psi.shape[1:])
+        v = np.asarray(v_m, dtype=float) + np.concatenate([zero, np.cumsum(corr, axis=0)], axis=0)
+        if vdot_m_s is None or slope_rate_rad_s is None:
+            return v, None
+        rate = np.asarray(slope_rate_rad_s, dtype=float)
+        mdot = 0.5 * (rate[1:] + rate[:-1])
+        ddot = 0.5 * (rate[1:] - rate[:-1])
+        small = np.abs(d) < 1e-3
+        dd = np.where(small, 1.0, d)
+        dsinc = np.where(small, -d / 3.0 + d**3 / 30.0, (dd * np.cos(dd) - np.sin(dd)) / dd**2)
+        corr_rate = dx * ((np.cos(m) * sinc - 1.0) * mdot + np.sin(m) * dsinc * ddot)
+        vdot = np.asarray(vdot_m_s, dtype=float) + np.concatenate([zero, np.cumsum(corr_rate, axis=0)], axis=0)
+        return v, vdot
