@@ -14,11 +14,11 @@ from pyactuator.errors import ParameterError
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import ActuatorParameters
 from pyactuator.model.waveforms import Waveform
+from pyactuator.solvers import SOLVERS, Solver, make_solver
 from pyactuator.solvers.solution import Solution
 
-__all__ = ["Simulation", "SOLVERS"]
+__all__ = ["Simulation"]
 
-SOLVERS = ("native", "ngspice")
 
 
 class Simulation:
@@ -26,22 +26,30 @@ class Simulation:
 
     Parameters
     ----------
-    params : ActuatorParameters
+    params : ActuatorParameters or ActuatorModel
+        An :class:`ActuatorModel` brings its own effects and coupling (then ``effects`` and
+        ``coupling`` must stay at their defaults).
     cells : int
         Number of finite-difference cells N (default 10, as in the paper).
-    solver : "native" (exact modal, default) or "ngspice" (co-simulation).
+    solver : "native" (default: exact modal for linear models, the non-linear integrator
+        otherwise), "nonlinear" or "ngspice" (co-simulation); see :data:`pyactuator.solvers.SOLVERS`.
     effects : names of physical effects to add (see ``pyactuator.model.effects.registry()``).
     coupling : "curvature" (default, mesh independent) or "paper" (literal eq. 2.13).
     layout : "centred" (default, O(1/N^2)) or "forward" (the paper's forward difference).
     backend : ngspice backend for solver="ngspice": "pyspice" (default) or "subprocess".
     """
 
-    def __init__(self, params: ActuatorParameters, cells: int = 10, solver: str = "native",
+    def __init__(self, params: ActuatorParameters | ActuatorModel, cells: int = 10, solver: str = "native",
                  effects=(), coupling: str = "curvature", layout: str = "centred",
                  backend: str = "pyspice"):
         if solver not in SOLVERS:
             raise ParameterError(f"solver = {solver!r}: unknown; allowed: {', '.join(SOLVERS)}")
-        self.model = ActuatorModel(params, tuple(effects), coupling)
+        if isinstance(params, ActuatorModel):
+            if tuple(effects) or coupling != "curvature":
+                raise ParameterError("Simulation(model): effects and coupling belong to the ActuatorModel")
+            self.model = params
+        else:
+            self.model = ActuatorModel(params, tuple(effects), coupling)
         self.cells = cells
         self.solver_name = solver
         self.layout = layout
@@ -53,19 +61,9 @@ class Simulation:
         return self.model.discretise(self.cells, self.layout)
 
     @cached_property
-    def solver(self):
-        """The solver object (built on first use)."""
-        if self.solver_name == "ngspice":
-            from pyactuator.solvers.cosim import CoSimulation
-
-            return CoSimulation(self.discretisation, self.backend)
-        if not self.model.is_linear:
-            from pyactuator.solvers.nonlinear import NonlinearSolver
-
-            return NonlinearSolver(self.discretisation)
-        from pyactuator.solvers.native import NativeSolver
-
-        return NativeSolver(self.discretisation)
+    def solver(self) -> Solver:
+        """The solver object (built on first use by :func:`~pyactuator.solvers.make_solver`)."""
+        return make_solver(self.discretisation, solver=self.solver_name, backend=self.backend)
 
     def solve(self, wave: Waveform, duration_s: float | None = None, step_s: float = 1e-3,
               t_s: np.ndarray | None = None, fields: bool | str = "auto") -> Solution:

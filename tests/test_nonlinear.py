@@ -89,7 +89,7 @@ def test_simulation_facade_routes_nonlinear_models(paper):
     assert np.allclose(fast["current_A"][0], sol.current_A, rtol=0, atol=1e-12)
     # an output non-linearity alone keeps the exact modal solver
     ld = Simulation(paper, effects=["large_deflection"])
-    assert ld.solver._modal is not None
+    assert isinstance(ld.solver, NativeSolver)
     assert ld.solve(SquareWave(1.5, 0.5), duration_s=1.0).solver == "native"
 
 

@@ -72,7 +72,8 @@ __all__ = ["PORTS", "PAPER_SHEET_RESISTANCE_OHM_SQ", "PowerModel", "DomainEnergy
            "PAPER_VALUES", "plot_power_maps", "plot_total_powers", "plot_efficiencies", "INTEGRATIONS"]
 
 #: Coupling ports: ``"mse"`` the paper's modulated effort source, ``"tf"`` the energy-consistent transformer.
-PORTS = ("mse", "tf")
+from pyactuator.solvers import PORTS  # noqa: E402  (re-exported: the ports energy books)
+
 INTEGRATIONS = ("auto", "exact", "mixed", "hermite", "trapezoid")
 
 #: Sheet resistance of each electrode assumed for the paper's figures 13-15 [ohm/sq]. The paper
@@ -1149,6 +1150,7 @@ def simulate_for_energy(params, wave, duration_s: float, step_s: float = 1e-3, c
     :class:`pyactuator.solvers.transformer.TFCoupling` (it is one linear system, no ngspice path).
     """
     from pyactuator.model.actuator import ActuatorModel
+    from pyactuator.solvers import make_solver
 
     if port not in PORTS:
         raise ParameterError(f"port = {port!r}: unknown; allowed: {', '.join(PORTS)}")
@@ -1156,20 +1158,7 @@ def simulate_for_energy(params, wave, duration_s: float, step_s: float = 1e-3, c
     disc = model.discretise(cells, layout)
     t = energy_time_grid(wave, duration_s, step_s)
     t0 = time.perf_counter()
-    if port == "tf":
-        from pyactuator.solvers.transformer import TFCoupling
-
-        sol = TFCoupling(disc).solve(wave, t)
-    elif solver == "native":
-        from pyactuator.solvers.native import NativeSolver
-
-        sol = NativeSolver(disc).solve(wave, t, fields=True)
-    elif solver == "ngspice":
-        from pyactuator.solvers.cosim import CoSimulation
-
-        sol = CoSimulation(disc, backend).solve(wave, t, fields=True)
-    else:
-        raise ParameterError(f"solver = {solver!r}: unknown; allowed: native, ngspice")
+    sol = make_solver(disc, solver=solver, port=port, backend=backend).solve(wave, t, fields=True)
     t_sim = time.perf_counter() - t0
     an = analyse(sol, port=port, wave=wave)
     an.timing["simulation_s"] = t_sim

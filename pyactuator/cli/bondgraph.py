@@ -9,6 +9,8 @@ from pyactuator.cli.common import add_model_args, model_from_args
 
 DRAW_SUFFIXES = (".png", ".pdf", ".svg")
 
+from pyactuator.solvers import PORTS  # noqa: E402
+
 
 def register(sub) -> None:
     """Add the command to the CLI."""
@@ -19,7 +21,7 @@ def register(sub) -> None:
         "`neato -n2 -Tpng` to keep the layout) or draw it with matplotlib (FILE.png / .pdf / .svg). "
         "--check derives the state equations from the graph and compares them with the simulated ones.")
     add_model_args(p, required=False)
-    p.add_argument("--port", choices=["mse", "tf"], default="mse",
+    p.add_argument("--port", choices=PORTS, default="mse",
                    help="coupling port: modulated effort source (the paper, default) or transformer")
     p.add_argument("--word", action="store_true", help="write the word bond graph (fig. 2) instead")
     p.add_argument("--cell", type=int, metavar="K", help="only the elementary cell K (figs. 4-6)")

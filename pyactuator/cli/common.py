@@ -12,6 +12,9 @@ from pyactuator.errors import ParameterError
 __all__ = ["add_model_args", "model_from_args", "add_wave_args", "wave_from_args", "positive_int",
            "positive_float", "params_from_args"]
 
+from pyactuator.model.actuator import COUPLINGS  # noqa: E402
+from pyactuator.model.circuit import LAYOUTS  # noqa: E402
+
 
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
@@ -58,9 +61,9 @@ def add_model_args(p: argparse.ArgumentParser, effects: bool = True, cells_defau
                    help="override one parameter, e.g. --set sheet_resistance_ohm_sq=20 (repeatable)")
     p.add_argument("--cells", type=positive_int, default=cells_default,
                    help=f"finite-difference cells N (default {cells_default})")
-    p.add_argument("--layout", choices=["centred", "forward"], default="centred",
+    p.add_argument("--layout", choices=LAYOUTS, default="centred",
                    help="ladder layout: cell-centred O(1/N^2) (default) or the paper's forward difference")
-    p.add_argument("--coupling", choices=["curvature", "paper"], default="curvature",
+    p.add_argument("--coupling", choices=COUPLINGS, default="curvature",
                    help="coupling reading: mesh-independent free curvature (default) or literal eq. 2.13")
     if effects:
         p.add_argument("--add", metavar="EFFECT", action="append", default=[],

@@ -5,12 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pyactuator.analysis.energy import INTEGRATIONS
 from pyactuator.cli.common import (
     add_model_args,
     add_wave_args,
     model_from_args,
     wave_from_args,
 )
+from pyactuator.solvers import PORTS, SOLVERS
+from pyactuator.spice import BACKENDS
 
 
 def register(sub) -> None:
@@ -24,14 +27,14 @@ def register(sub) -> None:
         "summary; --plot writes figs. 13 (power maps), 14 (totals) and 15 (efficiencies).")
     add_model_args(p)
     add_wave_args(p)
-    p.add_argument("--solver", choices=["native", "ngspice"], default="native",
+    p.add_argument("--solver", choices=[s for s in SOLVERS if s != "nonlinear"], default="native",
                    help="native exact modal solver (default) or ngspice co-simulation (port mse only)")
-    p.add_argument("--backend", choices=["pyspice", "subprocess"], default="pyspice",
+    p.add_argument("--backend", choices=sorted(BACKENDS), default="pyspice",
                    help="ngspice backend (default pyspice shared library)")
-    p.add_argument("--port", choices=["mse", "tf"], default="mse",
+    p.add_argument("--port", choices=PORTS, default="mse",
                    help="coupling port: the paper's modulated effort source (default) or the "
                    "energy-consistent transformer (pyactuator.solvers.transformer)")
-    p.add_argument("--integration", choices=["auto", "exact", "mixed", "hermite", "trapezoid"], default="auto",
+    p.add_argument("--integration", choices=INTEGRATIONS, default="auto",
                    help="time integration of the powers (default auto: exact up to 200 states, else mixed)")
     p.add_argument("--json", metavar="FILE", help="write the summary and balance residuals as JSON")
     p.add_argument("--plot", metavar="DIR", help="write fig13_power_maps.png, fig14_total_power.png, "
@@ -47,7 +50,7 @@ def run_energy(args: argparse.Namespace) -> int:
 
     from pyactuator.analysis.energy import analyse, paper_comparison, with_breakpoints
     from pyactuator.errors import ParameterError
-    from pyactuator.solvers.native import NativeSolver
+    from pyactuator.solvers import make_solver
 
     model = model_from_args(args)
     wave, t_out = wave_from_args(args)
@@ -57,16 +60,7 @@ def run_energy(args: argparse.Namespace) -> int:
     period = None if args.drive else (1.0 / args.frequency if args.wave in ("square", "sine") else None)
     disc = model.discretise(args.cells, args.layout)
     t0 = time.perf_counter()
-    if args.port == "tf":
-        from pyactuator.solvers.transformer import TFCoupling
-
-        sol = TFCoupling(disc).solve(wave, t)
-    elif args.solver == "ngspice":
-        from pyactuator.solvers.cosim import CoSimulation
-
-        sol = CoSimulation(disc, args.backend).solve(wave, t, fields=True)
-    else:
-        sol = NativeSolver(disc).solve(wave, t, fields=True)
+    sol = make_solver(disc, solver=args.solver, port=args.port, backend=args.backend).solve(wave, t, fields=True)
     t_sim = time.perf_counter() - t0
     an = analyse(sol, port=args.port, integration=args.integration, wave=wave)
     an.timing["simulation_s"] = t_sim

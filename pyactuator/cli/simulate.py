@@ -18,6 +18,9 @@ PAPER_NETLISTS = {
     "paper-10000x3000x200_N10.cir": "paper-10000x3000x200",
 }
 
+from pyactuator.solvers import SOLVERS  # noqa: E402
+from pyactuator.spice import BACKENDS  # noqa: E402
+
 
 def register(sub) -> None:
     """Add the commands to the CLI."""
@@ -26,9 +29,10 @@ def register(sub) -> None:
                        "displacement as the result CSV of DESIGN.md section 4.")
     add_model_args(p)
     add_wave_args(p)
-    p.add_argument("--solver", choices=["native", "ngspice"], default="native",
-                   help="native exact modal solver (default) or ngspice co-simulation")
-    p.add_argument("--backend", choices=["pyspice", "subprocess"], default="pyspice",
+    p.add_argument("--solver", choices=SOLVERS, default="native",
+                   help="native (default: exact modal, the non-linear integrator when an effect needs it), "
+                   "nonlinear (force the integrator) or ngspice co-simulation")
+    p.add_argument("--backend", choices=sorted(BACKENDS), default="pyspice",
                    help="ngspice backend (default pyspice shared library)")
     p.add_argument("--out", "-o", required=True, metavar="FILE.csv", help="result CSV")
     p.add_argument("--at", metavar="X_M", type=float, action="append", default=[],

@@ -74,7 +74,7 @@ The procedure (every threshold is a module constant):
    (strain lag), a drift, and a periodic disturbance (no built-in effect).
 
 Non-linear candidates (``nonlinear_capacitance``) are fitted with the non-linear solver at
-``NONLINEAR_RTOL`` (1e-6; its error is ~3e-7 of the peak, far below any noise) and a
+``pyactuator.solvers.FIT_NONLINEAR_OPTIONS`` (rtol 1e-6; its error is ~3e-7 of the peak, far below any noise) and a
 finite-difference step of 1e-4 instead of the library defaults (rtol 1e-8, step 1e-6),
 which makes each evaluation 3-4 times cheaper; the tolerances of the optimiser are
 ``NONLINEAR_FTOL`` (the BIC needs chi^2 to ~0.01, not 1e-10).
@@ -100,6 +100,7 @@ from pyactuator.inference.compare import (
 )
 from pyactuator.io.measurement import Measurement
 from pyactuator.model.actuator import ActuatorModel
+from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
 
 __all__ = ["diagnose", "Diagnosis", "CandidateResult", "Step", "Feature", "ResidualTest", "baseline_free",
            "residual_tests", "residual_features", "DELTA_BIC_THRESHOLD", "SCREEN_MIN_CHI2", "RESIDUAL_Z",
@@ -128,9 +129,8 @@ WHITENESS_LAGS = 20
 WHITENESS_ALPHA = 1e-3
 #: A residual feature is reported when its statistic exceeds this many standard errors.
 FEATURE_Z = 5.0
-#: Non-linear candidate fits: solver tolerance, finite-difference step, optimiser tolerances.
-NONLINEAR_RTOL = 1e-6
-NONLINEAR_WINDOW_STEPS = 5
+#: Non-linear candidate fits: finite-difference step, optimiser tolerance (the solver's own
+#: options are :data:`pyactuator.solvers.FIT_NONLINEAR_OPTIONS`).
 NONLINEAR_DIFF_STEP = 1e-4
 NONLINEAR_FTOL = 1e-6
 #: Linear fits: optimiser tolerances (chi^2 converged far beyond what the BIC needs).
@@ -146,8 +146,7 @@ def _jsonable(obj):
     return j(obj)
 
 
-#: Options of the non-linear solver during candidate fits (looser than the library default).
-NONLINEAR_SOLVER_OPTIONS = {"rtol": NONLINEAR_RTOL, "window_steps": NONLINEAR_WINDOW_STEPS}
+NONLINEAR_SOLVER_OPTIONS = FIT_NONLINEAR_OPTIONS
 
 
 def _noise_weights(meas: list[Measurement]) -> list[dict[str, float]]:
@@ -1126,9 +1125,9 @@ class _Engine:
         if model.has_linear_dynamics and model.is_linear:
             outs = model_outputs(self.meas, model, self.cells, self.layout)
         else:
-            from pyactuator.solvers.nonlinear import NonlinearSolver
+            from pyactuator.solvers import make_solver
 
-            solver = NonlinearSolver(model.discretise(self.cells, self.layout), **NONLINEAR_SOLVER_OPTIONS)
+            solver = make_solver(model, self.cells, self.layout, options=NONLINEAR_SOLVER_OPTIONS)
             outs = model_outputs(self.meas, model, self.cells, self.layout, solver=solver)
         self.nfev += 1
         parts = []

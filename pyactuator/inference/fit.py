@@ -418,7 +418,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
     from scipy.optimize import least_squares
 
     from pyactuator.inference.identify import noise_sigma
-    from pyactuator.solvers.native import NativeSolver
+    from pyactuator.solvers import make_solver
 
     t_start = time.perf_counter()
     meas = [measurements] if isinstance(measurements, Measurement) else list(measurements)
@@ -426,15 +426,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
         raise ParameterError("fit_model: no measurement given")
     if isinstance(model, ActuatorParameters):
         model = ActuatorModel(model)
-    solver_kwargs: dict[str, Any] = {}
-    if model.is_linear:
-        solver_class = NativeSolver
-    else:
-        solver_kwargs = dict(solver_options or {})
-        try:
-            from pyactuator.solvers.nonlinear import NonlinearSolver as solver_class
-        except ImportError as exc:  # pragma: no cover - the non-linear solver ships with the package
-            raise FitError(f"the model's non-linear effects need pyactuator.solvers.nonlinear ({exc})") from None
+    solver_kwargs = {} if model.is_linear else dict(solver_options or {})
     if isinstance(free, str):
         free = free.split(",")
     fps = _resolve_free(model, list(free), bounds, start)
@@ -514,7 +506,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
         state["nfev"] += 1
         try:
             p = _apply(model.params, fps, values_of(x))
-            solver = solver_class(model.with_params(p).discretise(cells, layout), **solver_kwargs)
+            solver = make_solver(model.with_params(p), cells, layout, options=solver_kwargs)
             outs = []
             for s in setups:
                 r = solver.response(s["drive"], s["meas"].t_s, s["names"])

@@ -201,10 +201,9 @@ def sample_parameters(params: ActuatorParameters, hidden_effect: str | Sequence[
 #: (30 s at 100 Hz, measured); a sample without sheet resistance has identical cells, so
 #: its electrical response does not depend on N.
 NONLINEAR_MAX_CELLS = 20
-#: Tolerances of the non-linear simulator (relative error ~1e-10 of the peak against
-#: rtol = 1e-8, far below any noise).
-NONLINEAR_RTOL = 1e-7
-NONLINEAR_WINDOW_STEPS = 5
+#: Tolerances of the non-linear simulator for synthetic truth (relative error ~1e-10 of the
+#: peak against rtol = 1e-8, far below any noise).
+TRUTH_NONLINEAR_OPTIONS = {"rtol": 1e-7, "window_steps": 5}
 
 
 def _simulate_truth(true_params: ActuatorParameters, effects: tuple, t: np.ndarray, V: np.ndarray,
@@ -215,16 +214,13 @@ def _simulate_truth(true_params: ActuatorParameters, effects: tuple, t: np.ndarr
     model = ActuatorModel(true_params, tuple(effects))
     wave = simplified_drive(t, V)
     fields = bool(displacement_at_m)
+    from pyactuator.solvers import make_solver
+
     if model.has_linear_dynamics:
-        from pyactuator.solvers.native import NativeSolver
-
-        sol = NativeSolver(model.discretise(cells)).solve(wave, t, fields=fields)
+        solver = make_solver(model, cells)
     else:
-        from pyactuator.solvers.nonlinear import NonlinearSolver
-
-        disc = model.discretise(min(cells, NONLINEAR_MAX_CELLS))
-        sol = NonlinearSolver(disc, rtol=NONLINEAR_RTOL, window_steps=NONLINEAR_WINDOW_STEPS).solve(
-            wave, t, fields=fields)
+        solver = make_solver(model, min(cells, NONLINEAR_MAX_CELLS), options=TRUTH_NONLINEAR_OPTIONS)
+    sol = solver.solve(wave, t, fields=fields)
     out = {"current_A": np.array(sol.current_A), "tip_displacement_m": np.array(sol.tip_displacement_m)}
     for x in displacement_at_m:
         out[f"@{float(x)!r}"] = np.array(sol.displacement_at(float(x)))

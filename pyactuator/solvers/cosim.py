@@ -46,6 +46,14 @@ class CoSimulation:
             blocks, self._mech_readouts = mechanical_blocks(disc, source=None, first=0)
             self._mech = diagonalise_cascade(blocks)
 
+    def response(self, wave: Waveform, t_s: np.ndarray, outputs: list[str]) -> dict[str, np.ndarray]:
+        """Named outputs (attributes of :class:`Solution`) on the times ``t_s`` [s], from rest."""
+        need_fields = any(name not in ("voltage_V", "current_A", "tip_displacement_m") for name in outputs)
+        sol = self.solve(wave, t_s, fields=need_fields)
+        out = {name: np.asarray(getattr(sol, name)) for name in outputs}
+        out["voltage_V"] = np.asarray(sol.voltage_V)
+        return out
+
     def solve(self, wave: Waveform, t_s: np.ndarray, fields: bool | str = "auto",
               max_step_s: float | None = None) -> Solution:
         """Run ngspice then the beam; outputs on ``t_s`` (uniform grid from 0 expected)."""

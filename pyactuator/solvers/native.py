@@ -153,14 +153,14 @@ class NativeSolver:
         return self._output_cache[key]
 
     # ------------------------------------------------------------------ solving
-    def response(self, wave: Waveform, t_s: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
+    def response(self, wave: Waveform, t_s: np.ndarray, outputs: list[str]) -> dict[str, np.ndarray]:
         """Named outputs on the times ``t_s`` (from rest at t = 0), without building a Solution.
 
         This is the fast path used by fits: only the requested outputs are computed.
         """
         grid, idx = merged_grid(t_s, wave.breakpoints(float(np.max(t_s))))
         V = wave(grid)
-        inner, finish = deflection_readout_plan(self.disc, names)
+        inner, finish = deflection_readout_plan(self.disc, outputs)
         C, D, slices = self.output_matrix(inner)
         Y = self.system.simulate(grid, V[None, :], C)[:, idx] + D[:, None] * V[idx][None, :]
         out = finish({n: Y[s] for n, s in zip(inner, slices)})

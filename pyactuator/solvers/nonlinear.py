@@ -454,14 +454,14 @@ class NonlinearSolver:
         return out
 
     # ------------------------------------------------------------------ public API
-    def response(self, wave: Waveform, t_s: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
+    def response(self, wave: Waveform, t_s: np.ndarray, outputs: list[str]) -> dict[str, np.ndarray]:
         """Named outputs on the times ``t_s`` (from rest at t = 0), rows x T, plus ``voltage_V``."""
         if self._modal is not None:
-            return self._modal.response(wave, t_s, names)
+            return self._modal.response(wave, t_s, outputs)
         t_s = np.asarray(t_s, dtype=float)
         grid, X, V, idx, stats = self.integrate(wave, t_s)
         self.last_stats = stats
-        inner, finish = deflection_readout_plan(self.disc, list(names))
+        inner, finish = deflection_readout_plan(self.disc, list(outputs))
         out = finish(self._readouts(X, V, inner, grid, idx))
         out["voltage_V"] = V[idx]
         return out

@@ -225,7 +225,7 @@ class TFCoupling:
         out["coupling_V"] = (E, np.zeros(ns))
         return out
 
-    def response(self, wave: Waveform, t_s: np.ndarray, names: list[str], method: str | None = None) -> dict:
+    def response(self, wave: Waveform, t_s: np.ndarray, outputs: list[str], method: str | None = None) -> dict:
         """Named outputs on ``t_s`` from rest (each (rows, T)), plus ``voltage_V``.
 
         ``method``: "eig" (modal, exact first-order hold), "expm" (matrix-exponential steps, a
@@ -239,8 +239,8 @@ class TFCoupling:
         t_s = np.asarray(t_s, dtype=float)
         grid, idx = merged_grid(t_s, wave.breakpoints(float(np.max(t_s))))
         V = wave(grid)
-        R = np.vstack([self.readouts[n][0] for n in names])
-        D = np.concatenate([self.readouts[n][1] for n in names])
+        R = np.vstack([self.readouts[n][0] for n in outputs])
+        D = np.concatenate([self.readouts[n][1] for n in outputs])
         if method == "eig":
             from pyactuator.solvers.modal import cmatmul
 
@@ -248,8 +248,8 @@ class TFCoupling:
         else:
             Y = R @ _expm_states(self.A, self.B, grid, V)
         Y = Y[:, idx] + D[:, None] * V[idx][None, :]
-        rows = np.cumsum([0] + [self.readouts[n][0].shape[0] for n in names])
-        out = {n: Y[a:b] for n, a, b in zip(names, rows[:-1], rows[1:])}
+        rows = np.cumsum([0] + [self.readouts[n][0].shape[0] for n in outputs])
+        out = {n: Y[a:b] for n, a, b in zip(outputs, rows[:-1], rows[1:])}
         out["voltage_V"] = V[idx]
         return out
 

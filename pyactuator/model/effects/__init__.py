@@ -49,9 +49,17 @@ through the ``pyactuator.model.effects`` entry-point group of an installed packa
 (``[project.entry-points."pyactuator.effects"] my_effect = "my_pkg.module:MyEffect"``).
 """
 
-from pyactuator.model.effects.base import (ENTRY_POINT_GROUP, Effect, EffectParameter, get_effect,
-                                          register, registry, resolve_effects, unregister)
 from pyactuator.model.effects import builtin  # noqa: E402,F401  registers the built-in effects
+from pyactuator.model.effects.base import (
+                                          ENTRY_POINT_GROUP,
+                                          Effect,
+                                          EffectParameter,
+                                          get_effect,
+                                          register,
+                                          registry,
+                                          resolve_effects,
+                                          unregister,
+)
 
 __all__ = ["Effect", "EffectParameter", "register", "unregister", "registry", "get_effect",
            "resolve_effects", "ENTRY_POINT_GROUP"]
