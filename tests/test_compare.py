@@ -17,7 +17,7 @@ from pyactuator.inference.compare import (
     model_outputs,
     simplified_drive,
 )
-from pyactuator.inference.fit import fit_model
+from pyactuator.inference.fit import Instrument, fit_model
 from pyactuator.inference.synthetic import (
     DEFAULT_NOISE,
     OUTSIDE_STRUCTURES,
@@ -197,13 +197,15 @@ def test_compare_finds_the_leakage_plateau_regions(leaky):
 
 def test_compare_plot_and_outputs_reuse(leaky, tmp_path):
     fit = fit_model(leaky, ActuatorModel(PAPER), BASE)
-    outs = model_outputs(leaky, fit.model)
+    outs = model_outputs(leaky, fit.model, drive_hold="linear")
     a = compare(leaky, fit.model, outputs=outs)
-    b = compare(leaky, fit.model)
+    b = compare(leaky, fit.model, instrument=Instrument.none(), drive_hold="linear")
     assert a.channels["current_A"].rmse == b.channels["current_A"].rmse
-    # the fit's own outputs give the same numbers
+    # the fit's own outputs (with its offsets and drive delay) give the numbers of a compare
+    # that fits the same nuisances at the fit's physics
     c = compare(leaky, fit.model, outputs=[dict(o) for o in fit.model_outputs])
-    assert c.channels["current_A"].rmse == pytest.approx(b.channels["current_A"].rmse, rel=1e-9)
+    d = compare(leaky, fit.model)
+    assert c.channels["current_A"].rmse == pytest.approx(d.channels["current_A"].rmse, rel=1e-6)
     path = tmp_path / "cmp.png"
     a.plot(path)
     assert path.stat().st_size > 20_000

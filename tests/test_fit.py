@@ -187,7 +187,7 @@ def test_interrupt_returns_the_best_point(data):
 
 
 def test_interrupt_inside_the_model_evaluation(data, monkeypatch):
-    start_cost = fit_model(data, START, FREE, max_nfev=1).cost
+    start_cost = fit_model(data, START, FREE, max_nfev=1, noise="white").cost   # the metric of the interrupted first pass
     calls = {"n": 0}
     original = NativeSolver.response
 
@@ -208,7 +208,7 @@ def test_max_nfev_returns_the_best_point(data):
     assert res.status == "max_nfev" and not res.success
     assert any("not converged" in w for w in res.warnings)
     assert all(math.isfinite(u) for u in res.uncertainties.values())     # at the best point
-    start_cost = fit_model(data, START, FREE, max_nfev=1).cost
+    start_cost = fit_model(data, START, FREE, max_nfev=1, noise="white").cost   # the metric of the interrupted first pass
     assert res.cost < start_cost
 
 

@@ -142,11 +142,12 @@ def _interp_nodes(v_nodes: np.ndarray, x_m: float, length_m: float) -> np.ndarra
 
 
 def model_outputs(measurements, model, cells: int = 10, layout: str = "centred",
-                  solver=None) -> list[dict[str, np.ndarray]]:
+                  solver=None, drive_hold: str | None = None) -> list[dict[str, np.ndarray]]:
     """The model's output on every measured channel of every file, ``[{channel: (T,) array}]``.
 
-    Each file's measured voltage drives the model from rest at t = 0
-    (:meth:`Measurement.drive`, here :func:`simplified_drive`).  ``solver``: a solver object
+    Each file's measured voltage drives the model from rest at t = 0, read as
+    :meth:`Measurement.sampled_drive` (``drive_hold`` overrides the file's reading; steps of
+    an ``auto`` reading at half a sample); no instrument offsets.  ``solver``: a solver object
     for the model's discretisation to reuse (default: built through
     :class:`pyactuator.simulation.Simulation`, i.e. the native solver, or the non-linear one
     for non-linear effects).
@@ -173,7 +174,7 @@ def model_outputs(measurements, model, cells: int = 10, layout: str = "centred",
                 if not 0 <= x <= L * (1 + 1e-9):
                     raise MeasurementError(f"{m.source or f'measurement {j}'}: column {c} is at x = {x!r} m, "
                                            f"outside the beam [0, {L!r}] m")
-        r = solver.response(simplified_drive(m.t_s, m.voltage_V), m.t_s, names)
+        r = solver.response(m.sampled_drive(drive_hold).waveform(), m.t_s, names)
         o = {}
         for c in chans:
             if c.startswith("displacement_m@"):
@@ -367,6 +368,8 @@ class Comparison:
     band_sigma: float
     files: list[FileComparison]
     channels: dict[str, ChannelComparison]
+    #: Instrument nuisances fitted with the physics fixed (empty when outputs were given).
+    instrument: list = field(default_factory=list)
 
     @property
     def nrmse(self) -> dict[str, float]:
@@ -387,6 +390,7 @@ class Comparison:
                       "parameters": self.model.params.flat()},
             "band_sigma": self.band_sigma,
             "nrmse": self.nrmse,
+            "instrument": {(f.source or f"measurement {k}"): f.to_dict() for k, f in enumerate(self.instrument)},
             "channels": {channel_label(c): v.to_dict() for c, v in self.channels.items()},
             "files": [{"source": f.source, "samples": int(f.t_s.size), "after_switch_s": f.phases.after_switch_s,
                        "decay_time_s": f.phases.decay_time_s, "smoothing_samples": f.window,
@@ -404,6 +408,7 @@ class Comparison:
             lines.append(f"  {channel_label(c):22s} {v.rmse * rs:8.4g} {ru:2s} {v.nrmse:9.3g} "
                          f"{v.max_abs_error * rs:8.4g} {ru:2s} {f'{v.time_of_max_s:.3f} s ({v.phase_of_max})':>22s} "
                          f"{v.noise_sigma * rs:7.3g} {ru}")
+        lines += ["  instrument: " + inst.describe() for inst in self.instrument]
         regs = self.regions
         if not regs:
             lines.append(f"  the residual stays within the noise band (+/-{self.band_sigma:g} sigma, smoothed) everywhere")
@@ -544,12 +549,17 @@ def _moving_average(r: np.ndarray, w: int) -> np.ndarray:
     return out
 
 
-def _regions(channel: str, j: int, t: np.ndarray, r: np.ndarray, sm: np.ndarray, sigma: float, w: int,
+def _regions(channel: str, j: int, t: np.ndarray, r: np.ndarray, sm: np.ndarray, noise, w: int,
              band_sigma: float, phases: DrivePhases) -> list[Region]:
-    """Runs of the smoothed residual outside the band (same phase, same sign, gaps < w bridged)."""
+    """Runs of the smoothed residual outside the band (same phase, same sign, gaps < w bridged).
+
+    ``noise`` is the channel's :class:`~pyactuator.inference.noise.ARNoise`: the band is
+    ``band_sigma`` standard deviations of a w-sample mean of that noise, and a region's
+    mean is judged against the long-run sigma (coloured noise has a wider band)."""
+    sigma = noise.long_run_sigma
     if not (sigma > 0 and math.isfinite(sigma)):
         return []
-    band = band_sigma * sigma / math.sqrt(w)
+    band = band_sigma * noise.mean_sd(w)
     out_mask = np.isfinite(sm) & (np.abs(sm) > band)
     n = t.size
     runs = []                      # (first, last, sign, phase)
@@ -609,7 +619,8 @@ def _metrics(channel: str, residuals: list[np.ndarray], data: list[np.ndarray], 
 
 
 def compare(measurements, model, cells: int = 10, *, layout: str = "centred", band_sigma: float = DEFAULT_BAND_SIGMA,
-            outputs: list[dict[str, np.ndarray]] | None = None) -> Comparison:
+            outputs: list[dict[str, np.ndarray]] | None = None, noise=None, instrument=None,
+            drive_hold: str | None = None) -> Comparison:
     """Compare ``model`` with ``measurements`` channel by channel (see the module docstring).
 
     Parameters
@@ -619,16 +630,29 @@ def compare(measurements, model, cells: int = 10, *, layout: str = "centred", ba
     cells : finite-difference cells N of the model.
     layout : ladder layout.
     band_sigma : half-width of the noise band in standard deviations of the smoothed residual.
-    outputs : model outputs already computed (as :func:`model_outputs` returns them), to
-        skip the simulation (e.g. a fit's ``model_outputs``).
+    outputs : model outputs already computed (as :func:`model_outputs` returns them, or a
+        fit's ``model_outputs``, which include its instrument offsets), to skip the simulation.
+    noise : per file ``{channel: ARNoise}`` (e.g. a fit's ``noise``); default: estimated.
+    instrument : the nuisances fitted with the physics fixed (default
+        :class:`~pyactuator.inference.fit.Instrument`: offsets and drive delay; pass
+        ``Instrument.none()`` to compare with the raw data); ignored with ``outputs``.
+    drive_hold : overrides the files' ``drive_hold`` reading of the voltage.
     """
-    from pyactuator.inference.identify import noise_sigma
-
     meas = _as_list(measurements)
     model = _as_model(model)
     if not (math.isfinite(band_sigma) and band_sigma > 0):
         raise ParameterError(f"band_sigma = {band_sigma!r}: must be a finite number > 0")
-    outs = model_outputs(meas, model, cells, layout) if outputs is None else outputs
+    fitted_instrument = []
+    if outputs is None:
+        from pyactuator.inference.fit import fit_model
+
+        nuisance = fit_model(meas, model, [], cells, layout=layout, instrument=instrument, drive_hold=drive_hold,
+                             noise=noise if noise is not None else "auto")
+        outs = [dict(o) for o in nuisance.model_outputs]
+        _add_model_current(meas, model, cells, layout, outs, drive_hold)
+        noise, fitted_instrument = nuisance.noise, nuisance.instrument
+    else:
+        outs = outputs
     if len(outs) != len(meas):
         raise ParameterError(f"outputs: {len(outs)} entries for {len(meas)} measurements")
     files: list[FileComparison] = []
@@ -652,11 +676,12 @@ def compare(measurements, model, cells: int = 10, *, layout: str = "centred", ba
             yy = np.asarray(y, dtype=float)
             mo = np.asarray(o[c], dtype=float)
             r = np.where(np.isfinite(yy), mo - yy, np.nan)
-            sig = noise_sigma(yy)
+            chan_noise = noise[j][c] if noise is not None and c in noise[j] else _white(yy)
+            sig = chan_noise.sigma
             sm = _moving_average(r, w)
             data[c], mod[c], res[c], smo[c] = yy, mo, r, sm
             cc = _metrics(c, [r], [yy], [m.t_s], [phases], sig)
-            cc.regions = _regions(c, j, m.t_s, r, sm, sig, w, band_sigma, phases)
+            cc.regions = _regions(c, j, m.t_s, r, sm, chan_noise, w, band_sigma, phases)
             per[c] = cc
             pl = pooled.setdefault(c, {"r": [], "y": [], "t": [], "ph": [], "sig": [], "n": [], "regions": []})
             pl["r"].append(r)
@@ -676,4 +701,23 @@ def compare(measurements, model, cells: int = 10, *, layout: str = "centred", ba
         cc = _metrics(c, pl["r"], pl["y"], pl["t"], pl["ph"], pooled_sigma)
         cc.regions = list(pl["regions"])
         channels[c] = cc
-    return Comparison(model, int(cells), float(band_sigma), files, channels)
+    return Comparison(model, int(cells), float(band_sigma), files, channels, fitted_instrument)
+
+
+def _white(y: np.ndarray):
+    """White noise of the robust second-difference sigma of ``y``."""
+    from pyactuator.inference.identify import noise_sigma
+    from pyactuator.inference.noise import white_noise
+
+    return white_noise(noise_sigma(y), "second differences")
+
+
+def _add_model_current(meas, model, cells, layout, outs, drive_hold) -> None:
+    """The model's current for files without a measured current (it sets the drive phases)."""
+    for m, o in zip(meas, outs):
+        if "current_A" not in o:
+            from pyactuator.solvers import make_solver
+
+            wave = m.sampled_drive(drive_hold).waveform()
+            r = make_solver(model, cells, layout).response(wave, m.t_s, ["current_A"])
+            o["_model_current_A"] = np.asarray(r["current_A"][0], dtype=float)

@@ -218,6 +218,21 @@ class Measurement:
         except ParameterError as exc:
             raise MeasurementError(f"{self.source or 'measurement'}: {exc}") from None
 
+    @property
+    def drive_hold(self) -> str | None:
+        """The ``# drive_hold = zoh|linear`` metadata of the file, or None when absent."""
+        hold = str(self.meta.get("drive_hold", "")).strip().lower()
+        return hold or None
+
+    def sampled_drive(self, hold: str | None = None):
+        """The voltage column read as the drive that was applied
+        (:func:`pyactuator.io.drive.reconstruct_drive`): ``hold`` overrides the file's
+        ``drive_hold`` metadata; without either it is ``auto``."""
+        from pyactuator.io.drive import reconstruct_drive
+
+        self.drive()          # the same checks (voltage present, t >= 0)
+        return reconstruct_drive(self.t_s, self.voltage_V, hold or self.drive_hold or "auto", self.source)
+
     def charge_C(self, leakage_resistance_ohm: float = math.inf) -> np.ndarray:
         """Charge delivered at the clamp since the first sample [C] (trapezoid rule).
 

@@ -1,0 +1,339 @@
+"""Measurement noise that is not white: AR(p) models, whitening, and "is this noise?" tests.
+
+A bench's current and displacement noise is coloured (amplifier and sensor filters, DAQ
+anti-aliasing): consecutive samples are correlated.  Fitting with a white-noise likelihood
+then over-counts the evidence (coloured noise looks like structure) and a residual test
+that assumes whiteness never passes.  Here each channel's noise is an autoregressive
+process
+
+    e_t = phi_1 e_{t-1} + ... + phi_p e_{t-p} + sigma_w w_t,    w_t ~ N(0, 1) white,
+
+with p chosen by the Bayesian information criterion (:func:`fit_ar`, least squares on the
+lagged samples, p <= :data:`MAX_ORDER`).  :meth:`ARNoise.whiten` maps a residual r to
+w = L r (the conditional innovations; the first p samples are scaled by the marginal
+sigma), so a least-squares fit of the whitened residual is the generalised least squares
+fit under this noise, chi^2 = |L r|^2, and -2 ln L = chi^2 + n ln(2 pi sigma_w^2) up to
+the first p samples (:meth:`ARNoise.log_det`).
+
+:func:`residual_verdict` decides whether a whitened residual is noise: per channel a
+variance test (chi^2 / n against its chi-square spread) and a Ljung-Box test over
+:data:`LJUNG_BOX_LAGS` lags (Ljung & Box, Biometrika 65 (1978) 297), with the family-wise
+false-alarm rate held at :data:`VERDICT_ALPHA` over all channels and tests (Bonferroni).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+__all__ = ["ARNoise", "fit_ar", "estimate_noise", "ljung_box", "residual_verdict", "ChannelVerdict", "MAX_ORDER",
+           "LJUNG_BOX_LAGS", "VERDICT_ALPHA", "white_noise"]
+
+#: Largest autoregressive order tried.
+MAX_ORDER = 8
+#: Lags of the Ljung-Box whiteness test.
+LJUNG_BOX_LAGS = 20
+#: Family-wise false-alarm probability of the "is what is left noise?" verdict.
+VERDICT_ALPHA = 0.01
+#: Fewest samples an AR(p) estimate accepts (besides n > 10 p).
+MIN_SAMPLES = 40
+
+
+@dataclass(frozen=True, eq=False)
+class ARNoise:
+    """An AR(p) noise model: coefficients ``phi`` (length p), innovation sigma ``sigma_w``
+    [channel unit], estimated from ``n`` samples (``source``: "rest segment", "residual",
+    "given")."""
+
+    phi: tuple[float, ...]
+    sigma_w: float
+    n: int = 0
+    source: str = "given"
+
+    @property
+    def order(self) -> int:
+        """p, the autoregressive order (0 = white)."""
+        return len(self.phi)
+
+    @cached_property
+    def sigma(self) -> float:
+        """Marginal (stationary) standard deviation of the noise [channel unit]."""
+        return float(math.sqrt(self.autocovariance(0)[0]))
+
+    def autocovariance(self, lags: int) -> np.ndarray:
+        """gamma_0 .. gamma_lags of the stationary process: the Yule-Walker equations
+        gamma_k = sum_i phi_i gamma_|k-i| + delta_k0 sigma_w^2 solved for gamma_0 .. gamma_p,
+        then the recursion for higher lags."""
+        p = self.order
+        if p == 0:
+            return np.r_[self.sigma_w**2, np.zeros(lags)]
+        A = np.eye(p + 1)
+        for k in range(p + 1):
+            for i, ph in enumerate(self.phi, start=1):
+                A[k, abs(k - i)] -= ph
+        g = list(np.linalg.solve(A, np.r_[self.sigma_w**2, np.zeros(p)]))
+        for k in range(p + 1, lags + 1):
+            g.append(sum(ph * g[k - i] for i, ph in enumerate(self.phi, start=1)))
+        return np.asarray(g[: lags + 1])
+
+    @property
+    def long_run_sigma(self) -> float:
+        """sqrt of the long-run variance sigma_w^2 / (1 - sum phi)^2: the sigma that sets the
+        uncertainty of a mean over many samples, mean +/- long_run_sigma / sqrt(m)."""
+        return float(self.sigma_w / abs(1.0 - sum(self.phi))) if self.order else self.sigma_w
+
+    def mean_sd(self, w: int) -> float:
+        """Standard deviation of the mean of ``w`` consecutive samples."""
+        g = self.autocovariance(max(int(w) - 1, 0))
+        k = np.arange(1, int(w))
+        var = (w * g[0] + 2.0 * float(np.sum((w - k) * g[1:]))) / w**2
+        return float(math.sqrt(max(var, 0.0)))
+
+    def whiten(self, r: np.ndarray) -> np.ndarray:
+        """Innovations of ``r`` (along axis 0) divided by sigma_w; the first p samples are
+        divided by the marginal sigma.  Linear in r, so it applies to Jacobian columns."""
+        r = np.asarray(r, dtype=float)
+        p = self.order
+        out = np.empty_like(r)
+        out[:p] = r[:p] / self.sigma
+        e = r[p:].copy()
+        for k, ph in enumerate(self.phi, start=1):
+            e -= ph * r[p - k: r.shape[0] - k]
+        out[p:] = e / self.sigma_w
+        return out
+
+    def log_det(self, n: int) -> float:
+        """ln det(2 pi Sigma) of n samples under this model (exact for p = 0; the first p
+        samples use the marginal variance)."""
+        p = min(self.order, n)
+        return p * math.log(2 * math.pi * self.sigma**2) + (n - p) * math.log(2 * math.pi * self.sigma_w**2)
+
+    def to_dict(self) -> dict:
+        """JSON-ready description."""
+        return {"model": f"AR({self.order})", "phi": list(self.phi), "sigma_innovation": self.sigma_w,
+                "sigma_marginal": self.sigma, "samples": self.n, "source": self.source}
+
+
+def white_noise(sigma: float, source: str = "given") -> ARNoise:
+    """White noise of standard deviation ``sigma`` (an AR(0) model)."""
+    return ARNoise((), float(sigma), 0, source)
+
+
+def _ar_least_squares(x: np.ndarray, p: int) -> tuple[np.ndarray, float, int]:
+    """(phi, innovation variance, samples used) of an AR(p) fitted by least squares."""
+    if p == 0:
+        return np.zeros(0), float(x @ x / x.size), x.size
+    X = np.column_stack([x[p - k: x.size - k] for k in range(1, p + 1)])
+    y = x[p:]
+    phi, *_ = np.linalg.lstsq(X, y, rcond=None)
+    e = y - X @ phi
+    return phi, float(e @ e / e.size), e.size
+
+
+def fit_ar(x: np.ndarray, max_order: int = MAX_ORDER, source: str = "residual",
+           demean: bool = True) -> ARNoise:
+    """AR(p) model of the samples ``x`` (uniformly sampled; NaN samples are dropped, which
+    joins the pieces), p in 0 .. ``max_order`` chosen by BIC (n ln s2 + p ln n).
+
+    Raises ValueError when fewer than :data:`MIN_SAMPLES` finite samples are given.
+    """
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size < MIN_SAMPLES:
+        raise ValueError(f"{x.size} samples: too few for a noise model (at least {MIN_SAMPLES})")
+    if demean:
+        x = x - x.mean()
+    top = int(min(max_order, x.size // 10))
+    best = None
+    for p in range(top + 1):
+        # every order is compared on the same samples (the last n - top)
+        phi, s2, n = _ar_least_squares(x, p)
+        if p < top:
+            e = x[top:] - (np.column_stack([x[top - k: x.size - k] for k in range(1, p + 1)]) @ phi if p else 0.0)
+            s2_common, n_common = float(e @ e / e.size), e.size
+        else:
+            s2_common, n_common = s2, n
+        bic = n_common * math.log(max(s2_common, 1e-300)) + p * math.log(n_common)
+        if best is None or bic < best[0]:
+            best = (bic, phi, s2)
+    _, phi, s2 = best
+    if phi.size and np.max(np.abs(np.roots(np.r_[1.0, -phi]))) >= 0.999:
+        phi, s2, _ = _ar_least_squares(x, 0)          # non-stationary estimate: fall back to white
+    return ARNoise(tuple(float(v) for v in phi), float(math.sqrt(s2)), int(x.size), source)
+
+
+def ljung_box(z: np.ndarray, lags: int = LJUNG_BOX_LAGS) -> float:
+    """Ljung-Box Q = n (n + 2) sum_k rho_k^2 / (n - k) of ``z`` over lags 1 .. ``lags``
+    (rho without mean removal: an offset left in a whitened residual counts as structure)."""
+    z = np.asarray(z, dtype=float)
+    n = z.size
+    if n <= lags + 1:
+        return math.nan
+    d = float(z @ z)
+    if d == 0:
+        return 0.0
+    rho = np.array([float(z[k:] @ z[:-k]) / d for k in range(1, lags + 1)])
+    return float(n * (n + 2) * np.sum(rho**2 / (n - np.arange(1, lags + 1))))
+
+
+@dataclass
+class ChannelVerdict:
+    """The noise tests of one channel's whitened residual (pooled over files)."""
+
+    channel: str
+    n: int
+    chi2_per_n: float
+    variance_p: float
+    ljung_box_q: float
+    whiteness_p: float
+    consistent: bool
+
+    def to_dict(self) -> dict:
+        """JSON-ready form."""
+        return dict(self.__dict__)
+
+
+def residual_verdict(whitened: dict[str, list[np.ndarray]], dof_used: int = 0,
+                     alpha: float = VERDICT_ALPHA, lags: int = LJUNG_BOX_LAGS) -> list[ChannelVerdict]:
+    """Is each channel's whitened residual (a list of per-file arrays) consistent with white
+    unit-variance noise?  Two tests per channel (variance: chi^2 of n - share of
+    ``dof_used`` degrees of freedom; whiteness: Ljung-Box, summed over files, chi-square with
+    ``lags`` degrees of freedom per file), each at alpha / (number of tests) (Bonferroni)."""
+    from scipy.stats import chi2 as chi2_dist
+
+    tests = 2 * max(len(whitened), 1)
+    level = alpha / tests
+    n_all = sum(int(np.isfinite(np.concatenate(v)).sum()) for v in whitened.values()) or 1
+    out = []
+    for channel, parts in whitened.items():
+        z = [p[np.isfinite(p)] for p in parts]
+        n = sum(p.size for p in z)
+        dof = max(n - dof_used * n / n_all, 1.0)
+        chi2 = float(sum(p @ p for p in z))
+        p_var = float(min(chi2_dist.sf(chi2, dof), chi2_dist.cdf(chi2, dof)) * 2.0)
+        q = float(sum(ljung_box(p, lags) for p in z if p.size > lags + 1))
+        k = lags * sum(1 for p in z if p.size > lags + 1)
+        p_white = float(chi2_dist.sf(q, k)) if k else 1.0
+        # a residual *smaller* than the noise is no missing structure: only too large fails
+        too_large = chi2 > dof and p_var < level
+        out.append(ChannelVerdict(channel, n, chi2 / max(n, 1), p_var, q, p_white,
+                                  bool(not too_large and p_white >= level)))
+    return out
+
+
+#: Time constants [s] of the smooth basis that describes a response between two switches.
+SMOOTH_TIME_CONSTANTS_S = np.geomspace(0.02, 30.0, 16)
+#: Samples skipped after each switch (fast transients: sheet resistance, beam ringing).
+SKIP_AFTER_SWITCH = 4
+
+
+def _smooth_fit_residual(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(residual, residual projector M = I - P) of y on [1, t, exp(-t / tau_j)] by least squares."""
+    tt = t - t[0]
+    cols = [np.ones_like(tt), tt / max(tt[-1], 1e-12)]
+    cols += [np.exp(-tt / tau) for tau in SMOOTH_TIME_CONSTANTS_S if tau < 20 * max(tt[-1], 1e-12)]
+    X = np.column_stack(cols)
+    U, S, _ = np.linalg.svd(X, full_matrices=False)
+    U = U[:, S > 1e-10 * S[0]]
+    M = np.eye(t.size) - U @ U.T
+    return M @ y, M
+
+
+def _segments(t: np.ndarray, steps: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges between switches (the rest before the first one included)."""
+    edges = np.r_[0, steps, t.size]
+    out = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        a = a + (SKIP_AFTER_SWITCH if a > 0 else 0)
+        if b - a >= 40:
+            out.append((int(a), int(b)))
+    return out
+
+
+def estimate_noise(t_s: np.ndarray, y: np.ndarray, steps: np.ndarray, max_order: int = MAX_ORDER) -> ARNoise:
+    """The noise of one channel from the data alone, for a drive that switches at ``steps``.
+
+    Between two switches an actuator's response is smooth: a sum of decaying exponentials
+    (RC charging, diffusion, strain lag, creep) plus a constant, after a few samples of fast
+    transients.  Each segment is fitted by least squares on the basis 1, t and
+    exp(-t / tau) for 16 time constants from 20 ms to 30 s (skipping
+    :data:`SKIP_AFTER_SWITCH` samples after each switch); what is left is the noise, of
+    which an AR(p) model is fitted (:func:`fit_ar`, with the variance scaled by n / (n - k)
+    for the k basis functions per segment).  Independent of any actuator model, so a
+    model's residual can be judged against it.  Raises ValueError without enough samples.
+    """
+    t = np.asarray(t_s, dtype=float)
+    y = np.asarray(y, dtype=float)
+    pieces, projectors = [], []
+    for a, b in _segments(t, np.asarray(steps, dtype=int)):
+        ok = np.isfinite(y[a:b])
+        if ok.sum() < 40:
+            continue
+        r, M = _smooth_fit_residual(t[a:b][ok], y[a:b][ok])
+        pieces.append(r)
+        projectors.append(M)
+    used = sum(p.size for p in pieces)
+    if used < MIN_SAMPLES:
+        raise ValueError(f"{used} usable samples between the switches: too few for a noise model")
+    order = _fit_ar_pieces(pieces, max_order).order
+    model = _debiased_ar(pieces, projectors, order)
+    return ARNoise(model.phi, model.sigma_w, used, "smooth fit between switches")
+
+
+def _lag_products(pieces: list[np.ndarray], lags: int) -> np.ndarray:
+    """Sum over pieces of sum_t r_t r_{t+h}, h = 0 .. lags."""
+    return np.array([sum(float(p[h:] @ p[: p.size - h]) for p in pieces) for h in range(lags + 1)])
+
+
+def _debiased_ar(pieces: list[np.ndarray], projectors: list[np.ndarray], order: int) -> ARNoise:
+    """AR(order) whose *expected* residual lag products, after the smooth fit's projection
+    M = I - P of each piece (E[r r^T] = M Sigma M), equal the observed ones (lags 0 .. order).
+
+    Removing a smooth fit takes away some of the noise's low-frequency power, so the plain
+    estimate is biased low (about -0.05 in phi and -3 % in sigma for AR(1), phi = 0.45,
+    500-sample pieces); this moment-matching removes that bias."""
+    from scipy.linalg import toeplitz
+    from scipy.optimize import least_squares
+
+    observed = _lag_products(pieces, order)
+    shifts = [[np.eye(M.shape[0], k=h) for h in range(order + 1)] for M in projectors]
+    kernels = [[M @ S @ M for S in shift] for M, shift in zip(projectors, shifts)]
+
+    def expected(theta):
+        noise = ARNoise(tuple(theta[:-1]), float(math.exp(theta[-1])))
+        out = np.zeros(order + 1)
+        for M, ks in zip(projectors, kernels):
+            sigma = toeplitz(noise.autocovariance(M.shape[0] - 1))
+            out += np.array([float(np.sum(sigma * k)) for k in ks])
+        return out
+
+    start = _fit_ar_pieces(pieces, order)
+    theta0 = np.r_[np.asarray(start.phi, dtype=float), math.log(start.sigma_w)]
+    scale = observed[0]
+    sol = least_squares(lambda th: (expected(th) - observed) / scale, theta0, method="lm", xtol=1e-10)
+    phi = tuple(float(v) for v in sol.x[:-1])
+    if phi and np.max(np.abs(np.roots(np.r_[1.0, -np.asarray(phi)]))) >= 0.999:
+        return start
+    return ARNoise(phi, float(math.exp(sol.x[-1])), sum(p.size for p in pieces), "debiased")
+
+
+def _fit_ar_pieces(pieces: list[np.ndarray], max_order: int) -> ARNoise:
+    """AR(p) fitted to several independent pieces (lagged products never cross a piece)."""
+    best = None
+    total = sum(p.size for p in pieces)
+    for order in range(int(min(max_order, min(p.size for p in pieces) // 10)) + 1):
+        X = [np.column_stack([p[order - k: p.size - k] for k in range(1, order + 1)]) if order else
+             np.zeros((p.size, 0)) for p in pieces]
+        Y = [p[order:] for p in pieces]
+        Xa, Ya = np.vstack(X), np.concatenate(Y)
+        phi = np.linalg.lstsq(Xa, Ya, rcond=None)[0] if order else np.zeros(0)
+        e = Ya - Xa @ phi if order else Ya
+        s2 = float(e @ e / e.size)
+        bic = e.size * math.log(max(s2, 1e-300)) + order * math.log(total)
+        if best is None or bic < best[0] - 1e-9:
+            best = (bic, phi, s2)
+    _, phi, s2 = best
+    return ARNoise(tuple(float(v) for v in phi), float(math.sqrt(s2)), total, "pieces")
