@@ -1,4 +1,4 @@
-"""Energy analysis (pyactuator.analysis.energy.analyse) against the simulation it analyses.
+"""Energy analysis (pyactuator.analysis.power.analyse) against the simulation it analyses.
 
 The paper's case: 9375 um sample, +/-1.5 V square at 0.1 Hz, 20 s, sheet resistance 20 ohm/sq
 (assumed), output step 1 ms on a grid that contains the drive's breakpoints.  N = 10 (the
@@ -18,7 +18,8 @@ from __future__ import annotations
 import sys
 import time
 
-from pyactuator.analysis.energy import analyse, energy_time_grid
+from pyactuator.analysis.integration import energy_time_grid
+from pyactuator.analysis.power import analyse
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import preset
 from pyactuator.model.waveforms import SquareWave

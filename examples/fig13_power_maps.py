@@ -6,7 +6,7 @@ coupling source's work on the beam), (c) stored electrochemical, (d) stored mech
 (mechanical), in W, not per unit length.
 
 Assumption: the electrodes' sheet resistance, which the paper never gives, is 20 ohm/sq
-(``pyactuator.analysis.energy.PAPER_SHEET_RESISTANCE_OHM_SQ``).  With 0 ohm/sq every cell sees the clamp
+(``pyactuator.analysis.paper.PAPER_SHEET_RESISTANCE_OHM_SQ``).  With 0 ohm/sq every cell sees the clamp
 voltage: the maps (a), (c), (e) become uniform along x and (a) is V i_clamp everywhere.
 """
 
@@ -16,14 +16,16 @@ import sys
 
 from _common import energy_example_args
 
-from pyactuator.analysis.energy import paper_case, plot_power_maps
+from pyactuator.analysis.paper import paper_case
+from pyactuator.plotting import save_figure
+from pyactuator.plotting.energy import power_maps_plot
 
 
 def main(argv=None) -> int:
     out, sheet = energy_example_args(argv, __doc__.splitlines()[0])
     sol, an = paper_case(sheet)
     path = out / "fig13_power_maps.png"
-    plot_power_maps(an, path)
+    save_figure(power_maps_plot(an)[0, 0].figure, path)
     ce = an.summary()["cell_extremes"]
     st, di = ce["electrical_stored_min"], ce["electrical_dissipated_max"]
     print(f"wrote {path}: per cell, stored electrochemical power min {st['value_W'] * 1e3:.3f} mW "

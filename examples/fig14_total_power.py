@@ -12,14 +12,16 @@ import sys
 import numpy as np
 from _common import energy_example_args
 
-from pyactuator.analysis.energy import paper_case, plot_total_powers
+from pyactuator.analysis.paper import paper_case
+from pyactuator.plotting import save_figure
+from pyactuator.plotting.energy import total_powers_plot
 
 
 def main(argv=None) -> int:
     out, sheet = energy_example_args(argv, __doc__.splitlines()[0])
     sol, an = paper_case(sheet)
     path = out / "fig14_total_power.png"
-    plot_total_powers(an, path)
+    save_figure(total_powers_plot(an)[0, 0].figure, path)
     t, e = an.t_s, an.electrical
     after = (t > 5.0) & (t < 5.5)
     back = t[(t > 5.0) & (e.stored_W > 0)][0]

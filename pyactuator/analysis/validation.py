@@ -3,7 +3,7 @@ convergence in N and time step (rows of ``pyactuator validate``).
 
 Each case function returns a list of :class:`Check` rows (case, expected, obtained,
 tolerance, passed); :func:`run_validation` runs them all.  The same functions back the test
-suite (tests/test_validation.py), so what ``validate`` prints is what CI asserts.
+suite (tests/analysis/test_validation.py), so what ``validate`` prints is what CI asserts.
 """
 
 from __future__ import annotations
@@ -21,9 +21,29 @@ from pyactuator.model.waveforms import PiecewiseLinear, SquareWave
 from pyactuator.solvers.modal import diagonalise_cascade
 from pyactuator.solvers.native import NativeSolver, mechanical_blocks, time_grid
 
-__all__ = ["Check", "CASES", "run_validation", "observed_order", "format_table"]
+__all__ = ["Check", "CASES", "TOLERANCES", "run_validation", "observed_order", "format_table"]
 
 EB_ROOTS = (1.8751040687, 4.6940911330, 7.8547574382)
+
+#: Bounds of the rows, about 10x what is reached (in brackets) so that a regression shows.
+TOLERANCES = {
+    "rc_native": 1e-10,              # max |i - exact| / peak [6.9e-12]
+    "rc_ngspice": 5e-6,              # [3.6e-7: ngspice's own integration]
+    "rc_peak": 1e-10,                # simulated peak current vs eq. 3.1, relative [< 7e-12]
+    "line_order": {"centred": 2e-3, "forward": 0.15},   # |order - 2| [1.3e-4], |order - 1| [1.5e-2]
+    "static_curvature": 5e-13,       # [4e-14]
+    "static_tip_error": 1e-4,        # discretisation error at N = 80 [7.8e-5]
+    "static_tip_order": 1e-4,        # [5.9e-6]
+    "mode_error": (5e-4, 2e-3, 2e-3),        # at N = 160 [3.3e-5, 1.7e-4, 3.5e-4]
+    "mode_order": (0.02, 0.06, 0.15),        # [1.5e-3, 5.7e-3, 1.1e-2]
+    "free_decay": 3e-4,              # [2.9e-5]
+    "cross_check": {"square": 1e-5, "measured PWL": 2e-4},   # [8.1e-7], [1.5e-5]
+    "convergence_order": 0.25,       # [3.2e-2]
+    "coupling_ratio": 1e-6,          # tip(N=40) / tip(N=10) [2.7e-7]
+    "coupling_readings": 1e-14,      # paper / curvature = 6 dx / h [1.3e-16: rounding]
+    "native_step": 3e-12,            # [2.3e-13: rounding]
+    "cosim_step": 1e-6,              # [7.6e-8]
+}
 
 
 @dataclass
@@ -72,7 +92,11 @@ def _rc_exact(t, R, C, wave):
 
 # ---------------------------------------------------------------------------- cases
 def case_rc(with_ngspice: bool = True) -> list[Check]:
-    """Zero sheet resistance: the clamp current is eq. 3.1's RC charging (645 ohm, 2.09 mF)."""
+    """Zero sheet resistance: the clamp current is eq. 3.1's RC charging (645 ohm, 2.09 mF).
+
+    Rows: the largest deviation from the closed form relative to its peak, per solver, and the
+    simulated peak current [mA] against the closed form's (about 3 V / 645 ohm after a switch).
+    """
     p = _paper()
     wave = SquareWave(1.5, 0.1)
     t = time_grid(20.0, 1e-3)
@@ -83,11 +107,14 @@ def case_rc(with_ngspice: bool = True) -> list[Check]:
         from pyactuator.solvers.cosim import CoSimulation
 
         solvers.append(("ngspice", lambda d: CoSimulation(d)))
+    peaks = {}
     for name, make in solvers:
         sol = make(ActuatorModel(p).discretise(10)).solve(wave, t, fields=False)
         err = np.max(np.abs(sol.current_A - exact)) / np.max(np.abs(exact))
-        rows.append(Check.below(f"RC eq. 3.1, {name}: max |i - exact| / peak", err, 1e-3))
-    rows.append(Check.close("RC peak 3 V / 645 ohm [mA]", 4.65, 3 / 645 * 1e3, 1e-3))
+        rows.append(Check.below(f"RC eq. 3.1, {name}: max |i - exact| / peak", err, TOLERANCES[f"rc_{name}"]))
+        peaks[name] = np.max(np.abs(sol.current_A))
+    rows.append(Check.close("RC peak current, native, vs eq. 3.1 [mA]", 1e3 * np.max(np.abs(exact)),
+                            1e3 * peaks["native"], TOLERANCES["rc_peak"]))
     return rows
 
 
@@ -111,7 +138,8 @@ def case_line_order() -> list[Check]:
             B = mna.b_eff / mna.C_s
             zin = np.array([1.0 / (R[0] @ np.linalg.solve(1j * wk * np.eye(len(B)) - A, B) + D[0]) for wk in w])
             errs.append(np.max(np.abs(zin - exact) / np.abs(exact)))
-        rows.append(Check.close(f"RC line impedance order, {layout}", order, observed_order(ns, errs), 0.15,
+        rows.append(Check.close(f"RC line impedance order, {layout}", order, observed_order(ns, errs),
+                                TOLERANCES["line_order"][layout],
                                 f"errors {', '.join(f'{x:.2e}' for x in errs)} at N = {ns}", relative=False))
     return rows
 
@@ -124,7 +152,8 @@ def case_static_beam() -> list[Check]:
     kappa = 2.0
     b = Beam(p.geometry, p.mechanical, 10)
     rows.append(Check.close("static uniform curvature v_tip / (kappa L^2 / 2)", 1.0,
-                            b.static_displacement(np.full(10, kappa))[-1] / (kappa * L**2 / 2), 1e-9))
+                            b.static_displacement(np.full(10, kappa))[-1] / (kappa * L**2 / 2),
+                            TOLERANCES["static_curvature"]))
     ns, errs = [10, 20, 40, 80], []
     F = 1e-4
     for n in ns:
@@ -132,9 +161,9 @@ def case_static_beam() -> list[Check]:
         f = np.zeros(n); f[-1] = F
         v = b.static_displacement(nodal_force_N=f)[-1]
         errs.append(abs(v / (F * L**3 / (3 * b.bending_stiffness_N_m2)) - 1))
-    rows.append(Check.below("static tip force error at N = 80", errs[-1], 1e-4))
-    rows.append(Check.close("static tip force convergence order", 2.0, observed_order(ns, errs), 0.1,
-                            relative=False))
+    rows.append(Check.below("static tip force error at N = 80", errs[-1], TOLERANCES["static_tip_error"]))
+    rows.append(Check.close("static tip force convergence order", 2.0, observed_order(ns, errs),
+                            TOLERANCES["static_tip_order"], relative=False))
     return rows
 
 
@@ -150,9 +179,9 @@ def case_frequencies() -> list[Check]:
     rows = []
     for k in range(3):
         rows.append(Check.below(f"mode {k + 1} frequency error at N = 160 (exact {exact[k]:.2f} Hz)",
-                                errs[-1, k], 2e-3))
+                                errs[-1, k], TOLERANCES["mode_error"][k]))
         rows.append(Check.close(f"mode {k + 1} frequency convergence order", 2.0,
-                                observed_order(ns, errs[:, k]), 0.15, relative=False))
+                                observed_order(ns, errs[:, k]), TOLERANCES["mode_order"][k], relative=False))
     return rows
 
 
@@ -177,7 +206,7 @@ def case_free_decay() -> list[Check]:
     pk = pk[np.abs(x[pk]) > 1e-6 * np.abs(x).max()]
     slope = np.polyfit(t[pk], np.log(np.abs(x[pk])), 1)[0]
     gamma = d.beam.decay_rate_1_s
-    return [Check.close("free decay rate / (xi / 2 rho A)", 1.0, -slope / gamma, 2e-3,
+    return [Check.close("free decay rate / (xi / 2 rho A)", 1.0, -slope / gamma, TOLERANCES["free_decay"],
                         f"gamma = {gamma:.2f} 1/s from {pk.size} peaks")]
 
 
@@ -191,7 +220,8 @@ def measured_style_drive(duration: float = 20.0, seed: int = 1) -> PiecewiseLine
 
 
 def case_cross_check(with_ngspice: bool = True) -> list[Check]:
-    """Co-simulation (ngspice + beam) and native agree to 0.1 % of the peak (N = 10, 100)."""
+    """Co-simulation (ngspice + beam) and native agree (N = 10, 100): 1e-5 of the peak for the square,
+    2e-4 for the measured-style PWL drive (:data:`TOLERANCES`)."""
     if not with_ngspice:
         return []
     from pyactuator.solvers.cosim import CoSimulation
@@ -207,7 +237,8 @@ def case_cross_check(with_ngspice: bool = True) -> list[Check]:
             for sig in ("current_A", "tip_displacement_m"):
                 x, y = getattr(a, sig), getattr(b, sig)
                 err = np.max(np.abs(x - y)) / np.max(np.abs(x))
-                rows.append(Check.below(f"cosim vs native, {label}, N = {n}, {sig}", err, 1e-3))
+                rows.append(Check.below(f"cosim vs native, {label}, N = {n}, {sig}", err,
+                                        TOLERANCES["cross_check"][label]))
     return rows
 
 
@@ -227,7 +258,8 @@ def case_convergence_N() -> list[Check]:
     for sig in ("current_A", "tip_displacement_m"):
         ref = out[ref_n][sig][0]
         errs = [np.max(np.abs(out[n][sig][0] - ref)[mask]) / np.max(np.abs(ref)) for n in ns]
-        rows.append(Check.close(f"convergence in N of {sig}: observed order", 2.0, observed_order(ns, errs), 0.25,
+        rows.append(Check.close(f"convergence in N of {sig}: observed order", 2.0, observed_order(ns, errs),
+                                TOLERANCES["convergence_order"],
                                 f"errors {', '.join(f'{e:.2e}' for e in errs)} at N = {ns} vs N = {ref_n}",
                                 relative=False))
     return rows
@@ -244,11 +276,11 @@ def case_coupling_readings() -> list[Check]:
             r = NativeSolver(ActuatorModel(p, coupling=coupling).discretise(n)).response(wave, t, ["tip_displacement_m"])
             tips[coupling, n] = r["tip_displacement_m"][0, -1]
     rows = [Check.close("curvature coupling: tip(N=40) / tip(N=10)", 1.0,
-                        tips["curvature", 40] / tips["curvature", 10], 1e-6),
+                        tips["curvature", 40] / tips["curvature", 10], TOLERANCES["coupling_ratio"]),
             Check.close("paper coupling: tip(N=40) / tip(N=10)", 0.25,
-                        tips["paper", 40] / tips["paper", 10], 1e-6),
+                        tips["paper", 40] / tips["paper", 10], TOLERANCES["coupling_ratio"]),
             Check.close("paper / curvature tip at N = 10 (= 6 dx / h)", 6 * p.geometry.length_m / 10 / p.geometry.thickness_m,
-                        tips["paper", 10] / tips["curvature", 10], 1e-6)]
+                        tips["paper", 10] / tips["curvature", 10], TOLERANCES["coupling_readings"])]
     return rows
 
 
@@ -263,7 +295,7 @@ def case_time_step(with_ngspice: bool = True) -> list[Check]:
     rows = []
     for sig in ("current_A", "tip_displacement_m"):
         err = np.max(np.abs(fine[sig][0, ::100] - coarse[sig][0])) / np.max(np.abs(fine[sig]))
-        rows.append(Check.below(f"native step 1e-2 vs 1e-4 s, {sig}", err, 1e-9))
+        rows.append(Check.below(f"native step 1e-2 vs 1e-4 s, {sig}", err, TOLERANCES["native_step"]))
     if with_ngspice:
         from pyactuator.solvers.cosim import CoSimulation
 
@@ -274,19 +306,19 @@ def case_time_step(with_ngspice: bool = True) -> list[Check]:
         for h in steps:
             b = cs.solve(wave, t, fields=False, max_step_s=h)
             errs.append(np.max(np.abs(b.tip_displacement_m - ref.tip_displacement_m)) / np.max(np.abs(ref.tip_displacement_m)))
-        rows.append(Check.below("cosim tip error at ngspice max step 5e-4 s", errs[-1], 1e-4,
+        rows.append(Check.below("cosim tip error at ngspice max step 5e-4 s", errs[-1], TOLERANCES["cosim_step"],
                                 f"errors {', '.join(f'{e:.2e}' for e in errs)} at max step {steps}"))
     return rows
 
 
 def case_energy() -> list[Check]:
-    """Energy balance and the paper's section 4.2 numbers (pyactuator.analysis.energy.paper_comparison).
+    """Energy balance and the paper's section 4.2 numbers (:func:`pyactuator.analysis.paper.paper_comparison`).
 
     The paper's power and efficiency values depend on a sheet resistance it never gives: they
     are shown as informational rows (no pass / fail); the balance and the qualitative
     statements that hold for any sheet resistance pass or fail.
     """
-    from pyactuator.analysis.energy import paper_comparison
+    from pyactuator.analysis.paper import paper_comparison
 
     rows = []
     for case, expected, obtained, tol, passed in paper_comparison():

@@ -85,7 +85,10 @@ def run_bondgraph(args: argparse.Namespace) -> int:
     if suffix == ".dot":
         out.write_text(bg.to_dot(), encoding="utf-8")
     else:
-        bg.draw(out)
+        from pyactuator.plotting import save_figure
+        from pyactuator.plotting.bondgraph import bond_graph_plot
+
+        save_figure(bond_graph_plot(bg).figure, out)
     n_el = len(bg.elements)
     print(f"wrote {out}: {n_el} elements, {len(bg.bonds)} bonds ({bg.title})")
     return 0

@@ -78,16 +78,17 @@ def run_energy(args: argparse.Namespace) -> int:
         an.to_json(args.json, period)
         print(f"wrote {args.json}")
     if args.plot:
-        from pyactuator.analysis.energy import (
-            plot_efficiencies,
-            plot_power_maps,
-            plot_total_powers,
+        from pyactuator.plotting import save_figure
+        from pyactuator.plotting.energy import (
+            efficiencies_plot,
+            power_maps_plot,
+            total_powers_plot,
         )
 
         out = Path(args.plot)
         out.mkdir(parents=True, exist_ok=True)
-        plot_power_maps(an, out / "fig13_power_maps.png")
-        plot_total_powers(an, out / "fig14_total_power.png")
-        plot_efficiencies(an, out / "fig15_efficiency.png")
+        for plot, name in ((power_maps_plot, "fig13_power_maps.png"), (total_powers_plot, "fig14_total_power.png"),
+                           (efficiencies_plot, "fig15_efficiency.png")):
+            save_figure(plot(an).flat[0].figure, out / name)
         print(f"wrote fig13_power_maps.png, fig14_total_power.png, fig15_efficiency.png in {out}")
     return 0

@@ -169,7 +169,7 @@ def test_check_refuses_wrong_ports():
 
 def test_bond_powers_along_a_simulation(paper_sheet):
     """Every junction's power sum vanishes; R bonds carry R i^2, the source V i_clamp."""
-    from pyactuator.analysis.energy import PowerModel
+    from pyactuator.analysis.power_model import PowerModel
     from pyactuator.solvers.native import NativeSolver
 
     disc = pa.ActuatorModel(paper_sheet).discretise(4)
@@ -191,7 +191,7 @@ def test_bond_powers_along_a_simulation(paper_sheet):
         b = next(b for b in bg.bonds if b.head == f"R:{r.name}")
         np.testing.assert_allclose(e[b.index] * f[b.index], r.R_ohm * F["i_R"][j] ** 2, atol=1e-12 * scale)
     # the beam's springs: effort E I kappa at the curvature nodes
-    kappa = disc.beam.curvature_operator @ X[pm.sv]
+    kappa = disc.beam.curvature_operator @ X[pm.displacements]
     b0 = next(b for b in bg.bonds if b.head == "C:k2")
     np.testing.assert_allclose(e[b0.index], disc.beam.bending_stiffness_N_m2 * kappa[2],
                                rtol=1e-9, atol=1e-12 * np.max(np.abs(e[b0.index])))
@@ -214,7 +214,7 @@ def test_dot_export(paper_sheet):
         assert line.count('"') % 2 == 0, line
 
 
-def test_word_and_cell_graphs(paper_sheet, tmp_path):
+def test_word_and_cell_graphs(paper_sheet):
     w = word_bond_graph()
     assert [b.effort for b in w.bonds] == ["E", "u", "sigma A", "F"]
     assert "sigma A / eps_dot" in w.to_dot()
@@ -226,9 +226,6 @@ def test_word_and_cell_graphs(paper_sheet, tmp_path):
         assert all(e.cell == 2 for e in g.elements.values())
     with pytest.raises(ParameterError, match="cell"):
         cell_bond_graph(disc, 7)
-    w.draw(tmp_path / "w.png")
-    cell_bond_graph(disc, 2, "coupled", "tf").draw(tmp_path / "c.png")
-    assert (tmp_path / "w.png").stat().st_size > 1000 and (tmp_path / "c.png").stat().st_size > 1000
 
 
 def test_cli_bondgraph(tmp_path, capsys):
@@ -242,7 +239,7 @@ def test_cli_bondgraph(tmp_path, capsys):
     assert dot.read_text().startswith("digraph")
     png = tmp_path / "g.png"
     assert main(["bondgraph", "--preset", "paper-9375x2000x200", "--cells", "2", "--port", "tf", "-o", str(png)]) == 0
-    assert png.stat().st_size > 1000
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["bondgraph", "--word", "-o", str(tmp_path / "w.dot")]) == 0
     assert main(["bondgraph", "--preset", "paper-9375x2000x200", "--cells", "4", "--cell", "1",
                  "--domain", "mechanical", "-o", str(tmp_path / "c.dot")]) == 0
