@@ -17,6 +17,8 @@ from _common import out_dir
 import pyactuator as pa
 from pyactuator.inference.identify import identify_coupling
 from pyactuator.io.measurement import Measurement, read_measurement, with_noise
+from pyactuator.plotting import save_figure
+from pyactuator.plotting.identify import plot_coupling
 
 
 def main(argv=None) -> int:
@@ -34,7 +36,7 @@ def main(argv=None) -> int:
         print(f"  true alpha = {true:g} m^3/C: recovered {res.alpha_m3_C:.5g} "
               f"({(res.alpha_m3_C - true) / res.alpha_uncertainty_m3_C:+.2f} sigma)\n")
     res = identify_coupling(meas, paper)
-    res.plot(out / "coupling.png")
+    save_figure(plot_coupling(res)[0].figure, out / "coupling.png")
     (out / "coupling.json").write_text(__import__("json").dumps(res.to_dict(), indent=2))
     return 0
 

@@ -29,6 +29,8 @@ from _common import out_dir
 import pyactuator as pa
 from pyactuator.inference.identify import identify_damping, simulate_release
 from pyactuator.io.measurement import Measurement, read_measurement, with_noise
+from pyactuator.plotting import save_figure
+from pyactuator.plotting.identify import plot_damping
 
 
 def pulse_record(params, t: np.ndarray) -> Measurement:
@@ -58,7 +60,7 @@ def main(argv=None) -> int:
         print(f"  true: gamma = {gamma:.5g} 1/s, xi = {mech.damping_N_s_m2:g} N s/m^2; recovered xi "
               f"{res.damping_N_s_m2:.4g} ({(res.damping_N_s_m2 - mech.damping_N_s_m2) / res.damping_uncertainty_N_s_m2:+.2f}"
               " sigma)\n")
-        res.plot(out / f"decay_{name}.png")
+        save_figure(plot_damping(res)[0].figure, out / f"decay_{name}.png")
     return 0
 
 

@@ -17,6 +17,8 @@ from _common import out_dir
 import pyactuator as pa
 from pyactuator.inference.identify import identify_rc
 from pyactuator.io.measurement import Measurement, read_measurement, with_noise
+from pyactuator.plotting import save_figure
+from pyactuator.plotting.identify import plot_rc
 
 
 def bench_record(params, seed: int) -> Measurement:
@@ -38,7 +40,7 @@ def main(argv=None) -> int:
         e = params.electrochemical
         print(f"  true: R = {e.through_resistance_ohm:g} ohm, C = {e.capacitance_F * 1e3:g} mF, "
               f"R_cc = {e.leakage_resistance_ohm:g} ohm\n")
-        res.plot(out / f"rc_{name}.png")
+        save_figure(plot_rc(res)[0].figure, out / f"rc_{name}.png")
         (out / f"rc_{name}.json").write_text(__import__("json").dumps(res.to_dict(), indent=2))
     return 0
 

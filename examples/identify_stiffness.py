@@ -16,6 +16,8 @@ from _common import out_dir
 import pyactuator as pa
 from pyactuator.inference.identify import identify_stiffness
 from pyactuator.io.measurement import read_force_displacement
+from pyactuator.plotting import save_figure
+from pyactuator.plotting.identify import plot_stiffness
 
 
 def main(argv=None) -> int:
@@ -33,7 +35,7 @@ def main(argv=None) -> int:
         res = identify_stiffness(read_force_displacement(csv), geometry=paper)
         print(res.summary())
         print(f"  true: k = {k:.5g} N/m, E = {paper.mechanical.young_modulus_Pa / 1e6:g} MPa\n")
-        res.plot(out / f"flexure_{name}.png")
+        save_figure(plot_stiffness(res)[0].figure, out / f"flexure_{name}.png")
     return 0
 
 

@@ -101,7 +101,10 @@ def run_identify(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(result.to_dict(), indent=2) + "\n", encoding="utf-8")
         print(f"wrote {args.json}")
     if args.plot:
-        result.plot(args.plot)
+        from pyactuator.plotting import save_figure
+        from pyactuator.plotting.identify import plot_identification
+
+        save_figure(plot_identification(result)[0].figure, args.plot)
         print(f"wrote {args.plot}")
     if args.out:
         from pyactuator.model.parameters import save_parameters

@@ -75,7 +75,9 @@ def run_simulate(args: argparse.Namespace) -> int:
         sol.save(args.fields)
         print(f"wrote {args.fields}")
     if args.plot:
-        sol.plot(args.plot)
+        from pyactuator.plotting import plot_signals, save_figure
+
+        save_figure(plot_signals(sol)[0].figure, args.plot)
         print(f"wrote {args.plot}")
     return 0
 

@@ -265,33 +265,17 @@ class Measurement:
             cols[f"displacement_m@{x:.6g}"] = self.displacements_m[x]
         return write_signal_csv(path, cols, self.meta)
 
-    def plot(self, path: str | Path | None = None, axes=None, label: str | None = None):
-        """Voltage, clamp current and tip displacement against time (via plot_signals).
+    def plot(self, axes=None, label: str | None = None):
+        """Voltage, clamp current and tip displacement against time; returns the axes.
 
         A record without voltage (a mechanical free decay) is drawn as one displacement panel.
-        Returns the axes; with ``path`` the figure is saved there.
+        Delegates to :func:`pyactuator.plotting.signals.plot_measurement`, imported here, when
+        called, so that this module needs no plotting (save with
+        :func:`pyactuator.plotting.save_figure`).
         """
-        from pyactuator.plotting import plot_signals, pyplot, save_figure
+        from pyactuator.plotting.signals import plot_measurement
 
-        if self.voltage_V is not None:
-            return plot_signals(self, path=path, axes=axes, label=label or "measurement", style=".-"
-                                if self.t_s.size < 200 else "-")
-        plt = pyplot()
-        if axes is None:
-            fig, ax = plt.subplots(1, 1, figsize=(8, 3.5))
-            axes = [ax]
-        fig = axes[0].figure
-        if self.tip_displacement_m is not None:
-            axes[0].plot(self.t_s, self.tip_displacement_m * 1e6, label=label or "tip")
-        for x in self.positions_m:
-            axes[0].plot(self.t_s, self.displacements_m[x] * 1e6, label=f"x = {x * 1e3:g} mm")
-        axes[0].set_xlabel("time [s]")
-        axes[0].set_ylabel("displacement [um]")
-        axes[0].grid(True, alpha=0.3)
-        axes[0].legend(loc="best", fontsize=8)
-        if path is not None:
-            save_figure(fig, path)
-        return axes
+        return plot_measurement(self, axes=axes, label=label)
 
 
 def with_noise(meas: Measurement, current_A: float = 0.0, displacement_m: float = 0.0,

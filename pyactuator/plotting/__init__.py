@@ -1,10 +1,18 @@
-"""Plots of solutions and measurements (matplotlib imported lazily, Agg backend when headless)."""
+"""Plots of solutions, measurements and identification results (matplotlib imported lazily, Agg
+backend when headless).
+
+One module per result type: :mod:`.signals` (solutions and measurements against time),
+:mod:`.identify` (the bench methods of paper section 3), :mod:`.report` (the diagnosis
+report).  Every plot function takes the object to draw and ``ax=None`` (or ``axes=None``
+for several panels), creates a figure when none is given, and returns the axes; the
+caller saves the figure with :func:`save_figure`.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
+from pyactuator.plotting.signals import plot_signals
 
 __all__ = ["pyplot", "plot_signals", "save_figure"]
 
@@ -29,35 +37,3 @@ def save_figure(fig, path: str | Path) -> Path:
     fig.savefig(p, dpi=150, bbox_inches="tight")
     pyplot().close(fig)
     return p
-
-
-def plot_signals(sig, path=None, axes=None, label=None, style: str = "-"):
-    """Three stacked panels: drive voltage [V], clamp current [mA], tip displacement [um].
-
-    ``sig`` is a Solution or a Measurement (anything with t_s, voltage_V, current_A and
-    tip_displacement_m).  Returns the three axes.
-    """
-    plt = pyplot()
-    if axes is None:
-        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
-    else:
-        fig = axes[0].figure
-    label = label or getattr(sig, "solver", "") or "signal"
-    axes[0].plot(sig.t_s, sig.voltage_V, style, label=label)
-    axes[0].set_ylabel("voltage [V]")
-    if sig.current_A is not None:
-        axes[1].plot(sig.t_s, np.asarray(sig.current_A) * 1e3, style, label=label)
-    axes[1].set_ylabel("clamp current [mA]")
-    if sig.tip_displacement_m is not None:
-        axes[2].plot(sig.t_s, np.asarray(sig.tip_displacement_m) * 1e6, style, label=label)
-    axes[2].set_ylabel("tip displacement [um]")
-    axes[2].set_xlabel("time [s]")
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-    axes[1].legend(loc="best", fontsize=8)
-    meta = getattr(sig, "meta", {})
-    if meta:
-        axes[0].set_title(f"{meta.get('parameters', '')}  {meta.get('drive', '')}", fontsize=9)
-    if path is not None:
-        save_figure(fig, path)
-    return axes

@@ -202,14 +202,16 @@ class Solution:
                    bending_stiffness_N_m2=header["bending_stiffness_N_m2"])
 
     # ------------------------------------------------------------------ plotting
-    def plot(self, path: str | Path | None = None, axes=None, label: str | None = None):
-        """Voltage, clamp current and tip displacement against time; returns the axes.
+    def plot(self, axes=None, label: str | None = None):
+        """Voltage, clamp current and tip displacement against time; returns the three axes.
 
-        With ``path`` the figure is saved there (PNG).
+        Delegates to :func:`pyactuator.plotting.signals.plot_signals`, imported here, when
+        called, so that this module needs no plotting (save with
+        :func:`pyactuator.plotting.save_figure`).
         """
-        from pyactuator.plotting import plot_signals
+        from pyactuator.plotting.signals import plot_signals
 
-        return plot_signals(self, path=path, axes=axes, label=label)
+        return plot_signals(self, axes=axes, label=label)
 
 
 def write_signal_csv(path: str | Path, columns: dict[str, np.ndarray], meta: dict[str, Any]) -> Path:

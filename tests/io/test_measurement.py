@@ -231,13 +231,24 @@ def test_in_memory_validation():
         Measurement(np.arange(3.0), np.array([0.0, math.nan, 1.0]))
 
 
-def test_plots_are_written(solution, tmp_path):
+def test_plot_draws_the_channels(solution):
+    from pyactuator.plotting import pyplot
+
     m = Measurement.from_solution(solution)
-    m.plot(tmp_path / "m.png")
-    assert (tmp_path / "m.png").stat().st_size > 10_000
+    axes = m.plot()
+    assert [a.get_ylabel() for a in axes] == ["voltage [V]", "clamp current [mA]", "tip displacement [um]"]
+    assert [len(a.get_lines()) for a in axes] == [1, 1, 1]
+    assert np.array_equal(axes[0].get_lines()[0].get_ydata(), m.voltage_V)
+    assert np.array_equal(axes[1].get_lines()[0].get_ydata(), m.current_A * 1e3)
+    assert np.array_equal(axes[2].get_lines()[0].get_ydata(), m.tip_displacement_m * 1e6)
+    assert axes[1].get_lines()[0].get_label() == "measurement"
     mech = Measurement(m.t_s, None, None, m.tip_displacement_m)
-    mech.plot(tmp_path / "d.png")
-    assert (tmp_path / "d.png").stat().st_size > 5_000
+    (ax,) = mech.plot(label="laser")
+    assert ax.get_ylabel() == "displacement [um]" and len(ax.figure.axes) == 1
+    (line,) = ax.get_lines()
+    assert line.get_label() == "laser"
+    assert np.max(line.get_ydata()) == pytest.approx(np.max(m.tip_displacement_m) * 1e6, rel=1e-12)
+    pyplot().close("all")
 
 
 # ----------------------------------------------------------------------------- force-displacement
