@@ -23,7 +23,7 @@ from pyactuator.inference.diagnose import (
     baseline_free,
     diagnose,
     residual_features,
-    residual_tests,
+    residual_verdict,
 )
 from pyactuator.inference.synthetic import (
     OUTSIDE_STRUCTURES,
@@ -49,7 +49,8 @@ def _noise_over_range(diag) -> dict[str, float]:
     """Per channel, pooled over files as NRMSE is: RMS of the noise sigmas / the pooled measured range."""
     s2, n, lo, hi = {}, {}, {}, {}
     for m, noise in zip(diag.measurements, diag.noise):
-        for c, s in noise.items():
+        for c, model in noise.items():
+            s = model.sigma
             y = m.channels()[c]
             lab = "current" if c == "current_A" else "tip_displacement"
             k = int(np.isfinite(y).sum())
@@ -252,12 +253,12 @@ def test_structure_outside_the_candidates_is_not_explained(outside):
 # ----------------------------------------------------------------------------- pieces
 def test_residual_tests_reject_structure_and_accept_noise(control, hidden):
     _, d0 = control
-    assert all(t.consistent for t in residual_tests(d0.baseline))
+    assert residual_verdict(d0.baseline).explained
     name, m, d = hidden
-    bad = residual_tests(d.baseline)
-    assert not all(t.consistent for t in bad)
-    worst = max(bad, key=lambda t: t.ljung_box_q)
-    assert worst.ljung_box_q > worst.ljung_box_limit and worst.p_whiteness < 1e-3
+    bad = residual_verdict(d.baseline)
+    assert not bad.explained and bad.structure > 0
+    worst = max(bad.channels, key=lambda t: t.ljung_box_q)
+    assert worst.p_whiteness < 1e-3 or worst.p_fold < 1e-3
 
 
 def test_residual_features_on_a_plain_fit(control):

@@ -155,7 +155,7 @@ def _files(meas: list[Measurement], model: ActuatorModel, channels, weights_list
         drive = m.sampled_drive(drive_hold)
         if noise_list is None:
             noise = {c: _noise_of(m, drive, data[c], weights_list[j].get(c), c, noise_mode) for c in use}
-        fit_delay = drive.has_unknown_instants and instrument.drive_delay and "drive_delay_s" not in instrument.fixed
+        fit_delay = drive.has_unknown_instants and instrument.drive_delay and instrument.given_delay(j) is None
         files.append(FileData(m, drive, use, data, masks, noise, solver_outputs(use), fits_delay=fit_delay))
     return files
 

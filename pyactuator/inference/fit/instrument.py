@@ -48,6 +48,10 @@ class Instrument:
     drive_delay: bool = True
     sensor_time_s: float = 0.0
     fixed: Mapping[str, float] = field(default_factory=dict)
+    #: Per-file drive delays [s]: fixed values (``fixed_delays``) or start values
+    #: (``start_delays``) of files whose drive has unknown switch instants (NaN: none given).
+    fixed_delays: tuple[float, ...] = ()
+    start_delays: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.fixed if k not in INSTRUMENT_KEYS]
@@ -63,6 +67,19 @@ class Instrument:
     def none(cls) -> "Instrument":
         """No nuisance at all (the model is compared with the raw data)."""
         return cls(offsets=False, drive_delay=False)
+
+    def given_delay(self, file_index: int) -> float | None:
+        """The fixed drive delay of a file [s] (per-file value, else the table's), or None."""
+        if file_index < len(self.fixed_delays) and math.isfinite(self.fixed_delays[file_index]):
+            return float(self.fixed_delays[file_index])
+        value = self.fixed.get("drive_delay_s")
+        return None if value is None else float(value)
+
+    def start_delay(self, file_index: int) -> float | None:
+        """The start value of a file's fitted drive delay [s], or None (half a sample)."""
+        if file_index < len(self.start_delays) and math.isfinite(self.start_delays[file_index]):
+            return float(self.start_delays[file_index])
+        return None
 
     def fits_offset(self, channel: str) -> bool:
         """True when the offset of ``channel`` is fitted (not fixed, offsets on)."""

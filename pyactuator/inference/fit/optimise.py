@@ -93,7 +93,10 @@ class Optimisation:
         return J
 
     def _difference_column(self, x: np.ndarray, i: int, base: Evaluation) -> np.ndarray:
-        h = self.diff_step * max(1.0, abs(x[i]))
+        # a drive delay (in sample intervals) moves breakpoints: steps of 1e-3 dt keep them
+        # clear of the solver's merging tolerance; the response is smooth in the delay
+        step_size = self.diff_step if i < self.problem.n_physics else max(self.diff_step, 1e-3)
+        h = step_size * max(1.0, abs(x[i]))
         step = h if x[i] + h <= self.upper[i] else -h
         for trial in (step, -step):
             xp = x.copy()

@@ -117,15 +117,20 @@ class FitProblem:
     def start(self) -> np.ndarray:
         """x of the start point (delays at half a sample unless given)."""
         x = [p.to_x(p.start) for p in self.free]
-        given = self.instrument.fixed.get("drive_delay_s")
-        for f in self.delay_files:
-            d = f.drive.dt_s * 0.5 if given is None else float(given)
+        for k, f in enumerate(self.files):
+            if not f.fits_delay:
+                continue
+            d = self.instrument.start_delay(k)
+            d = f.drive.dt_s * 0.5 if d is None else min(max(d, 2e-6), f.drive.dt_s)
             x.append(d / f.drive.dt_s)
         return np.asarray(x, dtype=float)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bounds of x (a delay lies within its sample interval)."""
-        lo = [p.to_x(p.lower) for p in self.free] + [0.0] * len(self.delay_files)
+        from pyactuator.io.drive import STEP_RAMP_S
+
+        # a switch completes at least one ramp after the previous sample (the ramp must fit)
+        lo = [p.to_x(p.lower) for p in self.free] + [STEP_RAMP_S / f.drive.dt_s for f in self.delay_files]
         hi = [p.to_x(p.upper) for p in self.free] + [1.0] * len(self.delay_files)
         return np.asarray(lo), np.asarray(hi)
 
@@ -135,13 +140,13 @@ class FitProblem:
 
     def delays(self, x: np.ndarray) -> list[float]:
         """Each file's drive delay [s] at x (NaN for files without unknown instants)."""
-        given = self.instrument.fixed.get("drive_delay_s")
         out = []
-        for f in self.files:
+        for k, f in enumerate(self.files):
+            given = self.instrument.given_delay(k)
             if f.fits_delay:
                 out.append(float(x[self.delay_slot[id(f)]]) * f.drive.dt_s)
             elif f.drive.has_unknown_instants:
-                out.append(float(given) if given is not None else 0.5 * f.drive.dt_s)
+                out.append(given if given is not None else 0.5 * f.drive.dt_s)
             else:
                 out.append(math.nan)
         return out

@@ -1,0 +1,412 @@
+"""The diagnosis engine: baseline, screening and fitting of candidate effects, stepwise.
+
+One :class:`DiagnosisEngine` per diagnosis holds what stays fixed (data, cells, layout,
+drive reading, instrument settings) and, once the baseline is fitted, the noise model of
+every file and channel (estimated from the data alone, so every fit of the diagnosis is
+judged on the same likelihood and their BIC are comparable).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from pyactuator.errors import FitError, ParameterError, SimulationError
+from pyactuator.inference.compare import _as_list, _as_model
+from pyactuator.inference.diagnose.features import residual_features
+from pyactuator.inference.diagnose.result import CandidateResult, Diagnosis, Step
+from pyactuator.inference.diagnose.thresholds import (
+    _ALPHA,
+    _C,
+    _R,
+    DELTA_BIC_THRESHOLD,
+    LINEAR_FTOL,
+    MAX_RELATIVE_UNCERTAINTY,
+    MIN_CONTRIBUTION_SIGMA,
+    MIN_STRUCTURE_SHARE,
+    NONLINEAR_DIFF_STEP,
+    NONLINEAR_FTOL,
+    SCREEN_MIN_CHI2,
+)
+from pyactuator.inference.diagnose.verdict import residual_verdict
+from pyactuator.inference.fit import Instrument, fit_model
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
+
+__all__ = ["diagnose", "baseline_free", "DiagnosisEngine"]
+
+_FIT_ERRORS = (FitError, SimulationError, ParameterError, np.linalg.LinAlgError, ValueError)
+
+
+class DiagnosisEngine:
+    """Fits and screens with fixed data, noise models, instrument and evaluation bookkeeping."""
+
+    def __init__(self, meas, cells: int, layout: str, progress, max_nfev: int, channels,
+                 drive_hold: str | None, instrument: Instrument):
+        self.meas = meas
+        self.cells = cells
+        self.layout = layout
+        self.progress = progress
+        self.max_nfev = max_nfev
+        self.channels = channels
+        self.drive_hold = drive_hold
+        self.instrument = instrument
+        self.noise = None             # per file {channel: ARNoise}, set by the baseline fit
+        self.delays: tuple[float, ...] = ()
+        self.nfev = 0
+        self.t0 = time.perf_counter()
+
+    def report(self, **info) -> None:
+        """Pass a progress record to the user's callback (with the evaluations so far)."""
+        if self.progress is not None:
+            info.setdefault("elapsed_s", time.perf_counter() - self.t0)
+            info.setdefault("nfev", self.nfev)
+            self.progress(info)
+
+    def _options(self, model: ActuatorModel, label: str) -> dict:
+        def progress(info):
+            self.report(stage="fit", label=label, fit_nfev=info["nfev"], nfev=self.nfev + info["nfev"])
+
+        opts = dict(cells=self.cells, layout=self.layout, channels=self.channels, drive_hold=self.drive_hold,
+                    noise=self.noise if self.noise is not None else "auto",
+                    progress=progress if self.progress else None)
+        if not (model.is_linear and model.has_linear_dynamics):
+            opts.update(diff_step=NONLINEAR_DIFF_STEP, ftol=NONLINEAR_FTOL, xtol=NONLINEAR_FTOL,
+                        max_nfev=max(20, self.max_nfev // 5), solver_options=FIT_NONLINEAR_OPTIONS)
+        else:
+            opts.update(ftol=LINEAR_FTOL, xtol=LINEAR_FTOL, max_nfev=self.max_nfev)
+        return opts
+
+    def fit(self, model: ActuatorModel, free: list[str], label: str):
+        """Fit ``free`` (and the instrument nuisances) of ``model``; delays start at the baseline's."""
+        inst = Instrument(self.instrument.offsets, self.instrument.drive_delay, self.instrument.sensor_time_s,
+                          self.instrument.fixed, self.instrument.fixed_delays, self.delays)
+        res = fit_model(self.meas, model, free, instrument=inst, **self._options(model, label))
+        self.nfev += res.nfev
+        return res
+
+    def at(self, model: ActuatorModel):
+        """``model`` evaluated (no physics fitted; offsets profiled, delays at the baseline's)."""
+        inst = Instrument(self.instrument.offsets, False, self.instrument.sensor_time_s, self.instrument.fixed,
+                          self.delays, ())
+        opts = self._options(model, "evaluation")
+        opts["max_nfev"] = 1
+        res = fit_model(self.meas, model, [], instrument=inst, **opts)
+        self.nfev += res.nfev
+        return res
+
+    def remember(self, fit) -> None:
+        """Keep the noise models and drive delays of ``fit`` for the next fits."""
+        self.noise = [dict(n) for n in fit.noise]
+        self.delays = tuple(f.drive_delay_s for f in fit.instrument)
+
+
+def whitened_vector(fit) -> np.ndarray:
+    """All of a fit's whitened residual, in file and channel order."""
+    parts = [np.asarray(v) for w in fit.whitened_residuals for v in w.values()]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def baseline_free(measurements, model: ActuatorModel) -> list[str]:
+    """The baseline's free parameters for these data (rule in the module docstring, point 2).
+
+    The parameters of effects already in the model are *not* included here; :func:`diagnose`
+    adds those the data see (screened as the candidates are).
+    """
+    meas = _as_list(measurements)
+    has_i = any("current_A" in m.channels() for m in meas)
+    has_v = any(c != "current_A" for m in meas for c in m.channels())
+    free = []
+    if has_i:
+        free += [_R, _C]
+    if has_v:
+        if not has_i:
+            free.append(_R)
+        free.append(_ALPHA)
+    if not free:
+        raise ParameterError("no current or displacement channel in the data: nothing to diagnose")
+    return free
+
+
+def _effect_free(effect) -> list[str]:
+    return [f"{effect.name}.{p.name}" for p in effect.parameters]
+
+
+def _perturbed(effect, spec, value: float) -> float:
+    if spec.log_scale:
+        v = value * 1.5
+        if v > spec.upper:
+            v = value / 1.5
+        return v
+    span = spec.upper - spec.lower
+    v = value + 0.1 * span
+    if v > spec.upper:
+        v = value - 0.1 * span
+    return v
+
+
+def _screen(engine: DiagnosisEngine, base_model: ActuatorModel, base_r: np.ndarray, effect):
+    """(visible, fit with the effect on at its start, note, largest |change| of a sample in sigmas)."""
+    model_on = base_model.with_effects(effect)
+    on = engine.at(model_on)
+    r_on = whitened_vector(on)
+    d_on = float(np.sum((r_on - base_r) ** 2))
+    peak = float(np.max(np.abs(r_on - base_r))) if r_on.size else math.nan
+    if d_on >= SCREEN_MIN_CHI2:
+        return True, on, "", peak
+    start = effect.values(model_on.params)
+    biggest = 0.0
+    for spec in effect.parameters:
+        v = _perturbed(effect, spec, start[spec.name])
+        p = model_on.params.with_effect_parameters(effect.name, **{spec.name: v})
+        r_p = whitened_vector(engine.at(model_on.with_params(p)))
+        biggest = max(biggest, float(np.sum((r_p - r_on) ** 2)))
+        if biggest >= SCREEN_MIN_CHI2:
+            return True, on, "", peak
+    return False, on, (f"the data do not depend on it: switching it on changes chi^2 by {d_on:.2g}, changing its "
+                       f"parameters by {biggest:.2g} (< {SCREEN_MIN_CHI2:g})"), peak
+
+
+def _contribution(engine: DiagnosisEngine, fit, effect) -> float:
+    """Largest |model with the effect - same parameters without it| over all samples, in noise sigmas."""
+    effects = tuple(e for e in fit.model.effects if e.name != effect.name)
+    try:
+        off = engine.at(ActuatorModel(fit.model.params, effects, fit.model.coupling))
+    except _FIT_ERRORS:
+        return math.nan
+    r_on, r_off = whitened_vector(fit), whitened_vector(off)
+    return float(np.max(np.abs(r_on - r_off))) if r_on.size else math.nan
+
+
+def _identifiable(fit, names: list[str]) -> tuple[bool, list[str]]:
+    notes = []
+    for n in names:
+        v, u = fit.values[n], fit.uncertainties[n]
+        if n in fit.at_bound:
+            notes.append(f"{n} at its {fit.at_bound[n]} bound ({v:.4g})")
+        elif not math.isfinite(u):
+            notes.append(f"{n} not identifiable (infinite uncertainty)")
+        elif v == 0 or u > MAX_RELATIVE_UNCERTAINTY * abs(v):
+            notes.append(f"{n} = {v:.4g} +/- {u:.2g}: not determined by the data")
+    if any("rank-deficient" in w and any(n in w for n in names) for w in fit.warnings):
+        notes.append("rank-deficient Jacobian")
+    return not notes, notes
+
+
+def _unresolvable(fit, effect, sample_interval_s: float) -> str | None:
+    """Why a fitted effect is a recording artefact rather than physics, or None.
+
+    A time constant of the effect (a parameter named ``*_time_s``) shorter than the
+    sampling interval cannot be told from the sensor's bandwidth or the drive's timing."""
+    for spec in effect.parameters:
+        if spec.name.endswith("_time_s"):
+            value = fit.values.get(f"{effect.name}.{spec.name}", math.nan)
+            if value < sample_interval_s:
+                return (f"not resolvable at this sampling rate: sensor or timing ({spec.name} = {value * 1e3:.3g} ms "
+                        f"< the sampling interval {sample_interval_s * 1e3:.3g} ms)")
+    return None
+
+
+def _invisible(name, eff, base_fit, on, note, peak, nfev, t0) -> CandidateResult:
+    start = eff.values(on.params)
+    fitted = dict(base_fit.values)
+    fitted.update({f"{name}.{k}": v for k, v in start.items()})
+    unc = dict(base_fit.uncertainties)
+    unc.update({f"{name}.{k}": math.inf for k in start})
+    n = on.n_residuals
+    bic = on.bic + (base_fit.n_fitted - on.n_fitted + len(start)) * math.log(n)     # as if fitted
+    return CandidateResult(name, fitted, unc, dict(base_fit.nrmse), bic, bic - base_fit.bic, False, False,
+                           "not visible", [note], nfev, time.perf_counter() - t0, eff.signature, None, peak)
+
+
+def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, base_verdict, nfev: int, t0: float,
+           sample_interval_s: float) -> CandidateResult:
+    """Significance of a fitted candidate: BIC, convergence, identifiability, relevance, resolution."""
+    extra = _effect_free(eff)
+    ident, notes = _identifiable(res, extra)
+    contribution = _contribution(engine, res, eff)
+    if not extra:
+        ident = contribution >= MIN_CONTRIBUTION_SIGMA
+        if not ident:
+            notes.append(f"its largest contribution to any sample is {contribution:.2g} sigma "
+                         f"(< {MIN_CONTRIBUTION_SIGMA:g}): below the noise")
+    delta = float(res.bic - base_fit.bic)
+    converged = res.status == "converged"
+    if not converged:
+        notes.insert(0, f"fit {res.status}")
+    base_structure = base_verdict.structure
+    removed = base_structure - residual_verdict(res).structure
+    share = removed / base_structure if base_structure > 0 else 0.0
+    relevant = (not base_verdict.explained) and share >= MIN_STRUCTURE_SHARE
+    if delta < DELTA_BIC_THRESHOLD and base_verdict.explained:
+        notes.append("the baseline's residual is already consistent with the noise: nothing is missing")
+    elif delta < DELTA_BIC_THRESHOLD and not relevant:
+        notes.append(f"removes {100 * share:.2g} % of the structure the baseline leaves (at least "
+                     f"{100 * MIN_STRUCTURE_SHARE:g} % needed): it bends to something else")
+    artefact = _unresolvable(res, eff, sample_interval_s)
+    status = res.status
+    if artefact and delta < DELTA_BIC_THRESHOLD:
+        notes.insert(0, artefact)
+        status = "not resolvable"
+    significant = bool(delta < DELTA_BIC_THRESHOLD and converged and ident and relevant and not artefact)
+    if delta >= DELTA_BIC_THRESHOLD:
+        notes.insert(0, f"delta BIC {delta:.3g} >= {DELTA_BIC_THRESHOLD:g}")
+    return CandidateResult(name, dict(res.values), dict(res.uncertainties), dict(res.nrmse), float(res.bic), delta,
+                           significant, ident, status, notes, nfev, time.perf_counter() - t0, eff.signature, res,
+                           contribution, share)
+
+
+def _candidate(engine, name, base_fit, base_model, free, base_r, base_verdict, dt) -> CandidateResult:
+    from pyactuator.model.effects import get_effect
+
+    eff = get_effect(name)
+    t0, nfev0 = time.perf_counter(), engine.nfev
+    try:
+        plain = ActuatorModel(base_fit.params, base_model.effects, base_model.coupling)
+        visible, on, note, peak = _screen(engine, plain, base_r, eff)
+        if not visible:
+            return _invisible(name, eff, base_fit, on, note, peak, engine.nfev - nfev0, t0)
+        model_c = ActuatorModel(base_fit.params, base_model.effects + (eff,), base_model.coupling)
+        res = engine.fit(model_c, free + _effect_free(eff), label=name)
+    except _FIT_ERRORS as exc:
+        return CandidateResult(name, {}, {}, {}, math.nan, math.nan, False, False, "error",
+                               [f"{type(exc).__name__}: {exc}"], engine.nfev - nfev0, time.perf_counter() - t0,
+                               eff.signature, None)
+    return _judge(engine, name, eff, res, base_fit, base_verdict, engine.nfev - nfev0, t0, dt)
+
+
+def _run_candidates(engine: DiagnosisEngine, base_fit, base_model: ActuatorModel, free: list[str],
+                    names: list[str], step: int) -> list[CandidateResult]:
+    base_r = whitened_vector(base_fit)
+    base_verdict = residual_verdict(base_fit)
+    dt = min(m.sample_step_s for m in engine.meas)
+    out = []
+    for i, name in enumerate(names):
+        engine.report(stage="candidate", effect=name, index=i + 1, total=len(names), step=step)
+        out.append(_candidate(engine, name, base_fit, base_model, free, base_r, base_verdict, dt))
+    out.sort(key=lambda c: (not math.isfinite(c.delta_bic), c.delta_bic if math.isfinite(c.delta_bic) else 0.0))
+    return out
+
+
+def _candidate_names(model: ActuatorModel, effects) -> tuple[list[str], list[str]]:
+    from pyactuator.model.effects import registry
+
+    reg = registry()
+    have = set(model.effect_names)
+    notes = []
+    if effects is None or (isinstance(effects, str) and effects.strip() == "all"):
+        names = [n for n in reg if n not in have]
+    else:
+        if isinstance(effects, str):
+            effects = [e.strip() for e in effects.split(",") if e.strip()]
+        names = []
+        for e in effects:
+            if e not in reg:
+                raise ParameterError(f"effect {e!r}: unknown; allowed: all, " + ", ".join(sorted(reg)))
+            if e in have:
+                notes.append(f"{e} is already in the model: not a candidate")
+                continue
+            if e not in names:
+                names.append(e)
+    return names, notes
+
+
+def _free_model_effects(engine: DiagnosisEngine, model: ActuatorModel, free: list[str], notes: list[str]):
+    """Fit with the model's own effects fixed, then free those of their parameters the data see."""
+    probe = engine.fit(model, free, label="baseline (model's effects fixed)")
+    engine.remember(probe)
+    r0 = whitened_vector(probe)
+    for eff in model.effects:
+        start = eff.values(probe.params)
+        for spec in eff.parameters:
+            v = _perturbed(eff, spec, start[spec.name])
+            p = probe.params.with_effect_parameters(eff.name, **{spec.name: v})
+            rp = whitened_vector(engine.at(probe.model.with_params(p)))
+            if float(np.sum((rp - r0) ** 2)) >= SCREEN_MIN_CHI2:
+                free.append(f"{eff.name}.{spec.name}")
+            else:
+                notes.append(f"{eff.name}.{spec.name} kept at {start[spec.name]:.4g}: the data do not depend on it")
+    return probe.model
+
+
+def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[str], names: list[str], steps: int):
+    """The stepwise path: add the best significant effect while the residual is not noise."""
+    step_list = [Step(0, list(model.effect_names), None, base)]
+    current_fit, current_model, current_free = base, model, list(free)
+    remaining, first_round, added = list(names), None, []
+    for s in range(1, int(steps) + 1):
+        if not remaining or (first_round is not None and residual_verdict(current_fit).explained):
+            break
+        cands = _run_candidates(engine, current_fit, current_model, current_free, remaining, s)
+        step_list[-1].candidates = cands
+        first_round = cands if first_round is None else first_round
+        best = next((c for c in cands if c.significant), None)
+        if best is None:
+            break
+        added.append(best.effect)
+        current_fit, current_model = best.fit, best.fit.model
+        current_free = list(best.fit.free)
+        remaining = [n for n in remaining if n != best.effect]
+        step_list.append(Step(s, list(current_model.effect_names), best.effect, current_fit))
+    return step_list, first_round or [], added, current_fit
+
+
+def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: int = 10, steps: int = 1,
+             progress: Callable[[dict], Any] | None = None, *, layout: str = "centred",
+             channels: Sequence[str] | None = None, max_nfev: int = 300, drive_hold: str | None = None,
+             instrument: Instrument | None = None) -> Diagnosis:
+    """Which effect is the model missing?  (Procedure and thresholds: :mod:`pyactuator.inference.diagnose`.)
+
+    Parameters
+    ----------
+    measurements : one :class:`Measurement` or a list (fitted jointly, e.g. several amplitudes).
+    model : the starting :class:`ActuatorModel` (or :class:`ActuatorParameters`); its
+        parameters are the fits' start values, its effects stay in every model.
+    effects : "all" (every registered effect not in the model) or a list / comma-separated
+        string of effect names.
+    cells : finite-difference cells N of the fitted models.
+    steps : at most this many effects are added stepwise (>= 1).
+    progress : called with a dict at each stage (``stage`` "baseline", "candidate" with
+        ``effect``, ``index``, ``total``, ``step``; "fit" with ``label`` and ``fit_nfev``;
+        "done"), plus ``nfev`` and ``elapsed_s``.
+    layout : ladder layout.
+    channels : channels to use (default every one present).
+    max_nfev : model-evaluation budget of each linear fit (a fifth of it, at least 20, for a
+        non-linear fit: one evaluation costs 20-50 times more).
+    drive_hold : overrides the files' reading of the voltage column ("auto", "zoh", "linear").
+    instrument : the recording's nuisances (default: offsets and drive delay fitted).
+    """
+    t_start = time.perf_counter()
+    meas = _as_list(measurements)
+    model = _as_model(model)
+    if int(steps) < 1:
+        raise ParameterError(f"steps = {steps!r}: must be >= 1")
+    if int(cells) < 1:
+        raise ParameterError(f"cells = {cells!r}: must be >= 1")
+    names, notes = _candidate_names(model, effects)
+    engine = DiagnosisEngine(meas, int(cells), layout, progress, int(max_nfev),
+                             list(channels) if channels is not None else None, drive_hold,
+                             instrument if instrument is not None else Instrument())
+    free = baseline_free(meas, model)
+    engine.report(stage="baseline", free=list(free))
+    if model.effects:
+        model = _free_model_effects(engine, model, free, notes)
+    base = engine.fit(model, free, label="baseline")
+    engine.remember(base)
+    if base.status != "converged":
+        notes.append(f"the baseline fit ended with status {base.status!r}: {base.message}")
+    step_list, first_round, added, chosen = _stepwise(engine, base, model, free, names, steps)
+    missing = next((c.effect for c in first_round if c.significant), None)
+    verdict = residual_verdict(chosen)
+    base_verdict = residual_verdict(base) if chosen is not base else verdict
+    feats = residual_features(meas, base, chosen, outside=not verdict.explained)
+    engine.report(stage="done")
+    return Diagnosis(model=model, cells=int(cells), free=list(free), baseline=base, candidates=first_round,
+                     missing_effect=missing, residual_explained=verdict.explained, chosen=chosen,
+                     added_effects=added, residual_test=verdict.channels,
+                     baseline_residual_test=base_verdict.channels, features=feats, steps=step_list,
+                     noise=engine.noise, measurements=meas, nfev=engine.nfev,
+                     elapsed_s=time.perf_counter() - t_start, notes=notes, layout=layout)

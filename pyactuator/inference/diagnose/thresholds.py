@@ -1,0 +1,28 @@
+"""Every threshold of the diagnosis, in one place (module docstring of :mod:`pyactuator.inference.diagnose`)."""
+
+
+#: delta BIC below which a candidate is significant ("very strong" on the Kass-Raftery scale).
+DELTA_BIC_THRESHOLD = -10.0
+#: A candidate whose switching on and whose parameter changes move chi^2 by less than this is
+#: not visible in the data (not fitted).
+SCREEN_MIN_CHI2 = 1.0
+#: An effect without parameters is identifiable only when its own contribution (with the fitted
+#: parameters, against the same model without it) reaches this many noise sigmas at some sample.
+MIN_CONTRIBUTION_SIGMA = 1.0
+#: A significant candidate must remove at least this share of the structure the baseline's
+#: whitened residual leaves (:attr:`pyactuator.inference.diagnose.verdict.Verdict.structure`).
+MIN_STRUCTURE_SHARE = 0.25
+#: Largest relative standard uncertainty of an identifiable effect parameter.
+MAX_RELATIVE_UNCERTAINTY = 0.5
+#: A residual feature is reported when its statistic exceeds this many standard errors.
+FEATURE_Z = 5.0
+#: Non-linear candidate fits: finite-difference step, optimiser tolerance (the solver's own
+#: options are :data:`pyactuator.solvers.FIT_NONLINEAR_OPTIONS`).
+NONLINEAR_DIFF_STEP = 1e-4
+NONLINEAR_FTOL = 1e-6
+#: Linear fits: optimiser tolerances (chi^2 converged far beyond what the BIC needs).
+LINEAR_FTOL = 1e-8
+
+_R, _C, _ALPHA = "through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"
+
+

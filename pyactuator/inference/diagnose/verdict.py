@@ -1,0 +1,171 @@
+"""Is what a fit leaves noise?  Tests of the whitened residual, and how much structure is left.
+
+Every test runs on the fit's *whitened* residual (:attr:`FitResult.whitened_residuals`:
+the residual passed through the inverse of each channel's AR(p) noise model, estimated
+from the data alone), which is white with unit variance when the model is right.  Per
+channel, pooled over files:
+
+1. **variance**: chi^2 against a chi-square with n - (the channel's share of the fitted
+   parameters) degrees of freedom (only a residual *larger* than the noise fails);
+2. **whiteness**: the Ljung-Box Q over :data:`~pyactuator.inference.noise.LJUNG_BOX_LAGS`
+   lags, summed over files, against a chi-square;
+3. **drive-synchronous structure** (drives with steps): the residual of each half period
+   (between two switches of the same size), multiplied by the sign of its switch, is
+   averaged over the half periods; for white unit noise, T = M sum_tau mean_tau^2 over the
+   L aligned samples is chi-square with L degrees of freedom.  A missing effect repeats
+   with every switch, the noise does not, so this test sees structures well below the
+   noise of one sample.
+
+The family-wise false-alarm probability over all channels and tests is
+:data:`~pyactuator.inference.noise.VERDICT_ALPHA` (Bonferroni).  The residual is
+*explained* when every test passes.  The *structure* left is the sum over channels and
+tests of the statistics' excess over their degrees of freedom (chi^2 - dof, Q - dof,
+T - L, each clipped at 0): the quantity a missing effect must reduce.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pyactuator.inference.noise import LJUNG_BOX_LAGS, VERDICT_ALPHA, ljung_box
+
+__all__ = ["ChannelTests", "Verdict", "residual_verdict", "fold_statistic"]
+
+
+@dataclass
+class ChannelTests:
+    """The three tests of one channel's whitened residual (pooled over files)."""
+
+    channel: str
+    samples: int
+    chi2_per_sample: float
+    variance_dof: float
+    p_variance: float
+    ljung_box_q: float
+    ljung_box_dof: int
+    p_whiteness: float
+    fold_t: float
+    fold_dof: int
+    p_fold: float
+    consistent: bool
+
+    @property
+    def structure(self) -> float:
+        """Excess of the three statistics over their degrees of freedom (>= 0)."""
+        chi2 = self.chi2_per_sample * self.samples
+        return (max(chi2 - self.variance_dof, 0.0) + max(self.ljung_box_q - self.ljung_box_dof, 0.0)
+                + max(self.fold_t - self.fold_dof, 0.0))
+
+    def describe(self) -> str:
+        """One line: the statistics and the verdict."""
+        fold = (f", switch-synchronous T {self.fold_t:.4g} on {self.fold_dof} (p {self.p_fold:.2g})"
+                if self.fold_dof else "")
+        return (f"chi^2/n {self.chi2_per_sample:.4g} (p {self.p_variance:.2g}), Ljung-Box Q {self.ljung_box_q:.4g} "
+                f"on {self.ljung_box_dof} (p {self.p_whiteness:.2g}){fold}: "
+                + ("noise" if self.consistent else "structure left"))
+
+    def to_dict(self) -> dict:
+        """JSON-ready form."""
+        d = dict(self.__dict__)
+        d["structure"] = self.structure
+        return d
+
+
+@dataclass
+class Verdict:
+    """All channels' tests, the structure left and whether the residual is noise."""
+
+    channels: list[ChannelTests] = field(default_factory=list)
+    alpha: float = VERDICT_ALPHA
+
+    @property
+    def explained(self) -> bool:
+        """True when every test of every channel passes."""
+        return bool(self.channels) and all(c.consistent for c in self.channels)
+
+    @property
+    def structure(self) -> float:
+        """Total excess of the test statistics over their degrees of freedom."""
+        return float(sum(c.structure for c in self.channels))
+
+
+def _half_periods(steps: np.ndarray, levels: np.ndarray, n: int) -> list[tuple[int, int, float]]:
+    """(first, end, sign) of the segments after each switch whose size is the common one."""
+    if steps.size < 2:
+        return []
+    size = np.abs(levels[steps] - levels[steps - 1])
+    ref = float(np.median(size))
+    ends = np.r_[steps[1:], n]
+    segs = [(int(a), int(b), float(np.sign(levels[a] - levels[a - 1])))
+            for a, b, s in zip(steps, ends, size) if abs(s - ref) <= 0.05 * ref]
+    if len(segs) < 2:
+        return []
+    full = float(np.median([b - a for a, b, _ in segs]))
+    return [seg for seg in segs if seg[1] - seg[0] >= 0.9 * full]
+
+
+def fold_statistic(w: np.ndarray, steps: np.ndarray, levels: np.ndarray) -> tuple[float, int]:
+    """(T, L): M times the sum over L aligned samples of the squared sign-weighted mean of
+    the half periods of ``w`` (chi-square with L degrees of freedom for white unit noise)."""
+    segs = _half_periods(np.asarray(steps, dtype=int), np.asarray(levels, dtype=float), w.size)
+    if not segs:
+        return 0.0, 0
+    L = min(b - a for a, b, _ in segs)
+    stack = np.vstack([s * w[a: a + L] for a, b, s in segs])
+    mean = stack.mean(axis=0)
+    return float(len(segs) * np.sum(mean**2)), int(L)
+
+
+def _channel_tests(channel: str, parts: list[np.ndarray], folds: list[tuple[float, int]], fitted_share: float,
+                   level: float) -> ChannelTests:
+    from scipy.stats import chi2 as chi2_dist
+
+    n = sum(p.size for p in parts)
+    chi2 = float(sum(p @ p for p in parts))
+    dof = max(n - fitted_share, 1.0)
+    p_var = float(chi2_dist.sf(chi2, dof))
+    usable = [p for p in parts if p.size > LJUNG_BOX_LAGS + 1]
+    q = float(sum(ljung_box(p) for p in usable))
+    q_dof = LJUNG_BOX_LAGS * len(usable)
+    p_white = float(chi2_dist.sf(q, q_dof)) if q_dof else 1.0
+    t = float(sum(f[0] for f in folds))
+    t_dof = int(sum(f[1] for f in folds))
+    p_fold = float(chi2_dist.sf(t, t_dof)) if t_dof else 1.0
+    ok = p_var >= level and p_white >= level and p_fold >= level
+    return ChannelTests(channel, n, chi2 / max(n, 1), dof, p_var, q, q_dof, p_white, t, t_dof, p_fold, bool(ok))
+
+
+def residual_verdict(fit, alpha: float = VERDICT_ALPHA) -> Verdict:
+    """The tests of the module docstring on ``fit``'s whitened residual."""
+    channels: list[str] = []
+    for w in fit.whitened_residuals:
+        channels += [c for c in w if c not in channels]
+    tests_per_channel = 3
+    level = alpha / max(tests_per_channel * len(channels), 1)
+    n_all = sum(p.size for w in fit.whitened_residuals for p in w.values()) or 1
+    out = []
+    for c in channels:
+        parts, folds = [], []
+        for k, w in enumerate(fit.whitened_residuals):
+            if c not in w:
+                continue
+            parts.append(np.asarray(w[c], dtype=float))
+            folds.append(_file_fold(fit, k, c, parts[-1]))
+        share = fit.n_fitted * sum(p.size for p in parts) / n_all
+        out.append(_channel_tests(c, parts, folds, share, level))
+    return Verdict(out, alpha)
+
+
+def _file_fold(fit, k: int, channel: str, w: np.ndarray) -> tuple[float, int]:
+    """The switch-synchronous statistic of file k's whitened channel (0, 0 when not defined)."""
+    m = fit.measurements[k]
+    y = m.channels()[channel]
+    if not np.all(np.isfinite(y)) or w.size != y.size:
+        return 0.0, 0
+    drive = m.sampled_drive("auto")          # the switches, whatever reading the fit used
+    if drive.hold == "linear" or drive.steps.size < 2 or math.isnan(drive.dt_s):
+        return 0.0, 0
+    return fold_statistic(w, drive.steps, drive.levels)
