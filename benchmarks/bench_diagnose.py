@@ -1,99 +1,151 @@
-"""Benchmark of diagnose: timing on one 30 s record, and the confusion table over hidden effects.
+"""Benchmark of diagnose on the independent corpus: confusion table, false alarms, timing.
 
-Target (issue 6): ``diagnose --effects all`` on one 30 s record at 100 Hz (3001 samples of
-current and of tip displacement) in under 30 s on the 2-core machine.  The record is a
-synthetic bench measurement (pyactuator.inference.synthetic.make_measurement: the paper's 9375 um
-sample scattered 5 % around the preset, 40 cells, 5 uA / 0.3 um of white noise, 2 s of rest,
-then +/-1.5 V at 0.1 Hz) with a hidden ion diffusion.  A warm-up diagnose of a 4 s record
-excludes imports and first-call set-up; the model evaluations (all fits, screens and
-contribution checks) are counted.
+The records come from ``tests/independent`` (a simulator that shares no code with
+pyactuator: 240-cell ladder, Hermite finite-element beam, exact integration, switches at
+random sub-sample instants, AR(1) noise, offsets, sensor lag, sample scatter; its README
+says exactly how).  ``--stored`` uses the 30 stored records (10 cases x 3 seeds);
+``--seeds K`` generates seeds 0 .. K-1 of every case into a temporary folder first.
 
-Then every hidden-effect case, at the full 30 s / 100 Hz with every registered effect as a
-candidate: none (control), leakage, surface_resistance, contact_resistance (on a sample
-whose 20 ohm/sq sheet resistance is known: without it a contact resistance is the same as a
-larger through resistance), ion_diffusion, strain_lag, nonlinear_capacitance (three
-records at 0.5, 1.0 and 1.5 V), and two structures outside the built-in effects
-(displacement_drift, current_disturbance).  Printed: the confusion table (true vs
-diagnosed), whether the residual of the chosen model is consistent with the noise, and the
-NRMSE before (baseline) and after adding the diagnosed effect(s).
+Every record is diagnosed from the nominal parameters with every registered effect as a
+candidate and ``--steps 3``.  Scoring (issue "Diagnosis that holds on real bench data"):
+
+* control: no effect added and the residual explained;
+* one or two built-in effects: exactly those effects added and the residual explained;
+* effects outside the built-in list: the residual *not* explained.
+
+Printed: per case the diagnosed effect sets with counts, the hit / explained rates, the
+false-alarm rate on the controls, the instrument nuisances recovered against the truth
+(offsets, switch instant), and the time per diagnosis.  ``--json FILE`` writes every row.
+Runs ``--workers`` processes in parallel (default 2, one per core).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import statistics
 import sys
+import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
-CASES = ["none", "leakage", "surface_resistance", "contact_resistance", "ion_diffusion", "strain_lag",
-         "nonlinear_capacitance", "displacement_drift", "current_disturbance"]
-
-
-def records(case: str, seed: int, duration_s: float = 30.0, sample_rate_Hz: float = 100.0):
-    import pyactuator as pa
-    from pyactuator.inference.synthetic import make_measurement, make_measurements
-
-    nominal = pa.preset("paper-9375x2000x200")
-    if case == "contact_resistance":
-        nominal = nominal.replace(sheet_resistance_ohm_sq=20.0)
-    hidden = None if case == "none" else case
-    if case == "nonlinear_capacitance":
-        ms = make_measurements(nominal, (0.5, 1.0, 1.5), hidden_effect=hidden, seed=seed, duration_s=duration_s,
-                               sample_rate_Hz=sample_rate_Hz)
-    else:
-        ms = [make_measurement(nominal, hidden, seed=seed, duration_s=duration_s, sample_rate_Hz=sample_rate_Hz)]
-    return nominal, ms
+ROOT = Path(__file__).resolve().parents[1]
+CORPUS = ROOT / "tests" / "independent"
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=int, default=1, help="seeds per hidden-effect case (default 1)")
-    p.add_argument("--timing-only", action="store_true", help="skip the confusion table")
-    args = p.parse_args(argv)
-
-    import pyactuator as pa
+def _diagnose_one(job: tuple[str, str, str, list[str]]) -> dict:
+    """Diagnose one record; returns a JSON-ready row."""
     from pyactuator.inference.diagnose import diagnose
+    from pyactuator.io.measurement import read_measurement
+    from pyactuator.model.actuator import ActuatorModel
+    from pyactuator.model.parameters import load_parameters
+    from pyactuator.solvers.threads import single_blas_thread
 
-    # ------------------------------------------------------------------ timing
-    nominal, ms = records("ion_diffusion", seed=100)
-    _, warm = records("none", seed=101, duration_s=4.0, sample_rate_Hz=25.0)
-    diagnose(warm, pa.ActuatorModel(nominal), effects="leakage,nonlinear_capacitance")   # warm-up
+    case, csv, params, truth_effects = job
+    m = read_measurement(csv)
     t0 = time.perf_counter()
-    d = diagnose(ms, pa.ActuatorModel(nominal), effects="all")
-    wall = time.perf_counter() - t0
-    per = ", ".join(f"{c.effect} {c.elapsed_s:.2f} s/{c.nfev}" for c in d.candidates)
-    print(f"diagnose --effects all on {ms[0].t_s.size} samples x 2 channels (N = 10, {len(d.candidates)} candidates): "
-          f"{wall:.2f} s, {d.nfev} model evaluations (baseline {d.baseline.nfev}); target < 30 s: "
-          f"{'met' if wall < 30.0 else 'MISSED'}")
-    print(f"  per candidate (time / evaluations): {per}")
-    print(f"  diagnosed {d.missing_effect}, residual explained {d.residual_explained}")
-    if args.timing_only:
-        return 0
+    with single_blas_thread():
+        d = diagnose(m, ActuatorModel(load_parameters(params)), steps=3)
+    inst = d.chosen.instrument[0]
+    return {"case": case, "file": csv, "truth": truth_effects, "added": d.added_effects,
+            "missing_effect": d.missing_effect, "explained": d.residual_explained,
+            "elapsed_s": time.perf_counter() - t0, "model_evaluations": d.nfev,
+            "current_offset_A": inst.offsets.get("current_A", math.nan),
+            "displacement_offset_m": inst.offsets.get("tip_displacement_m", math.nan),
+            "drive_delay_s": inst.drive_delay_s, "fitted": d.chosen.values}
 
-    # ------------------------------------------------------------------ confusion table
+
+def _score(row: dict, outside: bool) -> bool:
+    if outside:
+        return not row["explained"]
+    return sorted(row["added"]) == sorted(row["truth"]) and row["explained"]
+
+
+def _jobs(folder: Path, manifest: dict) -> list[tuple]:
+    jobs = []
+    for case, entry in sorted(manifest.items()):
+        for name in sorted(entry["records"]):
+            jobs.append((case, str(folder / case / name), str(folder / case / entry["nominal_params"]),
+                         list(entry["effects"])))
+    return jobs
+
+
+def _instrument_errors(rows: list[dict], manifest: dict) -> dict[str, list[float]]:
+    err: dict[str, list[float]] = {"current_offset_A": [], "displacement_offset_m": [], "drive_delay_s": []}
+    for r in rows:
+        truth = manifest[r["case"]]["records"][Path(r["file"]).name]["instrument"]
+        for key in err:
+            if math.isfinite(r[key]):
+                err[key].append(r[key] - truth[key])
+    return err
+
+
+def report(rows: list[dict], manifest: dict) -> str:
+    """The confusion table and rates as text."""
+    lines = [f"{'case':34s} {'n':>3s} {'hit':>5s} {'explained':>9s}  diagnosed (added effects: count)"]
+    by_case: dict[str, list[dict]] = {}
+    for r in rows:
+        by_case.setdefault(r["case"], []).append(r)
+    for case, rs in sorted(by_case.items()):
+        outside = manifest[case]["outside_list"]
+        hits = sum(_score(r, outside) for r in rs)
+        expl = sum(r["explained"] for r in rs)
+        sets: dict[str, int] = {}
+        for r in rs:
+            key = "+".join(sorted(r["added"])) or "none"
+            sets[key] = sets.get(key, 0) + 1
+        lines.append(f"{case:34s} {len(rs):3d} {hits / len(rs):5.0%} {expl / len(rs):9.0%}  "
+                     + ", ".join(f"{k}: {v}" for k, v in sorted(sets.items(), key=lambda kv: -kv[1])))
+    controls = by_case.get("control", [])
+    if controls:
+        false = sum(bool(r["added"]) or not r["explained"] for r in controls)
+        lines.append(f"false alarms on the controls: {false} of {len(controls)} ({false / len(controls):.0%})")
+    for key, e in _instrument_errors(rows, manifest).items():
+        if e:
+            scale, unit = {"current_offset_A": (1e6, "uA"), "displacement_offset_m": (1e6, "um"),
+                           "drive_delay_s": (1e3, "ms")}[key]
+            lines.append(f"{key}: fitted - true, mean {statistics.mean(e) * scale:+.3g} {unit}, "
+                         f"RMS {math.sqrt(statistics.mean(x * x for x in e)) * scale:.3g} {unit} ({len(e)} records)")
+    times = [r["elapsed_s"] for r in rows]
+    lines.append(f"time per diagnosis: median {statistics.median(times):.1f} s, max {max(times):.1f} s "
+                 f"({len(times)} records)")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; returns the exit code."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--stored", action="store_true", help="the 30 stored records (default)")
+    g.add_argument("--seeds", type=int, metavar="K", help="generate seeds 0..K-1 of every case first")
+    ap.add_argument("--cases", nargs="*", help="only these cases")
+    ap.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    ap.add_argument("--json", metavar="FILE", help="write every row as JSON")
+    args = ap.parse_args(argv)
+    if args.seeds:
+        sys.path.insert(0, str(CORPUS))
+        from generator import CASES, write_corpus
+
+        folder = Path(tempfile.mkdtemp(prefix="pyactuator-corpus-"))
+        write_corpus(folder, args.cases or list(CASES), list(range(args.seeds)))
+    else:
+        folder = CORPUS / "records"
+    manifest = json.loads((folder / "manifest.json").read_text())
+    if args.cases:
+        manifest = {k: v for k, v in manifest.items() if k in args.cases}
+    jobs = _jobs(folder, manifest)
+    print(f"{len(jobs)} records from {folder}", flush=True)
     rows = []
-    for case in CASES:
-        for seed in range(1, args.seeds + 1):
-            nominal, ms = records(case, seed=seed)
-            t0 = time.perf_counter()
-            d = diagnose(ms, pa.ActuatorModel(nominal), effects="all")
-            rows.append((case, seed, d, time.perf_counter() - t0))
-            print(f"  {case:22s} seed {seed}: diagnosed {str(d.missing_effect):22s} explained "
-                  f"{str(d.residual_explained):5s} {time.perf_counter() - t0:6.1f} s", flush=True)
-    diagnosed = sorted({str(r[2].missing_effect) for r in rows} | {"None"})
-    print("\nconfusion table (rows: true hidden structure; columns: diagnosed missing_effect; counts)")
-    width = max(len(x) for x in diagnosed) + 2
-    print(" " * 24 + "".join(f"{c[:width]:>{width}s}" for c in diagnosed))
-    for case in CASES:
-        counts = [sum(1 for r in rows if r[0] == case and str(r[2].missing_effect) == c) for c in diagnosed]
-        print(f"{case:24s}" + "".join(f"{n:>{width}d}" for n in counts))
-    print("\nbefore / after adding the diagnosed effect(s) (NRMSE = RMS residual / range; noise / range in brackets)")
-    print(f"{'true':22s} {'seed':>4s} {'diagnosed':22s} {'explained':9s} {'current':>28s} {'tip_displacement':>28s}")
-    for case, seed, d, dt in rows:
-        floor = d.noise_nrmse()
-        cols = [f"{d.baseline.nrmse[k]:.3g} -> {d.chosen.nrmse[k]:.3g} ({floor[k]:.3g})"
-                for k in ("current", "tip_displacement")]
-        print(f"{case:22s} {seed:4d} {'+'.join(d.added_effects) or 'none':22s} {str(d.residual_explained):9s} "
-              f"{cols[0]:>28s} {cols[1]:>28s}")
+    with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
+        for row in pool.map(_diagnose_one, jobs):
+            rows.append(row)
+            print(f"  {row['case']:34s} {Path(row['file']).name:10s} added {'+'.join(row['added']) or 'none':36s} "
+                  f"explained {row['explained']!s:5s} {row['elapsed_s']:5.1f} s", flush=True)
+    print(report(rows, manifest))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
     return 0
 
 

@@ -17,7 +17,7 @@ from pyactuator.model.waveforms import Waveform
 from pyactuator.solvers import SOLVERS, Solver, make_solver
 from pyactuator.solvers.solution import Solution
 
-__all__ = ["Simulation"]
+__all__ = ["Simulation", "output_grid_with_breakpoints"]
 
 
 
@@ -75,3 +75,21 @@ class Simulation:
                 raise ParameterError("give duration_s (and step_s) or t_s")
             t_s = time_grid(duration_s, step_s)
         return self.solver.solve(wave, np.asarray(t_s, dtype=float), fields=fields)
+
+
+def output_grid_with_breakpoints(wave: Waveform, t_s: np.ndarray) -> np.ndarray:
+    """``t_s`` [s] with the breakpoints of a piecewise-linear ``wave`` inside it added, so
+    that the voltage sampled on the result, read linearly, is exactly the drive (a sine
+    has no breakpoints: it is sampled as it is).  Breakpoints within 1e-9 of the span of
+    an output time are not added."""
+    from pyactuator.model.waveforms import SineWave
+
+    t = np.asarray(t_s, dtype=float)
+    if isinstance(wave, SineWave) or t.size < 2:
+        return t
+    bp = np.asarray(wave.breakpoints(float(t[-1])), dtype=float)
+    bp = bp[(bp > t[0]) & (bp < t[-1])]
+    tol = 1e-9 * float(t[-1] - t[0])
+    j = np.clip(np.searchsorted(t, bp), 1, t.size - 1)
+    near = np.minimum(np.abs(bp - t[j - 1]), np.abs(t[j] - bp))
+    return np.union1d(t, bp[near > tol])

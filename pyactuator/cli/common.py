@@ -38,6 +38,14 @@ def positive_float(text: str) -> float:
     return v
 
 
+def nonneg_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    v = finite_float(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return v
+
+
 def finite_float(text: str) -> float:
     """argparse type: a finite number."""
     try:
@@ -56,7 +64,7 @@ def add_model_args(p: argparse.ArgumentParser, effects: bool = True, cells_defau
 
     g = p.add_mutually_exclusive_group(required=required)
     g.add_argument("--preset", metavar="NAME", help="built-in parameter set: " + ", ".join(preset_names()))
-    g.add_argument("--params", metavar="FILE", help="parameter TOML file (DESIGN.md section 4)")
+    g.add_argument("--params", metavar="FILE", help="parameter TOML file (docs/formats.md)")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                    help="override one parameter, e.g. --set sheet_resistance_ohm_sq=20 (repeatable)")
     p.add_argument("--cells", type=positive_int, default=cells_default,
@@ -127,3 +135,57 @@ def wave_from_args(args):
         return wave, time_grid(duration, step)
     wave = make_waveform(args.wave, args.amplitude, args.frequency, args.offset, args.rise_time)
     return wave, time_grid(args.duration or 20.0, args.step or 1e-3)
+
+
+def add_instrument_args(p: argparse.ArgumentParser) -> None:
+    """--drive-hold, --sensor-time, --no-offsets: how the recording is read (instrument model)."""
+    from pyactuator.io.drive import DRIVE_HOLDS
+
+    p.add_argument("--drive-hold", choices=DRIVE_HOLDS, default=None,
+                   help="how the voltage column maps to the applied drive between samples: auto (steps "
+                   "detected, placed at a fitted sub-sample instant), zoh (steps at the sample where they "
+                   "show), linear (straight lines); default: the file's `# drive_hold` line, else auto")
+    p.add_argument("--sensor-time", type=nonneg_float, default=None, metavar="S",
+                   help="first-order lag of the displacement sensor [s] (default 0, or the parameter "
+                   "file's [instrument] sensor_time_s)")
+    p.add_argument("--no-offsets", action="store_true",
+                   help="do not fit a constant offset per channel (compare with the raw data)")
+
+
+def instrument_from_args(args):
+    """The :class:`~pyactuator.inference.fit.Instrument` of the options and of the parameter
+    file's optional ``[instrument]`` table (the options win)."""
+    from pyactuator.inference.fit import Instrument
+
+    fixed = dict(_instrument_table(getattr(args, "params", None)))
+    tau = fixed.pop("sensor_time_s", 0.0)
+    if getattr(args, "sensor_time", None) is not None:
+        tau = args.sensor_time
+    return Instrument(offsets=not getattr(args, "no_offsets", False), sensor_time_s=float(tau), fixed=fixed)
+
+
+def _instrument_table(path) -> dict:
+    """The ``[instrument]`` table of a parameter TOML file (empty without a file or table)."""
+    if not path:
+        return {}
+    import tomllib
+
+    from pyactuator.inference.fit.instrument import INSTRUMENT_KEYS
+
+    try:
+        with open(path, "rb") as fh:
+            table = tomllib.load(fh).get("instrument", {})
+    except (OSError, tomllib.TOMLDecodeError):
+        return {}                        # load_parameters reports an unreadable file
+    out = {}
+    for key, value in table.items():
+        if key not in INSTRUMENT_KEYS:
+            import difflib
+
+            close = difflib.get_close_matches(key, INSTRUMENT_KEYS, n=1)
+            raise ParameterError(f"{path}: [instrument] {key}: unknown key{' (did you mean ' + close[0] + '?)' if close else ''}; "
+                                 f"allowed: {', '.join(INSTRUMENT_KEYS)}")
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise ParameterError(f"{path}: [instrument] {key} = {value!r}: expected a number (SI units)")
+        out[key] = float(value)
+    return out

@@ -6,7 +6,13 @@ import argparse
 import json
 from pathlib import Path
 
-from pyactuator.cli.common import add_model_args, model_from_args, positive_float
+from pyactuator.cli.common import (
+    add_instrument_args,
+    add_model_args,
+    instrument_from_args,
+    model_from_args,
+    positive_float,
+)
 
 
 def register(sub) -> None:
@@ -19,8 +25,9 @@ def register(sub) -> None:
         "with its time and drive phase, the noise level estimated from the data, and the regions where the "
         "smoothed residual leaves the noise band, labelled by drive phase (rest, after switch, plateau). "
         "Exit codes: 0 done, 2 bad input.")
-    p.add_argument("files", nargs="+", metavar="DATA.csv", help="measurement CSV file(s) (DESIGN.md section 4)")
+    p.add_argument("files", nargs="+", metavar="DATA.csv", help="measurement CSV file(s) (docs/formats.md)")
     add_model_args(p)
+    add_instrument_args(p)
     p.add_argument("--band-sigma", type=positive_float, default=3.0, metavar="Z",
                    help="half-width of the noise band in sigmas of the smoothed residual (default 3)")
     p.add_argument("--plot", metavar="FILE.png", help="plot model vs data with residual panels and the noise band")
@@ -35,7 +42,8 @@ def run_compare(args: argparse.Namespace) -> int:
 
     model = model_from_args(args)
     meas = [read_measurement(f) for f in args.files]
-    cmp = compare(meas, model, args.cells, layout=args.layout, band_sigma=args.band_sigma)
+    cmp = compare(meas, model, args.cells, layout=args.layout, band_sigma=args.band_sigma,
+                  drive_hold=args.drive_hold, instrument=instrument_from_args(args))
     print(cmp.summary())
     if args.json:
         Path(args.json).write_text(json.dumps(cmp.to_dict(), indent=2) + "\n", encoding="utf-8")

@@ -8,7 +8,13 @@ import sys
 import time
 from pathlib import Path
 
-from pyactuator.cli.common import add_model_args, model_from_args, positive_int
+from pyactuator.cli.common import (
+    add_instrument_args,
+    add_model_args,
+    instrument_from_args,
+    model_from_args,
+    positive_int,
+)
 
 
 def register(sub) -> None:
@@ -20,11 +26,12 @@ def register(sub) -> None:
         "default), rank the candidates by delta BIC (noise estimated from the data, the same for every fit; "
         "significant below -10 with identifiable parameters), describe the residual's features in words, and "
         "test whether the residual of the chosen model is consistent with the noise. --json writes the object "
-        "of DESIGN.md section 4 (baseline, candidates, missing_effect, residual_explained, plus extra keys); "
+        "of docs/formats.md (baseline, candidates, missing_effect, residual_explained, plus extra keys); "
         "--report a self-contained HTML report. Progress goes to stderr. Exit codes: 0 done, 2 bad input, "
         "1 the baseline could not be fitted, 130 interrupted.")
     p.add_argument("files", nargs="+", metavar="DATA.csv", help="measurement CSV file(s), fitted jointly")
     add_model_args(p)
+    add_instrument_args(p)
     p.add_argument("--effects", default="all", metavar="all|NAME,...",
                    help="candidate effects: all (default: every registered effect not in the model) or a "
                    "comma-separated list")
@@ -32,7 +39,7 @@ def register(sub) -> None:
                    help="add up to K effects stepwise, refitting after each (default 1)")
     p.add_argument("--max-nfev", type=positive_int, default=300, metavar="N",
                    help="model-evaluation budget of each linear fit (default 300; a fifth for non-linear fits)")
-    p.add_argument("--json", metavar="FILE", help="write the diagnosis as JSON (DESIGN.md section 4)")
+    p.add_argument("--json", metavar="FILE", help="write the diagnosis as JSON (docs/formats.md)")
     p.add_argument("--report", metavar="FILE.html", help="write a self-contained HTML report")
     p.add_argument("--plot-steps", metavar="FILE.png", help="plot the error and BIC at each step")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -71,7 +78,8 @@ def run_diagnose(args: argparse.Namespace) -> int:
     res = diagnose(meas, model, effects=effects if effects == "all" else [e.strip() for e in effects.split(",")
                                                                            if e.strip()],
                    cells=args.cells, steps=args.steps, progress=None if args.quiet else _Progress(),
-                   layout=args.layout, max_nfev=args.max_nfev)
+                   layout=args.layout, max_nfev=args.max_nfev, drive_hold=args.drive_hold,
+                   instrument=instrument_from_args(args))
     print(res.summary())
     if args.json:
         Path(args.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n", encoding="utf-8")

@@ -8,7 +8,13 @@ import sys
 import time
 from pathlib import Path
 
-from pyactuator.cli.common import add_model_args, model_from_args, positive_int
+from pyactuator.cli.common import (
+    add_instrument_args,
+    add_model_args,
+    instrument_from_args,
+    model_from_args,
+    positive_int,
+)
 from pyactuator.errors import ParameterError
 
 
@@ -17,7 +23,7 @@ def register(sub) -> None:
     p = sub.add_parser(
         "fit", help="fit model parameters to measurements (current and displacement)",
         description="Fit chosen parameters of the model to one or several measurement CSVs jointly "
-        "(DESIGN.md section 4: time_s, voltage_V, current_A, tip_displacement_m, displacement_m@X). The "
+        "(docs/formats.md: time_s, voltage_V, current_A, tip_displacement_m, displacement_m@X). The "
         "measured voltage drives the native solver from rest at t = 0; residuals are weighted by each "
         "channel's noise (estimated from the data); parameters are fitted in log space within "
         "[1e-3, 1e3] x their start. Prints values with standard uncertainties, correlations, NRMSE and "
@@ -25,6 +31,7 @@ def register(sub) -> None:
         "(the best point is still written), 2 bad input, 130 interrupted (Ctrl-C; best point written).")
     p.add_argument("files", nargs="+", metavar="DATA.csv", help="measurement CSV file(s), fitted jointly")
     add_model_args(p)
+    add_instrument_args(p)
     p.add_argument("--free", required=True, metavar="KEYS",
                    help="comma-separated parameters to fit: flat parameter keys (e.g. through_resistance_ohm,"
                    "capacitance_F,strain_to_charge_m3_C) or EFFECT.PARAM of an --add'ed effect")
@@ -94,7 +101,8 @@ def run_fit(args: argparse.Namespace) -> int:
     progress = None if args.quiet else _Progress()
     try:
         res = fit_model(meas, model, free, cells=args.cells, bounds=_parse_bounds(args.bounds),
-                        progress=progress, max_nfev=args.max_nfev, channels=channels, layout=args.layout)
+                        progress=progress, max_nfev=args.max_nfev, channels=channels, layout=args.layout,
+                        drive_hold=args.drive_hold, instrument=instrument_from_args(args))
     finally:
         if progress is not None:
             progress.close()

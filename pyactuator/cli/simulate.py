@@ -26,7 +26,10 @@ def register(sub) -> None:
     """Add the commands to the CLI."""
     p = sub.add_parser("simulate", help="simulate an actuator and write the result CSV",
                        description="Simulate from rest and write time, voltage, clamp current and tip "
-                       "displacement as the result CSV of DESIGN.md section 4.")
+                       "displacement as the result CSV of docs/formats.md.  The rows are the uniform grid "
+                       "plus every breakpoint of a piecewise-linear drive (square, step: the start and end "
+                       "of each ramp), with `# drive_hold = linear`, so the voltage column read back "
+                       "linearly is exactly the drive that was simulated.")
     add_model_args(p)
     add_wave_args(p)
     p.add_argument("--solver", choices=SOLVERS, default="native",
@@ -60,13 +63,15 @@ def register(sub) -> None:
 
 def run_simulate(args: argparse.Namespace) -> int:
     """Run ``pyactuator simulate``: simulate and write the result CSV (and plot); returns the exit code."""
-    from pyactuator.simulation import Simulation
+    from pyactuator.simulation import Simulation, output_grid_with_breakpoints
 
     model = model_from_args(args)
     wave, t_s = wave_from_args(args)
-    sim = Simulation(model.params, args.cells, args.solver, model.effects, model.coupling, args.layout, args.backend)
+    sim = Simulation(model, args.cells, args.solver, layout=args.layout, backend=args.backend)
     fields = True if (args.at or args.fields) else "auto"
-    sol = sim.solve(wave, t_s=t_s, fields=fields)
+    t_out = output_grid_with_breakpoints(wave, t_s)
+    sol = sim.solve(wave, t_s=t_out, fields=fields)
+    sol.meta["drive_hold"] = "linear"
     sol.to_csv(args.out, displacement_at_m=args.at)
     print(f"wrote {args.out}: {sol.t_s.size} samples, peak current {abs(sol.current_A).max() * 1e3:.4g} mA, "
           f"tip displacement {sol.tip_displacement_m.min() * 1e6:.4g} .. {sol.tip_displacement_m.max() * 1e6:.4g} um "

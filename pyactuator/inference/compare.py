@@ -13,7 +13,7 @@ Definitions (per channel, per file and pooled over the files):
 
 * residual r = model - data (NaN where the data have no sample);
 * ``rmse`` = sqrt(mean r^2); ``nrmse`` = rmse / (max - min of the measured channel), the
-  NRMSE of DESIGN.md section 4; ``max_abs_error`` = max |r| with its time and drive phase;
+  NRMSE of docs/formats.md; ``max_abs_error`` = max |r| with its time and drive phase;
 * ``noise_sigma``: the channel's white-noise level estimated from the data alone,
   :func:`pyactuator.inference.identify.noise_sigma` (robust MAD of second differences);
 * **regions beyond the noise band**: the residual smoothed by a centred moving average of

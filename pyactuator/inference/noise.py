@@ -42,6 +42,26 @@ VERDICT_ALPHA = 0.01
 MIN_SAMPLES = 40
 
 
+class _Chi2:
+    """chi-square survival and distribution functions from scipy.special (importing
+    scipy.stats costs about 1 s)."""
+
+    @staticmethod
+    def sf(x: float, dof: float) -> float:
+        from scipy.special import chdtrc
+
+        return float(chdtrc(dof, x))
+
+    @staticmethod
+    def cdf(x: float, dof: float) -> float:
+        from scipy.special import chdtr
+
+        return float(chdtr(dof, x))
+
+
+chi2_dist = _Chi2()
+
+
 @dataclass(frozen=True, eq=False)
 class ARNoise:
     """An AR(p) noise model: coefficients ``phi`` (length p), innovation sigma ``sigma_w``
@@ -74,10 +94,12 @@ class ARNoise:
         for k in range(p + 1):
             for i, ph in enumerate(self.phi, start=1):
                 A[k, abs(k - i)] -= ph
-        g = list(np.linalg.solve(A, np.r_[self.sigma_w**2, np.zeros(p)]))
+        g = np.zeros(max(lags, p) + 1)
+        g[: p + 1] = np.linalg.solve(A, np.r_[self.sigma_w**2, np.zeros(p)])
+        phi = np.asarray(self.phi)
         for k in range(p + 1, lags + 1):
-            g.append(sum(ph * g[k - i] for i, ph in enumerate(self.phi, start=1)))
-        return np.asarray(g[: lags + 1])
+            g[k] = phi @ g[k - 1: k - p - 1: -1] if k - p - 1 >= 0 else phi @ g[k - 1:: -1][:p]
+        return g[: lags + 1]
 
     @property
     def long_run_sigma(self) -> float:
@@ -202,7 +224,6 @@ def residual_verdict(whitened: dict[str, list[np.ndarray]], dof_used: int = 0,
     unit-variance noise?  Two tests per channel (variance: chi^2 of n - share of
     ``dof_used`` degrees of freedom; whiteness: Ljung-Box, summed over files, chi-square with
     ``lags`` degrees of freedom per file), each at alpha / (number of tests) (Bonferroni)."""
-    from scipy.stats import chi2 as chi2_dist
 
     tests = 2 * max(len(whitened), 1)
     level = alpha / tests
@@ -231,15 +252,15 @@ SKIP_AFTER_SWITCH = 4
 
 
 def _smooth_fit_residual(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(residual, residual projector M = I - P) of y on [1, t, exp(-t / tau_j)] by least squares."""
+    """(residual, orthonormal basis U of the smooth functions) of y on [1, t, exp(-t / tau_j)]
+    by least squares: the residual is (I - U U^T) y."""
     tt = t - t[0]
     cols = [np.ones_like(tt), tt / max(tt[-1], 1e-12)]
     cols += [np.exp(-tt / tau) for tau in SMOOTH_TIME_CONSTANTS_S if tau < 20 * max(tt[-1], 1e-12)]
     X = np.column_stack(cols)
     U, S, _ = np.linalg.svd(X, full_matrices=False)
     U = U[:, S > 1e-10 * S[0]]
-    M = np.eye(t.size) - U @ U.T
-    return M @ y, M
+    return y - U @ (U.T @ y), U
 
 
 def _segments(t: np.ndarray, steps: np.ndarray) -> list[tuple[int, int]]:
@@ -272,9 +293,9 @@ def estimate_noise(t_s: np.ndarray, y: np.ndarray, steps: np.ndarray, max_order:
         ok = np.isfinite(y[a:b])
         if ok.sum() < 40:
             continue
-        r, M = _smooth_fit_residual(t[a:b][ok], y[a:b][ok])
+        r, U = _smooth_fit_residual(t[a:b][ok], y[a:b][ok])
         pieces.append(r)
-        projectors.append(M)
+        projectors.append(U)
     used = sum(p.size for p in pieces)
     if used < MIN_SAMPLES:
         raise ValueError(f"{used} usable samples between the switches: too few for a noise model")
@@ -288,26 +309,32 @@ def _lag_products(pieces: list[np.ndarray], lags: int) -> np.ndarray:
     return np.array([sum(float(p[h:] @ p[: p.size - h]) for p in pieces) for h in range(lags + 1)])
 
 
-def _debiased_ar(pieces: list[np.ndarray], projectors: list[np.ndarray], order: int) -> ARNoise:
+def _debiased_ar(pieces: list[np.ndarray], bases: list[np.ndarray], order: int) -> ARNoise:
     """AR(order) whose *expected* residual lag products, after the smooth fit's projection
-    M = I - P of each piece (E[r r^T] = M Sigma M), equal the observed ones (lags 0 .. order).
+    M = I - U U^T of each piece (E[r r^T] = M Sigma M), equal the observed ones (lags 0 .. order).
 
     Removing a smooth fit takes away some of the noise's low-frequency power, so the plain
     estimate is biased low (about -0.05 in phi and -3 % in sigma for AR(1), phi = 0.45,
-    500-sample pieces); this moment-matching removes that bias."""
-    from scipy.linalg import toeplitz
+    500-sample pieces); this moment-matching removes that bias.  With U of k << n columns
+    the expected lag-h sums need only Sigma U (n x k), never an n x n product."""
+    from scipy.linalg import matmul_toeplitz
     from scipy.optimize import least_squares
 
     observed = _lag_products(pieces, order)
-    shifts = [[np.eye(M.shape[0], k=h) for h in range(order + 1)] for M in projectors]
-    kernels = [[M @ S @ M for S in shift] for M, shift in zip(projectors, shifts)]
 
     def expected(theta):
         noise = ARNoise(tuple(theta[:-1]), float(math.exp(theta[-1])))
+        g = noise.autocovariance(max(u.shape[0] for u in bases))
         out = np.zeros(order + 1)
-        for M, ks in zip(projectors, kernels):
-            sigma = toeplitz(noise.autocovariance(M.shape[0] - 1))
-            out += np.array([float(np.sum(sigma * k)) for k in ks])
+        for U in bases:
+            n = U.shape[0]
+            SU = matmul_toeplitz(g[:n], U)            # Sigma U (FFT; Sigma is symmetric Toeplitz)
+            B = U.T @ SU                              # U^T Sigma U
+            UB = U @ B
+            for h in range(order + 1):
+                # lag-h diagonal sums of Sigma - U (SU)^T - SU U^T + U B U^T
+                out[h] += ((n - h) * g[h] - np.sum(U[: n - h] * SU[h:]) - np.sum(SU[: n - h] * U[h:])
+                           + np.sum(UB[: n - h] * U[h:]))
         return out
 
     start = _fit_ar_pieces(pieces, order)

@@ -158,6 +158,20 @@ def _flat_levels(v: np.ndarray, steps: np.ndarray, noise_V: float) -> np.ndarray
     return out
 
 
+def _check_smooth(v: np.ndarray, source: str) -> None:
+    """A drive without resolvable steps must be smooth: refuse one that jumps by a quarter of
+    its range on more than 5 % of the samples (switching faster than it is sampled)."""
+    span = float(np.max(v) - np.min(v)) if v.size else 0.0
+    if span <= 0 or v.size < 3:
+        return
+    jumps = int(np.sum(np.abs(np.diff(v)) > 0.25 * span))
+    if jumps > 0.05 * (v.size - 1):
+        raise MeasurementError(
+            f"{source or 'measurement'}: the voltage jumps by more than a quarter of its range on {jumps} of "
+            f"{v.size - 1} sample intervals: neither steps that the sampling resolves nor a smooth drive; "
+            "record faster, or say how to read it with --drive-hold zoh or --drive-hold linear")
+
+
 def reconstruct_drive(t_s: np.ndarray, voltage_V: np.ndarray, hold: str = "auto",
                       source: str = "") -> SampledDrive:
     """Read a sampled voltage column as the drive that was applied (see the module docstring).
@@ -180,6 +194,7 @@ def reconstruct_drive(t_s: np.ndarray, voltage_V: np.ndarray, hold: str = "auto"
         return SampledDrive(t, v, "zoh", steps, v, noise, source)
     steps = _detect_steps(v, noise)
     if steps.size == 0:
+        _check_smooth(v, source)
         return SampledDrive(t, v, "linear", steps, v, noise, source)
     if steps.size > 1 and int(np.min(np.diff(steps))) < 3:
         raise MeasurementError(

@@ -1,6 +1,6 @@
 """Physical parameters of a trilayer actuator, in SI units, with TOML I/O.
 
-The TOML format is the public contract of DESIGN.md section 4::
+The TOML format is the public contract of docs/formats.md::
 
     name = "paper-9375x2000x200"
     [geometry]
@@ -127,7 +127,7 @@ class Geometry(_Section):
 
 @dataclass(frozen=True)
 class Electrochemical(_Section):
-    """Whole-sample electrochemical parameters (paper section 2.1, DESIGN.md section 2).
+    """Whole-sample electrochemical parameters (paper section 2.1, docs/model.md section 2).
 
     through_resistance_ohm: shunt branch resistance 2 R_e,t + R_EHM (Table 1 "Resistance").
     capacitance_F: double-layer capacitance C_eq of the whole sample.
@@ -265,7 +265,7 @@ class ActuatorParameters:
 
     # ----------------------------------------------------------------- TOML
     def to_toml(self) -> str:
-        """TOML text of DESIGN.md section 4; reading it back gives an equal object."""
+        """TOML text of docs/formats.md; reading it back gives an equal object."""
         lines = [f"name = {_toml_str(self.name)}"]
         for sec in _SECTIONS:
             lines.append(f"[{sec}]")
@@ -281,7 +281,9 @@ class ActuatorParameters:
     def from_mapping(cls, data: Mapping[str, Any], source: str = "<mapping>") -> "ActuatorParameters":
         """Build from a parsed TOML mapping; errors name ``source`` and the key."""
         where = f"{source}: "
-        allowed_top = ["name", *_SECTIONS, "effects"]
+        # ``instrument`` belongs to the recording, not the sample: read by the fit commands
+        # (pyactuator.inference.fit.instrument), ignored here
+        allowed_top = ["name", *_SECTIONS, "effects", "instrument"]
         for key in data:
             if key not in allowed_top:
                 raise ParameterError(_unknown_key_message(key, allowed_top, where))

@@ -20,7 +20,7 @@ def steps_plot(diagnosis, axes=None):
         fig, axes = pyplot().subplots(1, 2, figsize=(9.5, 3.6))
     ax1, ax2 = axes
     fig = ax1.figure
-    labels = ["baseline"] + [f"+ {s.added}" for s in diagnosis.steps[1:]]
+    labels = ["baseline"] + [f"+ {s.added}" if s.added else f"- {s.dropped}" for s in diagnosis.steps[1:]]
     x = np.arange(len(diagnosis.steps))
     chans = list(diagnosis.steps[0].nrmse)
     noise_level = diagnosis.noise_nrmse()

@@ -14,10 +14,24 @@ import contextlib
 __all__ = ["single_blas_thread"]
 
 
+_CONTROLLER = None
+
+
+def _controller():
+    """One threadpoolctl controller per process: building one scans every loaded library
+    (about 14 ms), which a fit that builds a solver per evaluation cannot afford."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER
+
+
 def single_blas_thread():
     """Context manager limiting BLAS to one thread (no-op if threadpoolctl is missing)."""
     try:
-        from threadpoolctl import threadpool_limits
+        controller = _controller()
     except ImportError:  # pragma: no cover - threadpoolctl is a declared dependency
         return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
+    return controller.limit(limits=1, user_api="blas")

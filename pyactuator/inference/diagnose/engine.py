@@ -237,14 +237,14 @@ def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, base_verdict,
     converged = res.status == "converged"
     if not converged:
         notes.insert(0, f"fit {res.status}")
-    base_structure = base_verdict.structure
-    removed = base_structure - residual_verdict(res).structure
-    share = removed / base_structure if base_structure > 0 else 0.0
+    base_chi2 = 2.0 * base_fit.cost
+    excess = base_chi2 - (base_fit.n_residuals - base_fit.n_fitted)
+    share = (base_chi2 - 2.0 * res.cost) / excess if excess > 0 else 0.0
     relevant = (not base_verdict.explained) and share >= MIN_STRUCTURE_SHARE
     if delta < DELTA_BIC_THRESHOLD and base_verdict.explained:
         notes.append("the baseline's residual is already consistent with the noise: nothing is missing")
     elif delta < DELTA_BIC_THRESHOLD and not relevant:
-        notes.append(f"removes {100 * share:.2g} % of the structure the baseline leaves (at least "
+        notes.append(f"removes {100 * share:.2g} % of the excess chi^2 the baseline leaves (at least "
                      f"{100 * MIN_STRUCTURE_SHARE:g} % needed): it bends to something else")
     artefact = _unresolvable(res, eff, sample_interval_s)
     status = res.status
@@ -332,8 +332,30 @@ def _free_model_effects(engine: DiagnosisEngine, model: ActuatorModel, free: lis
     return probe.model
 
 
+def _without(engine: DiagnosisEngine, fit, effect_name: str, free: list[str]):
+    """``fit``'s model refitted without one of its effects (its parameters dropped from ``free``)."""
+    effects = tuple(e for e in fit.model.effects if e.name != effect_name)
+    model = ActuatorModel(fit.params, effects, fit.model.coupling)
+    kept = [f for f in free if not f.startswith(effect_name + ".")]
+    return engine.fit(model, kept, label=f"without {effect_name}")
+
+
+def _drop_redundant(engine: DiagnosisEngine, fit, added: list[str], base_effects: int):
+    """Backward step: an effect added earlier that the later ones make unnecessary (removing it
+    worsens the BIC by less than ``-DELTA_BIC_THRESHOLD``) is dropped.  Returns (fit, dropped)."""
+    for name in list(added[:-1]):
+        try:
+            reduced = _without(engine, fit, name, list(fit.free))
+        except _FIT_ERRORS:
+            continue
+        if reduced.status == "converged" and reduced.bic - fit.bic < -DELTA_BIC_THRESHOLD:
+            return reduced, name
+    return fit, None
+
+
 def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[str], names: list[str], steps: int):
-    """The stepwise path: add the best significant effect while the residual is not noise."""
+    """The stepwise path: add the best significant effect while the residual is not noise; after
+    each addition, drop an earlier effect that has become redundant (bidirectional stepwise)."""
     step_list = [Step(0, list(model.effect_names), None, base)]
     current_fit, current_model, current_free = base, model, list(free)
     remaining, first_round, added = list(names), None, []
@@ -347,10 +369,14 @@ def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[st
         if best is None:
             break
         added.append(best.effect)
-        current_fit, current_model = best.fit, best.fit.model
-        current_free = list(best.fit.free)
+        current_fit = best.fit
         remaining = [n for n in remaining if n != best.effect]
-        step_list.append(Step(s, list(current_model.effect_names), best.effect, current_fit))
+        step_list.append(Step(s, list(current_fit.model.effect_names), best.effect, current_fit))
+        current_fit, dropped = _drop_redundant(engine, current_fit, added, len(model.effects))
+        if dropped:
+            added.remove(dropped)
+            step_list.append(Step(s, list(current_fit.model.effect_names), None, current_fit, dropped=dropped))
+        current_model, current_free = current_fit.model, list(current_fit.free)
     return step_list, first_round or [], added, current_fit
 
 
@@ -399,7 +425,9 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
     if base.status != "converged":
         notes.append(f"the baseline fit ended with status {base.status!r}: {base.message}")
     step_list, first_round, added, chosen = _stepwise(engine, base, model, free, names, steps)
-    missing = next((c.effect for c in first_round if c.significant), None)
+    # the first effect of the chosen model (a first-round favourite that later effects made
+    # redundant is not what is missing)
+    missing = added[0] if added else None
     verdict = residual_verdict(chosen)
     base_verdict = residual_verdict(base) if chosen is not base else verdict
     feats = residual_features(meas, base, chosen, outside=not verdict.explained)

@@ -59,7 +59,7 @@ class CandidateResult:
     structure_share: float = math.nan
 
     def to_dict(self) -> dict:
-        """The DESIGN.md section 4 candidate object, plus extra keys."""
+        """The docs/formats.md candidate object, plus extra keys."""
         return _jsonable({
             "effect": self.effect, "fitted": self.fitted, "nrmse": self.nrmse, "delta_bic": self.delta_bic,
             "significant": bool(self.significant),
@@ -96,6 +96,8 @@ class Step:
     added: str | None
     fit: Any = field(repr=False)
     candidates: list[CandidateResult] = field(default_factory=list, repr=False)
+    #: An earlier effect this step removed because the later ones made it redundant.
+    dropped: str | None = None
 
     @property
     def nrmse(self) -> dict[str, float]:
@@ -109,7 +111,7 @@ class Step:
 
     def to_dict(self, previous_bic: float | None = None) -> dict:
         """JSON-ready dict."""
-        return _jsonable({"index": self.index, "effects": self.effects, "added": self.added,
+        return _jsonable({"index": self.index, "effects": self.effects, "added": self.added, "dropped": self.dropped,
                           "nrmse": self.nrmse, "bic": self.bic,
                           "delta_bic": (self.bic - previous_bic) if previous_bic is not None else None,
                           "fitted": self.fit.values, "uncertainty": self.fit.uncertainties,
@@ -148,7 +150,7 @@ class Diagnosis:
 
     # ------------------------------------------------------------------ output
     def to_dict(self) -> dict:
-        """The ``diagnose --json`` object: DESIGN.md section 4 exactly, plus extra keys."""
+        """The ``diagnose --json`` object: docs/formats.md exactly, plus extra keys."""
         b = self.baseline
         steps = []
         prev = None
@@ -209,7 +211,7 @@ class Diagnosis:
                          f"{DELTA_BIC_THRESHOLD:g})")
         if len(self.steps) > 1:
             lines.append("  steps: " + " -> ".join(
-                f"{'+' + s.added if s.added else 'baseline'} (NRMSE {_fmt_nrmse(s.nrmse)}, BIC {s.bic:.6g})"
+                f"{_step_label(s)} (NRMSE {_fmt_nrmse(s.nrmse)}, BIC {s.bic:.6g})"
                 for s in self.steps))
         verdict = "yes" if self.residual_explained else "NO"
         lines.append(f"  residual consistent with noise after "
@@ -271,6 +273,12 @@ class Diagnosis:
         from pyactuator.plotting.report import write_report
 
         return write_report(self, path)
+
+
+def _step_label(step) -> str:
+    if step.added:
+        return "+" + step.added
+    return "-" + step.dropped + " (redundant)" if step.dropped else "baseline"
 
 
 def _fmt_nrmse(n: dict) -> str:

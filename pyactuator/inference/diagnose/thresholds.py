@@ -9,9 +9,9 @@ SCREEN_MIN_CHI2 = 1.0
 #: An effect without parameters is identifiable only when its own contribution (with the fitted
 #: parameters, against the same model without it) reaches this many noise sigmas at some sample.
 MIN_CONTRIBUTION_SIGMA = 1.0
-#: A significant candidate must remove at least this share of the structure the baseline's
-#: whitened residual leaves (:attr:`pyactuator.inference.diagnose.verdict.Verdict.structure`).
-MIN_STRUCTURE_SHARE = 0.25
+#: A significant candidate must remove at least this share of the excess chi^2 of the
+#: baseline's whitened residual (chi^2 - (n - k): what it leaves beyond the noise).
+MIN_STRUCTURE_SHARE = 0.1
 #: Largest relative standard uncertainty of an identifiable effect parameter.
 MAX_RELATIVE_UNCERTAINTY = 0.5
 #: A residual feature is reported when its statistic exceeds this many standard errors.

@@ -121,7 +121,7 @@ def fold_statistic(w: np.ndarray, steps: np.ndarray, levels: np.ndarray) -> tupl
 
 def _channel_tests(channel: str, parts: list[np.ndarray], folds: list[tuple[float, int]], fitted_share: float,
                    level: float) -> ChannelTests:
-    from scipy.stats import chi2 as chi2_dist
+    from pyactuator.inference.noise import chi2_dist
 
     n = sum(p.size for p in parts)
     chi2 = float(sum(p @ p for p in parts))

@@ -181,9 +181,13 @@ def residual_noise(problem: FitProblem, ev: Evaluation, source: str = "residual"
             mk = f.masks[c]
             r = o[c][mk] + off[c] - f.data[c][mk]
             try:
-                d[c] = fit_ar(r, source=source)
+                model = fit_ar(r, source=source)
             except ValueError:
                 d[c] = f.noise[c]
+                continue
+            span = float(np.max(f.data[c][mk]) - np.min(f.data[c][mk]))
+            floor = max(1e-9 * span, 1e-30)          # noise-free data stay usable, as with white noise
+            d[c] = model if model.sigma_w >= floor else ARNoise(model.phi, floor, model.n, source)
         out.append(d)
     return out
 
