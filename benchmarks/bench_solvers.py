@@ -10,6 +10,17 @@ damped high modes (up to ~1e5 rad/s), so it is slow: it is timed on the first IV
 the drive (the initial charging transient), against the native solver on the same window, and
 skipped for N >= 100 (it takes longer than the rest of the benchmark together). Peak memory
 is measured with tracemalloc (numpy allocations) for the native outputs-only run.
+
+``bench_nonlinear_fit`` (issue 12 item 3): the non-linear-capacitance candidate of a
+diagnosis, ``response(wave, t, [current, tip])`` with FIT_NONLINEAR_OPTIONS on a 31 s record
+at 100 Hz (3101 samples) with a square drive of 6 steps (1 us ramps), N = 10, without and
+with sheet resistance; error against the full physical integration (circuit + beam,
+mechanics="ivp") at rtol 1e-10, as a fraction of each output's peak. Before this path
+(scipy Radau on every node, restarted per window, charges on every integrator step),
+measured in one run next to it on a loaded 2-core machine (the s1_control record): without
+sheet resistance 297 ms -> 36 ms (8.4x; 490 -> 91 ms, 5.4x, under heavier load), with 20
+ohm/sq 295 ms -> 63 ms (4.7x; 535 -> 144 ms); error against rtol 1e-10 from 2e-7 to 3e-8
+of the peak (2e-7 with sheet resistance).
 """
 
 from __future__ import annotations
@@ -60,6 +71,42 @@ def timed(fn, repeat: int = 3):
     return best, r
 
 
+def square_drive(amplitude_V: float, half_period_s: float, duration_s: float, ramp_s: float = 1e-6):
+    """A measured-style square drive: PiecewiseLinear plateaus joined by ``ramp_s`` ramps [s]."""
+    from pyactuator.model.waveforms import PiecewiseLinear
+
+    t, v, level = [0.0], [0.0], amplitude_V
+    for k in range(int(duration_s / half_period_s) + 1):
+        s = 1.005 + k * half_period_s
+        if s >= duration_s:
+            break
+        t += [s - ramp_s, s]
+        v += [v[-1], level]
+        level = -level
+    return PiecewiseLinear(np.r_[t, duration_s + 1.0], np.r_[v, v[-1]])
+
+
+def bench_nonlinear_fit() -> None:
+    """Time per call of the non-linear-capacitance candidate's response and its error."""
+    from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
+    from pyactuator.solvers.nonlinear import NonlinearSolver
+
+    wave, t = square_drive(1.5, 5.0, 31.0), time_grid(31.0, 1e-2)
+    names = ["current_A", "tip_displacement_m"]
+    print(f"\nnon-linear candidate (31 s at 100 Hz, 6 steps, N = 10, FIT_NONLINEAR_OPTIONS)\n"
+          f"{'sheet ohm/sq':>12s} {'response':>10s} {'lumped states':>14s} {'steps':>6s} {'error / peak':>13s}")
+    for sheet in (0.0, 20.0):
+        p = preset("paper-9375x2000x200").replace(sheet_resistance_ohm_sq=sheet)
+        disc = ActuatorModel(p, ["nonlinear_capacitance"]).discretise(10)
+        solver = NonlinearSolver(disc, **FIT_NONLINEAR_OPTIONS)
+        solver.response(wave, t, names)
+        dt, out = timed(lambda: solver.response(wave, t, names), repeat=5)
+        ref = NonlinearSolver(disc, mechanics="ivp", rtol=1e-10).response(wave, t, names)
+        err = max(float(np.max(np.abs(out[n] - ref[n])) / np.max(np.abs(ref[n]))) for n in names)
+        st = solver.last_stats
+        print(f"{sheet:12.0f} {dt * 1e3:8.1f}ms {st['lumped_states']:14d} {st['steps']:6d} {err:13.2e}", flush=True)
+
+
 def main() -> int:
     params = preset("paper-9375x2000x200").replace(sheet_resistance_ohm_sq=20.0)
     wave = SquareWave(1.5, 0.1)
@@ -87,6 +134,7 @@ def main() -> int:
               f"{t_cosim / t_out:13.1f} {t_ivp / t_nat_w:11.0f} {us:14.4f} {peak:8.1f}", flush=True)
     print("cosim/native uses the native outputs-only time (what fits call); ivp/native compares both on the "
           f"first {IVP_WINDOW_S} s; us per N*step should not grow with N")
+    bench_nonlinear_fit()
     return 0
 
 

@@ -22,25 +22,35 @@ Two ways to integrate (``mechanics``):
 ``"modal"`` (default)
     Only the electrochemical states are integrated (they do not depend on the mechanics:
     the coupling is one-way, eqs. 2.13-2.14); the cell charges q(t), sampled from the
-    integrator's dense output at every output time and integrator step and at least every
+    integrator's dense output at every output time and drive kink and at least every
     ``hold_step_s`` (32 points in a short piece such as a switching ramp), drive the linear
     lag + beam chain through its exact modal system (first-order hold), exactly as the
     co-simulation does with ngspice's charges.  The stiff, lightly damped high beam modes
-    never reach the integrator: 3x fewer right-hand sides at N = 10, 10-50x faster at
-    N = 40, and within 1e-7 of the full integration.
+    never reach the integrator.  The circuit is integrated on its classes of equivalent
+    nodes (:func:`node_lumping`): when every cell is identical (no sheet resistance, all
+    cells on the clamp node) ONE cell is integrated and replicated, exactly (the subspace
+    of equal cell voltages is invariant and the solution starts in it); with sheet
+    resistance every node is integrated.  Integration: one run per drive segment (the
+    drive is linear between its kinks, the solution smooth) by adaptive Radau IIA
+    collocation of order 2s - 1 (:func:`collocate`, s = COLLOCATION_STAGES, analytic
+    Jacobian, L-stable), whose step is controlled on the defect of its dense output, so
+    the charges between steps are as accurate as the step ends (a few steps per plateau
+    instead of scipy's ~30); circuits with more than COLLOCATION_MAX_UNKNOWNS stage
+    unknowns go to scipy's Radau.  Within 1e-7 of the peak of the full integration at
+    rtol 1e-6 (tests/solvers/test_nonlinear_fast.py).
 ``"ivp"``
     The full physical state vector (electrical, lag, beam DOFs and velocities) is
-    integrated, the literal reading; used to validate the modal path.
+    integrated, the literal reading; used to validate the modal path.  Integration:
+    :func:`scipy.integrate.solve_ivp` with ``Radau`` (order 5, L-stable, which the lightly
+    damped high beam modes need; scipy's ``BDF`` goes unstable on them), analytic Jacobian
+    (dense for small systems, scipy.sparse CSC above ``SPARSE_MIN_STATES`` states),
+    piecewise between the drive's kinks (collinear samples of a measured drive are merged),
+    ``max_step`` equal to the (median) output step for a window after each kink (the fast
+    electrical and mechanical transients), free afterwards.
 
-Integration: :func:`scipy.integrate.solve_ivp` with ``Radau`` (order 5, L-stable, which the
-lightly damped high beam modes need; scipy's ``BDF`` goes unstable on them), analytic
-Jacobian (dense for small systems, scipy.sparse CSC above ``SPARSE_MIN_STATES`` states),
-piecewise between the drive's kinks (the solver restarts at every kink or jump of the
-drive, which is linear in between; collinear samples of a measured drive are merged),
-``max_step`` equal to the (median) output step for a window after each kink (the fast
-electrical and mechanical transients), free afterwards.  Tolerances are relative (``rtol``)
-with absolute tolerances scaled by each state's natural magnitude (drive amplitude, the
-static curvature and deflection it produces), so they mean the same for every sample size.
+Tolerances are relative (``rtol``) with absolute tolerances scaled by each state's natural
+magnitude (drive amplitude, the static curvature and deflection it produces), so they mean
+the same for every sample size.
 
 When the state equations are linear (no non-linear effect, or only an output
 non-linearity) ``method="auto"`` uses the exact modal :class:`pyactuator.solvers.native.NativeSolver`
@@ -51,6 +61,7 @@ modal solver to about 1e-7 of the peak).
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -68,8 +79,10 @@ from pyactuator.solvers.native import (
     solution_outputs,
 )
 from pyactuator.solvers.solution import Solution
+from pyactuator.solvers.threads import single_blas_thread
 
-__all__ = ["NonlinearSolver", "METHODS", "MECHANICS", "INTEGRATORS", "SPARSE_MIN_STATES"]
+__all__ = ["NonlinearSolver", "ElectricalSystem", "node_lumping", "METHODS", "MECHANICS", "INTEGRATORS",
+           "SPARSE_MIN_STATES"]
 
 METHODS = ("auto", "ivp")
 MECHANICS = ("modal", "ivp")
@@ -82,9 +95,324 @@ SPARSE_MIN_STATES = 150
 #: More breakpoints than this are not restarted at individually (measured drives): the
 #: integration runs through them with max_step no longer than their spacing.
 MAX_RESTARTS = 2000
+#: Relative tolerance to which node_lumping compares the circuit's coefficients.
+LUMP_RTOL = 1e-10
+#: Stages of the Radau IIA collocation that integrates the circuit alone (mechanics="modal").
+COLLOCATION_STAGES = 8
+#: Above this many stage unknowns (states x stages) the circuit goes to scipy's Radau instead.
+COLLOCATION_MAX_UNKNOWNS = 480
+#: Up to this many states scipy's Radau inverts its Newton matrices (:func:`_small_radau`).
+SMALL_RADAU_MAX_STATES = 64
 
 _OUTPUTS = ("current_A", "tip_displacement_m", "u_V", "i_A", "q_C", "v_m", "vdot_m_s", "kappa_1_m",
             "state_V", "slope_rad", "slope_rate_rad_s")
+
+
+# ---------------------------------------------------------------------- electrical system
+@dataclass
+class ElectricalSystem:
+    """``dv/dt = (A v + B V) C_s / C(v)`` with ``C(v) = C_s + sum_k Pc[:, k-1] v^k``.
+
+    A [1/s] (n x n), B [1/s] (n,), C_s [F] (n,), Pc [F / V^k] (n x K); ``nodes`` names each
+    state (for error messages).  Either the capacitor node voltages themselves or, for
+    identical cells, one representative per class of equivalent nodes (:func:`node_lumping`).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C_s: np.ndarray
+    Pc: np.ndarray
+    nodes: list
+
+    @property
+    def K(self) -> int:
+        """Highest power of v in the capacitance law (0: linear)."""
+        return self.Pc.shape[1]
+
+    def capacitance(self, v: np.ndarray) -> np.ndarray:
+        """C(v) per state [F] (Horner form)."""
+        if not self.K:
+            return self.C_s.copy()
+        acc = self.Pc[:, -1]
+        for k in range(self.K - 2, -1, -1):
+            acc = self.Pc[:, k] + v * acc
+        return self.C_s + v * acc
+
+    def capacitance_slope(self, v: np.ndarray) -> np.ndarray:
+        """dC/dv per state [F/V]."""
+        if not self.K:
+            return np.zeros_like(self.C_s)
+        acc = self.K * self.Pc[:, -1]
+        for k in range(self.K - 2, -1, -1):
+            acc = (k + 1) * self.Pc[:, k] + v * acc
+        return acc
+
+    def check_capacitance(self, C: np.ndarray, v: np.ndarray) -> None:
+        """Raise SimulationError when a capacitance is not positive."""
+        if C.min() > 0:
+            return
+        i = int(np.argmin(C))
+        raise SimulationError(
+            f"capacitance of node {self.nodes[i]} became {C[i]:.3g} F at "
+            f"v = {v[i]:.4g} V: the capacitance law must stay positive over the voltages reached "
+            "(e.g. nonlinear_capacitance beta_1_V2 >= -1 / v_max^2)")
+
+    def rhs(self, t: float, v: np.ndarray, V: float) -> np.ndarray:
+        """dv/dt [V/s] at the voltages ``v`` [V] for the drive ``V`` [V]."""
+        g = self.A @ v + self.B * V
+        if not self.K:
+            return g
+        C = self.capacitance(v)
+        self.check_capacitance(C, v)
+        return g * (self.C_s / C)
+
+    def rhs_many(self, v: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """dv/dt [V/s] at several states at once: ``v`` (n, m) [V], drives ``V`` (m,) [V]."""
+        g = self.A @ v + self.B[:, None] * V[None, :]
+        if not self.K:
+            return g
+        acc = self.Pc[:, -1:]
+        for k in range(self.K - 2, -1, -1):
+            acc = self.Pc[:, k:k + 1] + v * acc
+        C = self.C_s[:, None] + v * acc
+        if C.min() <= 0:
+            j = int(np.argmin(C.min(axis=0)))
+            self.check_capacitance(C[:, j], v[:, j])
+        return g * (self.C_s[:, None] / C)
+
+    def jacobian(self, t: float, v: np.ndarray, V: float) -> np.ndarray:
+        """d(rhs)/dv [1/s] (dense)."""
+        if not self.K:
+            return self.A
+        C, dC = self.capacitance(v), self.capacitance_slope(v)
+        g = self.A @ v + self.B * V
+        J = (self.C_s / C)[:, None] * self.A
+        J[np.diag_indices_from(J)] -= g * self.C_s * dC / C**2
+        return J
+
+    def lumped(self, labels: np.ndarray) -> "ElectricalSystem":
+        """The system on the classes ``labels`` (one per state; an equitable partition):
+        state a is the common voltage of the nodes of class a."""
+        L = _one_hot(labels)
+        count = L.sum(axis=0)
+        first = np.array([int(np.flatnonzero(labels == a)[0]) for a in range(L.shape[1])])
+        return ElectricalSystem((L.T @ self.A @ L) / count[:, None], (L.T @ self.B) / count,
+                                (L.T @ self.C_s) / count, (L.T @ self.Pc) / count[:, None],
+                                [self.nodes[i] for i in first])
+
+
+def _one_hot(labels: np.ndarray) -> np.ndarray:
+    """(n, classes) 0/1 matrix of a labelling 0 .. classes-1."""
+    labels = np.asarray(labels, dtype=int)
+    L = np.zeros((labels.size, int(labels.max()) + 1 if labels.size else 0))
+    L[np.arange(labels.size), labels] = 1.0
+    return L
+
+
+def _group_rows(F: np.ndarray) -> np.ndarray:
+    """Labels 0, 1, ... of the distinct rows of ``F`` after rounding to integers.
+
+    A value that rounding splits wrongly (it sits on a rounding boundary) only makes the
+    partition finer, which stays exact."""
+    return np.unique(np.round(F), axis=0, return_inverse=True)[1].reshape(-1)
+
+
+def node_lumping(system: ElectricalSystem, rtol: float = LUMP_RTOL) -> np.ndarray:
+    """Coarsest equitable partition of the states of ``system`` (labels, one per state).
+
+    Nodes in one class have the same capacitance law and drive gain, and every node of a
+    class has the same total coupling ``sum_{j in b} A_ij`` to each class b.  The subspace
+    "equal voltages within each class" is then invariant, and from rest the solution stays
+    in it exactly: identical cells (no sheet resistance, all cells on the clamp node) form
+    one class per cell-internal node, and only one cell is integrated.  Values are compared
+    to ``rtol`` of their largest magnitude (the matrices come from an LU elimination).
+    """
+    n = system.B.size
+    F = np.column_stack([system.B, system.C_s, system.Pc])
+    tol = rtol * np.maximum(np.max(np.abs(F), axis=0), 1e-300)
+    labels = _group_rows(F / tol)
+    scale = rtol * max(float(np.max(np.abs(system.A))), 1e-300)
+    while labels.max() + 1 < n:
+        sums = system.A @ _one_hot(labels)
+        new = _group_rows(np.column_stack([labels, sums / scale]))
+        if new.max() == labels.max():
+            break
+        labels = new
+    return labels
+
+
+# ---------------------------------------------------------------------- high-order collocation
+@dataclass(frozen=True)
+class _Collocation:
+    """Radau IIA collocation with ``s`` stages on the unit step (nodes ``c``, c_s = 1).
+
+    ``A`` the collocation matrix (Y_i = y0 + h sum_j A_ij f(Y_j)); ``x`` the interpolation
+    nodes (0, c_1 .. c_s) of the dense output, ``w`` their barycentric weights; ``L_test``,
+    ``D_test`` the interpolation and derivative rows at the defect test points (midpoints
+    of consecutive nodes).
+    """
+
+    s: int
+    c: np.ndarray
+    A: np.ndarray
+    x: np.ndarray
+    w: np.ndarray
+    L_test: np.ndarray
+    D_test: np.ndarray
+
+    @classmethod
+    def make(cls, s: int) -> "_Collocation":
+        """The tables for ``s`` stages (order 2s - 1 at step ends, s + 1 in between)."""
+        from numpy.polynomial import legendre as leg
+
+        r = leg.legroots(np.r_[np.zeros(s - 1), -1.0, 1.0])        # P_s - P_{s-1}
+        c = np.sort((np.real(r) + 1.0) / 2.0)
+        c[-1] = 1.0
+        k = np.arange(s)
+        coef = np.linalg.inv(c[:, None] ** k[None, :])              # l_j(t) = sum_k coef[k, j] t^k
+        A = (c[:, None] ** (k + 1)[None, :] / (k + 1)[None, :]) @ coef
+        x = np.r_[0.0, c]
+        w = 1.0 / np.array([np.prod(x[j] - np.delete(x, j)) for j in range(s + 1)])
+        tt = 0.5 * (x[:-1] + x[1:])
+        k2 = np.arange(s + 1)
+        coef2 = np.linalg.inv(x[:, None] ** k2[None, :])
+        L_test = (tt[:, None] ** k2[None, :]) @ coef2
+        D_test = (k2[None, 1:] * tt[:, None] ** (k2[None, 1:] - 1)) @ coef2[1:]
+        return cls(s, c, A, x, w, L_test, D_test)
+
+    def basis(self, tau: np.ndarray) -> np.ndarray:
+        """(len(tau), s + 1) Lagrange basis of the dense output at unit times ``tau`` in [0, 1]."""
+        d = np.asarray(tau, dtype=float)[:, None] - self.x[None, :]
+        exact = d == 0.0
+        d[exact] = 1.0
+        b = self.w[None, :] / d
+        b /= b.sum(axis=1, keepdims=True)
+        rows = exact.any(axis=1)
+        b[rows] = exact[rows]
+        return b
+
+
+_TABLES: dict = {}
+
+
+def _tables(s: int) -> _Collocation:
+    """Cached :class:`_Collocation` for ``s`` stages."""
+    if s not in _TABLES:
+        _TABLES[s] = _Collocation.make(s)
+    return _TABLES[s]
+
+
+@dataclass
+class _Piece:
+    """One accepted step: start t0 [s], length h [s], values at the nodes (n, s + 1)."""
+
+    t0: float
+    h: float
+    Y: np.ndarray
+
+
+def collocate(system: ElectricalSystem, V, a: float, b: float, y0: np.ndarray, rtol: float,
+              atol: np.ndarray, h0: float, stages: int = COLLOCATION_STAGES) -> tuple[list, dict, float]:
+    """Integrate ``system`` on [a, b] [s] from ``y0`` with adaptive Radau IIA collocation.
+
+    ``V(t)`` is the drive [V] (vectorised; smooth on [a, b]), ``h0`` the first step to try
+    [s].  The step is controlled on the defect of the dense output (the collocation
+    polynomial), filtered by (I - h J)^-1 for stiff components, so the dense output, not
+    only the step ends, is accurate to ``rtol`` / ``atol``.  Returns the accepted steps
+    (:class:`_Piece`), counts (nfev, njev, nlu, steps, rejected) and the step size [s]
+    proposed after the last step that the segment's end did not shorten.
+    """
+    tab = _tables(stages)
+    n, s = y0.size, stages
+    stats = {"nfev": 0, "njev": 0, "nlu": 0, "steps": 0, "rejected": 0}
+    pieces: list[_Piece] = []
+    t, y, h = a, y0.copy(), h0
+    h_next, failure = h0, None
+    I = np.eye(n * s)
+    while t < b:
+        short = h >= b - t or b - (t + h) < 1e-12 * (b - a)
+        if short:
+            h_try, h = h, b - t
+        J = system.jacobian(t, y, V(t))
+        stats["njev"] += 1
+        guess = _extrapolate(pieces[-1], t + h * tab.c, tab) if pieces else None
+        try:    # a Newton iterate may leave the capacitance law's range: retry with a shorter step
+            Y, ok = _newton(system, V, t, h, y, J, tab, rtol, atol, I, stats, guess)
+            err = _defect(system, V, t, h, y, Y, J, tab, rtol, atol, stats) if ok else np.inf
+        except SimulationError as e:
+            ok, err, failure = False, np.inf, e
+        if not ok or err > 1.0:
+            stats["rejected"] += 1
+            h *= 0.5 if not ok else max(0.1, 0.8 * err ** (-1.0 / (s + 1)))
+            if h < 1e-14 * max(abs(b), 1.0):
+                raise failure or SimulationError(f"non-linear integration failed at t = {t:.6g} s: step size too small")
+            continue
+        pieces.append(_Piece(t, h, np.column_stack([y, Y])))
+        stats["steps"] += 1
+        t = b if short else t + h
+        y = Y[:, -1].copy()
+        h *= min(10.0, max(0.2, 0.8 * max(err, 1e-30) ** (-1.0 / (s + 1))))
+        h_next = max(h_try, h) if short else h
+    return pieces, stats, h_next
+
+
+def _extrapolate(piece: _Piece, t: np.ndarray, tab: _Collocation) -> np.ndarray:
+    """The dense-output polynomial of ``piece`` continued to the times ``t`` [s] (a Newton start)."""
+    d = (t - piece.t0) / piece.h
+    b = tab.w[None, :] / (d[:, None] - tab.x[None, :])
+    return piece.Y @ (b / b.sum(axis=1, keepdims=True)).T
+
+
+def _newton(system, V, t, h, y, J, tab, rtol, atol, I, stats, guess=None) -> tuple[np.ndarray, bool]:
+    """Stage values Y (n, s) of one collocation step by simplified Newton (Jacobian J at t),
+    from ``guess`` (n, s) or an explicit Euler predictor."""
+    n, s = y.size, tab.s
+    tc = t + h * tab.c
+    Vc = V(tc)
+    M = I - h * (tab.A * J[0, 0] if n == 1 else np.einsum("ij,kl->ikjl", tab.A, J).reshape(n * s, n * s))
+    inv = np.linalg.inv(M)
+    stats["nlu"] += 1
+    if guess is None or not np.all(np.isfinite(guess)):
+        guess = y[:, None] + h * system.rhs(t, y, Vc[0])[:, None] * tab.c[None, :]
+    Y = guess
+    scale = atol[:, None] + rtol * np.abs(Y)
+    for _ in range(10):
+        F = system.rhs_many(Y, Vc)
+        stats["nfev"] += s
+        R = Y - y[:, None] - h * F @ tab.A.T
+        dY = -(inv @ R.T.reshape(-1)).reshape(s, n).T
+        Y = Y + dY
+        if not np.all(np.isfinite(Y)):
+            return Y, False
+        if np.sqrt(np.mean((dY / scale) ** 2)) < 1e-3:
+            return Y, True
+    return Y, False
+
+
+def _defect(system, V, t, h, y, Y, J, tab, rtol, atol, stats) -> float:
+    """Scaled error of the dense output: h x defect at the test points, filtered by (I - h J)^-1."""
+    P = np.column_stack([y, Y])
+    tt = t + h * 0.5 * (tab.x[:-1] + tab.x[1:])
+    u = P @ tab.L_test.T
+    d = P @ tab.D_test.T / h - system.rhs_many(u, V(tt))
+    stats["nfev"] += tab.s
+    e = np.linalg.solve(np.eye(y.size) - h * J, h * d)
+    scale = atol[:, None] + rtol * np.maximum(np.abs(u), np.abs(y)[:, None])
+    return float(np.max(np.sqrt(np.mean((e / scale) ** 2, axis=0))))
+
+
+def dense_values(pieces: list, t: np.ndarray, stages: int = COLLOCATION_STAGES) -> np.ndarray:
+    """The dense output (n, len(t)) of collocation ``pieces`` at sorted times ``t`` [s]."""
+    tab = _tables(stages)
+    starts = np.array([p.t0 for p in pieces])
+    k = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(pieces) - 1)
+    out = np.empty((pieces[0].Y.shape[0], t.size))
+    bounds = np.r_[0, np.flatnonzero(np.diff(k)) + 1, t.size]
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        p = pieces[k[lo]]
+        tau = np.clip((t[lo:hi] - p.t0) / p.h, 0.0, 1.0)
+        out[:, lo:hi] = p.Y @ tab.basis(tau).T
+    return out
 
 
 class NonlinearSolver:
@@ -100,8 +428,8 @@ class NonlinearSolver:
         integrate).
     integrator : "Radau" (the scipy.integrate.solve_ivp method; see INTEGRATORS).
     rtol : relative tolerance; absolute tolerances are ``rtol`` times each state's scale.
-    window_steps : after each breakpoint, max_step = output step for this many output steps
-        (at least 10 / gamma of the beam).
+    window_steps : with ``mechanics="ivp"``, after each breakpoint max_step = output step for
+        this many output steps (at least 10 / gamma of the beam).
     mechanics : "modal" (default): integrate the electrochemical states only and drive the
         (linear) lag + beam chain with the resulting cell charges through the exact modal
         system, as the co-simulation does with ngspice's charges; "ivp": integrate the full
@@ -111,11 +439,14 @@ class NonlinearSolver:
         dense output at least this often [s] (plus every output time and integrator step);
         the modal beam holds them linear in between (error ~ h^2 / (8 tau^2) of the charge,
         7e-8 for h = 1 ms and the paper's tau = RC = 1.35 s).
+    lumping : with ``mechanics="modal"``, integrate the circuit on its classes of
+        equivalent nodes (:func:`node_lumping`: one cell when all cells are identical);
+        False integrates every node (to validate the shortcut).
     """
 
     def __init__(self, disc: Discretisation, method: str = "auto", integrator: str = "Radau",
                  rtol: float = 1e-8, window_steps: int = 50, mechanics: str = "modal",
-                 hold_step_s: float = 1e-3):
+                 hold_step_s: float = 1e-3, lumping: bool = True):
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: unknown; allowed: {', '.join(METHODS)}")
         if mechanics not in MECHANICS:
@@ -129,6 +460,7 @@ class NonlinearSolver:
         if not (np.isfinite(hold_step_s) and hold_step_s > 0):
             raise ParameterError(f"hold_step_s = {hold_step_s!r}: must be a finite number > 0")
         self.hold_step_s = float(hold_step_s)
+        self.lumping = bool(lumping)
         self.disc = disc
         self.method = method
         self.integrator = integrator
@@ -169,6 +501,7 @@ class NonlinearSolver:
                 if c.strain and c.cell is not None:
                     self.Pq[k - 1, c.cell, i] += c.C_F * a / (k + 1)
         self.K = K
+        self.electrical = ElectricalSystem(self.A_ee, self.B_e, self.C_s, self.Pc, list(mna.state_nodes))
         self._Pq_flat = np.concatenate(list(self.Pq), axis=1) if K else np.zeros((n, 0))
         self.sparse = self.size >= SPARSE_MIN_STATES
         J0 = np.zeros((self.size, self.size))
@@ -193,21 +526,33 @@ class NonlinearSolver:
             blocks, self._mech_readouts = mechanical_blocks(d, source=None, first=0)
             self._mech = diagonalise_cascade(blocks)
             self._mech_cache: dict = {}
+            self._build_lumping()
+
+    def _build_lumping(self) -> None:
+        """The circuit integrated on its node classes (:func:`node_lumping`), and the cell
+        classes (cells whose charges are then equal) that drive the modal beam."""
+        from pyactuator.solvers.modal import ModalSystem
+
+        labels = node_lumping(self.electrical) if self.lumping else np.arange(self.ns)
+        if labels.max() + 1 == self.ns:       # every node distinct (e.g. sheet resistance)
+            labels = np.arange(self.ns)
+        self.lump = _one_hot(labels)                                    # (ns, classes)
+        self.circuit = self.electrical.lumped(labels) if self.lump.shape[1] < self.ns else self.electrical
+        rows = np.hstack([self.S @ self.lump] + [Pq @ self.lump for Pq in self.Pq])
+        scale = LUMP_RTOL * max(float(np.max(np.abs(rows))), 1e-300)
+        cells = _group_rows(rows / scale)
+        self._cell_rep = np.array([int(np.flatnonzero(cells == a)[0]) for a in range(cells.max() + 1)])
+        m = self._mech
+        self._mech_lumped = ModalSystem(m.lam, m.B @ _one_hot(cells), m.Y, m.offsets)
 
     # ------------------------------------------------------------------ equations
     def _capacitance(self, v: np.ndarray) -> np.ndarray:
-        """C(v) per state node [F] (Horner form of C_s + sum_k Pc[:, k-1] v^k)."""
-        acc = self.Pc[:, -1]
-        for k in range(self.K - 2, -1, -1):
-            acc = self.Pc[:, k] + v * acc
-        return self.C_s + v * acc
+        """C(v) per state node [F]."""
+        return self.electrical.capacitance(v)
 
     def _capacitance_slope(self, v: np.ndarray) -> np.ndarray:
         """dC/dv per state node [F/V]."""
-        acc = self.K * self.Pc[:, -1]
-        for k in range(self.K - 2, -1, -1):
-            acc = (k + 1) * self.Pc[:, k] + v * acc
-        return acc
+        return self.electrical.capacitance_slope(v)
 
     def _charges(self, v: np.ndarray) -> np.ndarray:
         """Cell strain charges q (N,) [C]: S v + sum_k Pq[k-1] v^(k+1)."""
@@ -228,11 +573,7 @@ class NonlinearSolver:
         return dq
 
     def _check_capacitance(self, C: np.ndarray, v: np.ndarray) -> None:
-        i = int(np.argmin(C))
-        raise SimulationError(
-            f"capacitance of node {self.disc.mna.state_nodes[i]} became {C[i]:.3g} F at "
-            f"v = {v[i]:.4g} V: the capacitance law must stay positive over the voltages reached "
-            "(e.g. nonlinear_capacitance beta_1_V2 >= -1 / v_max^2)")
+        self.electrical.check_capacitance(C, v)
 
     def rhs(self, t: float, x: np.ndarray, V: float) -> np.ndarray:
         """dx/dt at state ``x`` for the drive voltage ``V`` [V]."""
@@ -252,24 +593,12 @@ class NonlinearSolver:
         return out
 
     def rhs_electrical(self, t: float, v: np.ndarray, V: float) -> np.ndarray:
-        """dv/dt of the capacitor node voltages alone (they do not depend on the mechanics)."""
-        g = self.A_ee @ v + self.B_e * V
-        if not self.K:
-            return g
-        C = self._capacitance(v)
-        if C.min() <= 0:
-            self._check_capacitance(C, v)
-        return g * (self.C_s / C)
+        """dv/dt of the capacitor node voltages alone [V/s] (they do not depend on the mechanics)."""
+        return self.electrical.rhs(t, v, V)
 
     def jacobian_electrical(self, t: float, v: np.ndarray, V: float) -> np.ndarray:
-        """d(rhs_electrical)/dv (dense)."""
-        if not self.K:
-            return self.A_ee
-        C, dC = self._capacitance(v), self._capacitance_slope(v)
-        g = self.A_ee @ v + self.B_e * V
-        J = (self.C_s / C)[:, None] * self.A_ee
-        J[np.arange(self.ns), np.arange(self.ns)] += -g * self.C_s * dC / C**2
-        return J
+        """d(rhs_electrical)/dv [1/s] (dense)."""
+        return self.electrical.jacobian(t, v, V)
 
     def jacobian(self, t: float, x: np.ndarray, V: float):
         """Analytic d(rhs)/dx (dense, or CSC for large systems)."""
@@ -312,95 +641,138 @@ class NonlinearSolver:
         return np.maximum(scale, 1e-300)
 
     # ------------------------------------------------------------------ integration
-    def integrate(self, wave: Waveform, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+    def integrate(self, wave: Waveform, t_s: np.ndarray, lumped: bool = False
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Integrate from rest at t = 0: ``(grid, X, V, idx, stats)``.
 
-        X (integrated states, len(grid)) on ``grid`` [s], V the drive there, ``idx`` the
+        X (integrated states, len(grid)) on ``grid`` [s], V the drive there [V], ``idx`` the
         positions of ``t_s`` in ``grid``.  With ``mechanics="ivp"`` the grid is ``t_s`` and X
-        the full state; with ``"modal"`` X are the capacitor voltages and the grid adds the
-        integrator's own steps and the drive's kinks to ``t_s`` (dense output there), so
-        that the charges fed to the modal beam are linear between close points.
+        the full state; with ``"modal"`` X are the capacitor voltages [V] and the grid adds
+        the drive's kinks and the hold points (:func:`_hold_points`) to ``t_s`` (dense
+        output there), so that the charges fed to the modal beam are linear between close
+        points; ``lumped=True`` returns them per node class (:attr:`lump` maps them to the nodes).
         """
-        from scipy.integrate import solve_ivp
-
         t_s = np.asarray(t_s, dtype=float)
         if t_s.ndim != 1 or t_s.size < 2 or np.any(np.diff(t_s) <= 0) or t_s[0] < 0:
             raise ParameterError("time grid must be a strictly increasing 1-D array of >= 2 times starting at >= 0")
-        T = float(t_s[-1])
-        dt_out = float(np.median(np.diff(t_s)))     # the typical output step
-        exact_pwl = type(wave).breakpoints is Waveform.breakpoints
-        if exact_pwl:
-            tp, vp = wave.pwl(T)
-            bp = _kinks(tp, vp)        # collinear samples (plateaus of a sampled drive) need no restart
+        drive = _Drive(wave, float(t_s[-1]))
+        atol = self.rtol * self._scales(wave, drive.T)[:self.n_integrated]
+        if self.mechanics == "ivp":
+            grid, X, stats = self._integrate_full(drive, t_s, atol)
         else:
-            bp = np.asarray(wave.breakpoints(T), dtype=float)
-        bp = np.unique(np.r_[0.0, bp[(bp > 0) & (bp < T)], T])
-        bp = bp[np.r_[True, np.diff(bp) > 1e-9 * T]]
-        if bp[-1] != T:
-            bp[-1] = T
-        if exact_pwl:
-            vfun = (lambda t: float(np.interp(t, tp, vp)))
-        else:
-            vfun = (lambda t: float(wave(t)))
-        restart_limit = bp.size - 1 <= MAX_RESTARTS
-        if not restart_limit:
-            max_step_all = float(np.min(np.diff(bp)))
-            bp = np.array([0.0, T])
-        gamma = float(self.disc.beam.decay_rate_1_s)
-        window = max(self.window_steps * dt_out, 10.0 / gamma if gamma > 0 else 0.0)
-        full = self.mechanics == "ivp"
-        n_x = self.n_integrated
-        atol = self.rtol * self._scales(wave, T)[:n_x]
-        fun = self.rhs if full else self.rhs_electrical
-        jac = self.jacobian if full else self.jacobian_electrical
-        x = np.zeros(n_x)
-        times, values = [np.zeros(1)], [np.zeros((n_x, 1))]
-        stats = {"nfev": 0, "njev": 0, "nlu": 0, "segments": 0}
-        for a, b in zip(bp[:-1], bp[1:]):
-            pieces = [(a, min(b, a + window), dt_out)]
-            if a + window < b:
-                pieces.append((a + window, b, np.inf))
-            if not restart_limit:
-                pieces = [(a, b, max_step_all)]
-            if exact_pwl and restart_limit:   # linear drive on the segment: evaluate it exactly
-                va, vb = float(np.interp(a, tp, vp)), float(np.interp(b, tp, vp))
-                slope = (vb - va) / (b - a)
-                seg_v = (lambda t, va=va, slope=slope, a=a: va + slope * (t - a))
-            else:
-                seg_v = vfun
-            for lo, hi, max_step in pieces:
-                te = t_s[(t_s > lo) & (t_s < hi)]
-                res = solve_ivp(lambda t, y: fun(t, y, seg_v(t)), (lo, hi), x, method=self.integrator,
-                                t_eval=None if not full else np.r_[te, hi], dense_output=not full,
-                                rtol=self.rtol, atol=atol, jac=lambda t, y: jac(t, y, seg_v(t)),
-                                max_step=max_step, first_step=min(dt_out, hi - lo) * 1e-3)
-                if not res.success:
-                    raise SimulationError(f"non-linear integration failed on [{lo:.6g}, {hi:.6g}] s: {res.message}")
-                if full:
-                    tg, xg = np.r_[te, hi], res.y
-                else:
-                    tg = np.unique(np.r_[res.t[1:], _hold_points(np.r_[lo, te, hi], self.hold_step_s)])
-                    xg = res.sol(tg)
-                    xg[:, -1] = res.y[:, -1]
-                times.append(tg)
-                values.append(xg)
-                x = res.y[:, -1]
-                for k in ("nfev", "njev", "nlu"):
-                    stats[k] += int(getattr(res, k))
-                stats["segments"] += 1
-        grid = np.concatenate(times)
-        X = np.concatenate(values, axis=1)
+            integrate = self._integrate_lumped if lumped else self._integrate_circuit
+            grid, X, stats = integrate(drive, t_s, atol[:self.ns])
         keep = np.r_[True, np.diff(grid) > 0]
         grid, X = grid[keep], X[:, keep]
         idx = np.searchsorted(grid, t_s)
         if not np.array_equal(grid[idx], t_s):
             raise SimulationError("internal: output times missing from the integration grid")
-        V = np.interp(grid, tp, vp) if exact_pwl else np.asarray(wave(grid), dtype=float)
         stats["grid_points"] = int(grid.size)
-        return grid, X, V, idx, stats
+        return grid, X, drive.values(grid), idx, stats
 
-    def _mechanical_modal(self, grid: np.ndarray, Vs: np.ndarray, idx: np.ndarray, names: list[str]) -> dict:
-        """Beam / lag outputs on grid[idx] from the charges on ``grid`` (exact modal, first-order hold)."""
+    def _integrate_full(self, drive: "_Drive", t_s: np.ndarray, atol: np.ndarray) -> tuple:
+        """(t_s with 0, full state there, stats): the whole physical state vector, piecewise
+        between the drive's kinks, ``max_step`` = output step for a window after each."""
+        from scipy.integrate import solve_ivp
+
+        dt_out = float(np.median(np.diff(t_s)))
+        gamma = float(self.disc.beam.decay_rate_1_s)
+        window = max(self.window_steps * dt_out, 10.0 / gamma if gamma > 0 else 0.0)
+        x = np.zeros(self.size)
+        times, values = [np.zeros(1)], [np.zeros((self.size, 1))]
+        stats = {"nfev": 0, "njev": 0, "nlu": 0, "segments": 0}
+        for a, b in drive.segments():
+            pieces = [(a, min(b, a + window), dt_out)]
+            if a + window < b:
+                pieces.append((a + window, b, np.inf))
+            if not drive.restart:
+                pieces = [(a, b, drive.max_step_all)]
+            seg_v = drive.segment(a, b)
+            for lo, hi, max_step in pieces:
+                te = np.r_[t_s[(t_s > lo) & (t_s < hi)], hi]
+                res = solve_ivp(lambda t, y: self.rhs(t, y, seg_v(t)), (lo, hi), x, method=self.integrator,
+                                t_eval=te, rtol=self.rtol, atol=atol, jac=lambda t, y: self.jacobian(t, y, seg_v(t)),
+                                max_step=max_step, first_step=min(dt_out, hi - lo) * 1e-3)
+                _check(res, lo, hi)
+                times.append(te)
+                values.append(res.y)
+                x = res.y[:, -1]
+                _count(stats, res)
+        return np.concatenate(times), np.concatenate(values, axis=1), stats
+
+    def _integrate_circuit(self, drive: "_Drive", t_s: np.ndarray, atol: np.ndarray) -> tuple:
+        """(grid, capacitor voltages (ns, grid) [V], stats) from the circuit alone
+        (:meth:`_integrate_lumped`, mapped back to every node exactly by the lumping)."""
+        grid, U, stats = self._integrate_lumped(drive, t_s, atol)
+        return grid, self.lump @ U, stats
+
+    def _integrate_lumped(self, drive: "_Drive", t_s: np.ndarray, atol: np.ndarray) -> tuple:
+        """(grid, lumped voltages (classes, grid) [V], stats) of :attr:`circuit`.
+
+        One run per drive segment (the drive is linear on it, the solution smooth), on the
+        lumped circuit (one cell when all cells are identical) with its analytic Jacobian:
+        high-order Radau IIA collocation (:func:`collocate`) for small circuits, scipy's
+        Radau otherwise.  The dense output gives the voltages on the output times, the
+        kinks and the hold points.
+        """
+        sys_ = self.circuit
+        atol_c = (self.lump.T @ atol) / self.lump.sum(axis=0)
+        dt_out = float(np.median(np.diff(t_s)))
+        u = np.zeros(sys_.B.size)
+        times, values = [np.zeros(1)], [np.zeros((u.size, 1))]
+        stats = {"nfev": 0, "njev": 0, "nlu": 0, "segments": 0, "steps": 0, "rejected": 0}
+        colloc = u.size * COLLOCATION_STAGES <= COLLOCATION_MAX_UNKNOWNS and drive.restart
+        h0 = dt_out
+        for a, b in drive.segments():
+            seg_v = drive.segment(a, b)
+            tg = _hold_points(np.r_[a, drive.knots(t_s, a, b), b], self.hold_step_s)
+            if colloc:
+                pieces, st, h0 = collocate(sys_, seg_v, a, b, u, self.rtol, atol_c, h0)
+                ug = dense_values(pieces, tg)
+                ug[:, -1] = pieces[-1].Y[:, -1]
+            else:
+                ug, st = self._radau_segment(sys_, seg_v, a, b, u, atol_c, tg, drive, dt_out)
+            u = ug[:, -1].copy()
+            times.append(tg)
+            values.append(ug)
+            for k, v in st.items():
+                stats[k] = stats.get(k, 0) + v
+            stats["segments"] += 1
+        stats["lumped_states"] = int(u.size)
+        return np.concatenate(times), np.concatenate(values, axis=1), stats
+
+    def _radau_segment(self, sys_, seg_v, a, b, u, atol, tg, drive, dt_out) -> tuple:
+        """(values at ``tg``, counts) of one scipy Radau run of ``sys_`` on [a, b] [s]."""
+        from scipy.integrate import solve_ivp
+
+        method = _small_radau() if u.size <= SMALL_RADAU_MAX_STATES else self.integrator
+        res = solve_ivp(lambda t, y: sys_.rhs(t, y, seg_v(t)), (a, b), u, method=method,
+                        dense_output=True, rtol=self.rtol, atol=atol,
+                        jac=lambda t, y: sys_.jacobian(t, y, seg_v(t)),
+                        max_step=drive.max_step_all if not drive.restart else np.inf,
+                        first_step=min(dt_out, b - a) * 1e-3)
+        _check(res, a, b)
+        ug = res.sol(tg)
+        ug[:, -1] = res.y[:, -1]
+        return ug, {k: int(getattr(res, k)) for k in ("nfev", "njev", "nlu")}
+
+    def _lumped_charges(self, U: np.ndarray) -> np.ndarray:
+        """Strain charges [C] of the representative cells (one per cell class) from the lumped
+        voltages ``U`` (classes, T) [V]: S v + sum_k Pq[k-1] v^(k+1) with v = lump @ U."""
+        rep = self._cell_rep
+        q = (self.S[rep] @ self.lump) @ U
+        p = U
+        for k in range(self.K):
+            p = p * U
+            q += (self.Pq[k][rep] @ self.lump) @ p
+        return q
+
+    def _mechanical_modal(self, grid: np.ndarray, U: np.ndarray, idx: np.ndarray, names: list[str]) -> dict:
+        """Beam / lag outputs on grid[idx] from the lumped voltages ``U`` on ``grid`` (exact
+        modal, first-order hold on the charges).
+
+        Cells with equal charges (identical cells) enter once, with their input columns summed.
+        """
         names = [n for n in names if n in self._mech_readouts]
         if not names:
             return {}
@@ -410,10 +782,12 @@ class NonlinearSolver:
             rows = np.cumsum([0] + [c.shape[0] for c in Cs])
             self._mech_cache[key] = (np.vstack(Cs), rows)
         C, rows = self._mech_cache[key]
-        Y = self._mech.simulate(grid, self.disc.cell_charges(Vs), C)[:, idx]
+        Y = self._mech_lumped.simulate(grid, self._lumped_charges(U), C)[:, idx]
         return {n: Y[a:b] for n, a, b in zip(names, rows[:-1], rows[1:])}
 
     def _readouts(self, X: np.ndarray, V: np.ndarray, names: list[str], grid=None, idx=None) -> dict[str, np.ndarray]:
+        """Named outputs on grid[idx] from the integrated states ``X`` (lumped voltages with
+        mechanics="modal", the full state otherwise) and the drive ``V`` [V] on ``grid``."""
         d = self.disc
         out: dict[str, np.ndarray] = {}
         if self.mechanics == "modal":
@@ -421,7 +795,10 @@ class NonlinearSolver:
                     or (n == "kappa_1_m" and d.strain_lag_s is not None)]
             out.update(self._mechanical_modal(grid, X, idx, mech))
             names = [n for n in names if n not in mech]
-        X, V = X[:, idx], V[idx]
+            X = self.lump @ X[:, idx]
+        else:
+            X = X[:, idx]
+        V = V[idx]
         Vs = X[:self.ns]
         q = None
         for n in names:
@@ -459,10 +836,11 @@ class NonlinearSolver:
         if self._modal is not None:
             return self._modal.response(wave, t_s, outputs)
         t_s = np.asarray(t_s, dtype=float)
-        grid, X, V, idx, stats = self.integrate(wave, t_s)
-        self.last_stats = stats
         inner, finish = deflection_readout_plan(self.disc, list(outputs))
-        out = finish(self._readouts(X, V, inner, grid, idx))
+        with single_blas_thread():
+            grid, X, V, idx, stats = self.integrate(wave, t_s, lumped=True)
+            out = finish(self._readouts(X, V, inner, grid, idx))
+        self.last_stats = stats
         out["voltage_V"] = V[idx]
         return out
 
@@ -491,7 +869,7 @@ def _hold_points(knots: np.ndarray, hold_step_s: float, min_points: int = 32) ->
     span = knots[-1] - knots[0]
     h = min(hold_step_s, span / min_points) if span > 0 else hold_step_s
     d = np.diff(knots)
-    k = np.maximum(1, np.ceil(d / h * (1 - 1e-12)).astype(int))
+    k = np.maximum(1, np.ceil(d / h * (1 - 1e-9)).astype(int))   # output steps that rounding made longer than h by < 1e-9: one part
     start = np.repeat(knots[:-1], k)
     frac = (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k) + 1) / np.repeat(k, k)
     return start + frac * np.repeat(d, k)
@@ -507,3 +885,90 @@ def _kinks(tp: np.ndarray, vp: np.ndarray) -> np.ndarray:
     between = vp[:-2] + w * (vp[2:] - vp[:-2])
     keep = np.r_[True, np.abs(vp[1:-1] - between) > tol, True]
     return tp[keep]
+
+
+def _check(res, lo: float, hi: float) -> None:
+    """Raise SimulationError when a solve_ivp run on [lo, hi] s failed."""
+    if not res.success:
+        raise SimulationError(f"non-linear integration failed on [{lo:.6g}, {hi:.6g}] s: {res.message}")
+
+
+def _count(stats: dict, res) -> None:
+    """Add a solve_ivp run's evaluation counts to ``stats``."""
+    for k in ("nfev", "njev", "nlu"):
+        stats[k] += int(getattr(res, k))
+    stats["segments"] += 1
+
+
+class _Drive:
+    """The drive on [0, T] [s] as the integration sees it: segments between its kinks (or
+    one segment when there are more than MAX_RESTARTS), a linear form on each, its values."""
+
+    def __init__(self, wave: Waveform, T: float):
+        self.wave, self.T = wave, T
+        self.exact_pwl = type(wave).breakpoints is Waveform.breakpoints
+        if self.exact_pwl:
+            self.tp, self.vp = wave.pwl(T)
+            bp = _kinks(self.tp, self.vp)   # collinear samples (plateaus of a sampled drive) need no restart
+        else:
+            bp = np.asarray(wave.breakpoints(T), dtype=float)
+        bp = np.unique(np.r_[0.0, bp[(bp > 0) & (bp < T)], T])
+        bp = bp[np.r_[True, np.diff(bp) > 1e-9 * T]]
+        bp[-1] = T
+        self.kinks = bp
+        self.restart = bp.size - 1 <= MAX_RESTARTS
+        self.max_step_all = np.inf if self.restart else float(np.min(np.diff(bp)))
+
+    def segments(self) -> list[tuple[float, float]]:
+        """(start, end) [s] of each integration run."""
+        bp = self.kinks if self.restart else np.array([0.0, self.T])
+        return list(zip(bp[:-1].tolist(), bp[1:].tolist()))
+
+    def knots(self, t_s: np.ndarray, a: float, b: float) -> np.ndarray:
+        """Output times and kinks strictly inside (a, b) [s], sorted."""
+        inside = t_s[(t_s > a) & (t_s < b)]
+        if self.restart:
+            return inside
+        k = self.kinks[(self.kinks > a) & (self.kinks < b)]
+        return np.unique(np.r_[inside, k])
+
+    def segment(self, a: float, b: float):
+        """V(t) [V] on the segment [a, b] (exactly linear there when the drive is)."""
+        if self.exact_pwl and self.restart:
+            va, vb = float(np.interp(a, self.tp, self.vp)), float(np.interp(b, self.tp, self.vp))
+            slope = (vb - va) / (b - a)
+            return lambda t: va + slope * (t - a)
+        if self.exact_pwl:
+            return lambda t: np.interp(t, self.tp, self.vp)
+        return lambda t: np.asarray(self.wave(t), dtype=float)
+
+    def values(self, t: np.ndarray) -> np.ndarray:
+        """The drive [V] at the times ``t`` [s]."""
+        if self.exact_pwl:
+            return np.interp(t, self.tp, self.vp)
+        return np.asarray(self.wave(t), dtype=float)
+
+
+_SMALL_RADAU = None
+
+
+def _small_radau():
+    """scipy's Radau with the Newton matrices inverted once per factorisation: for the small
+    dense circuit a matrix product per Newton solve replaces scipy's LU wrappers (their
+    Python overhead dominates at a few states)."""
+    global _SMALL_RADAU
+    if _SMALL_RADAU is None:
+        from scipy.integrate import Radau
+
+        class SmallRadau(Radau):
+            def __init__(self, *args, **kwargs):
+                super().__init__(*args, **kwargs)
+
+                def lu(A):
+                    self.nlu += 1
+                    return np.linalg.inv(A)
+
+                self.lu, self.solve_lu = lu, (lambda inv, b: inv @ b)
+
+        _SMALL_RADAU = SmallRadau
+    return _SMALL_RADAU

@@ -1,0 +1,72 @@
+"""Fast non-linear path (circuit alone by collocation, one cell when cells are identical,
+exact modal beam) against the full integration of the physical state vector."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.model.waveforms import PiecewiseLinear
+from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
+from pyactuator.solvers.native import time_grid
+from pyactuator.solvers.nonlinear import NonlinearSolver, node_lumping
+
+NAMES = ["current_A", "tip_displacement_m"]
+
+
+def square_drive(amplitude_V: float, half_period_s: float, duration_s: float, ramp_s: float = 1e-6):
+    """A measured-style square drive: PiecewiseLinear plateaus joined by ``ramp_s`` ramps."""
+    t, v, level = [0.0], [0.0], amplitude_V
+    for k in range(1, int(duration_s / half_period_s) + 1):
+        s = k * half_period_s - 0.5 * half_period_s
+        t += [s - ramp_s, s]
+        v += [v[-1], level]
+        level = -level
+    return PiecewiseLinear(np.r_[t, duration_s + 1.0], np.r_[v, v[-1]])
+
+
+def peak_errors(a: dict, b: dict) -> dict:
+    """Largest deviation of each output as a fraction of the reference's peak."""
+    return {n: float(np.max(np.abs(a[n] - b[n])) / np.max(np.abs(b[n]))) for n in NAMES}
+
+
+@pytest.fixture
+def beta_params(paper):
+    return paper.with_effect_parameters("nonlinear_capacitance", beta_1_V2=0.3)
+
+
+def test_identical_cells_are_integrated_as_one(beta_params):
+    solver = NonlinearSolver(ActuatorModel(beta_params, ["nonlinear_capacitance"]).discretise(10))
+    assert solver.circuit.B.size == 1 and solver.lump.shape == (10, 1)
+    assert np.array_equal(node_lumping(solver.electrical), np.zeros(10, dtype=int))
+
+
+def test_sheet_resistance_keeps_every_cell(beta_params):
+    p = beta_params.replace(sheet_resistance_ohm_sq=20.0)
+    solver = NonlinearSolver(ActuatorModel(p, ["nonlinear_capacitance"]).discretise(10))
+    assert solver.circuit is solver.electrical                     # no one-cell shortcut
+    assert np.array_equal(solver.lump, np.eye(10))
+    assert len(set(node_lumping(solver.electrical).tolist())) == 10
+
+
+@pytest.mark.parametrize("sheet", [0.0, 20.0], ids=["identical_cells", "sheet_resistance"])
+def test_fast_path_matches_the_full_integration(beta_params, sheet):
+    """Fit options (rtol 1e-6) vs the full state vector (circuit + beam) at rtol 1e-10: <= 1e-6 of the peak."""
+    disc = ActuatorModel(beta_params.replace(sheet_resistance_ohm_sq=sheet), ["nonlinear_capacitance"]).discretise(10)
+    wave, t = square_drive(1.5, 2.0, 6.0), time_grid(6.0, 1e-2)
+    ref = NonlinearSolver(disc, mechanics="ivp", rtol=1e-10).response(wave, t, NAMES)
+    fast = NonlinearSolver(disc, **FIT_NONLINEAR_OPTIONS)
+    out = fast.response(wave, t, NAMES)
+    assert fast.last_stats["lumped_states"] == (1 if sheet == 0 else 10)
+    assert max(peak_errors(out, ref).values()) < 1e-6
+
+
+def test_one_cell_shortcut_is_exact(beta_params):
+    disc = ActuatorModel(beta_params, ["nonlinear_capacitance", "strain_lag"]).discretise(6)
+    wave, t = square_drive(1.5, 2.0, 4.0), time_grid(4.0, 1e-2)
+    names = NAMES + ["q_C", "u_V"]
+    one = NonlinearSolver(disc).response(wave, t, names)
+    every = NonlinearSolver(disc, lumping=False).response(wave, t, names)
+    for n in names:
+        assert np.max(np.abs(one[n] - every[n])) <= 1e-9 * np.max(np.abs(every[n])), n
