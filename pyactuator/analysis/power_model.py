@@ -93,10 +93,9 @@ class PowerModel:
         self.nx = ns + nl + 2 * nb
         if self.A.shape[0] != self.nx:
             raise SimulationError(f"state size {self.A.shape[0]} != expected {self.nx}")
-        self.voltages = slice(0, ns)
-        self.lag = slice(ns, ns + nl)
-        self.displacements = slice(ns + nl, ns + nl + nb)
-        self.velocities = slice(ns + nl + nb, ns + nl + 2 * nb)
+        layout = disc.state_layout
+        self.voltages, self.lag = layout.electrical, layout.lag
+        self.displacements, self.velocities = layout.displacements, layout.velocities
 
     def _build_circuit_maps(self, disc) -> None:
         """Resistor incidence, KCL at the capacitor nodes and the clamp, node voltages from the MNA."""

@@ -5,7 +5,7 @@ a :class:`Discretisation` with N cells: the electrochemical circuit (:mod:`pyact
 the beam (:mod:`pyactuator.model.beam`) and the charge-to-curvature map of the coupling
 (eqs. 2.13-2.14).  Both solver backends consume a Discretisation.
 
-Coupling readings (DESIGN.md section 2):
+Coupling readings (docs/model.md section 2):
 
 ``"curvature"`` (default)
     free curvature kappa_a = 2 alpha rho_c / h, mesh independent; rho_c = q_k / (w h dx).
@@ -107,6 +107,33 @@ class ActuatorModel:
         return Discretisation(self, ckt, beam)
 
 
+@dataclass(frozen=True)
+class StateLayout:
+    """Where each part of the state vector lives: ``[capacitor node voltages | strain-lag
+    curvatures | beam DOFs | beam DOF velocities]`` (units V, 1/m, m or rad, m/s or rad/s)."""
+
+    electrical: slice
+    lag: slice
+    displacements: slice
+    velocities: slice
+
+    @classmethod
+    def of(cls, voltages: int, lag: int, beam_dofs: int) -> "StateLayout":
+        """The layout for the given numbers of capacitor nodes, lag states and beam DOFs."""
+        a, b, c = voltages, voltages + lag, voltages + lag + beam_dofs
+        return cls(slice(0, a), slice(a, b), slice(b, c), slice(c, c + beam_dofs))
+
+    @property
+    def size(self) -> int:
+        """Length of the state vector."""
+        return self.velocities.stop
+
+    @property
+    def mechanical(self) -> slice:
+        """Every state after the electrical ones (lag and beam)."""
+        return slice(self.electrical.stop, self.size)
+
+
 @dataclass
 class Discretisation:
     """An N-cell actuator: circuit + beam + coupling map, ready for a solver.
@@ -145,7 +172,8 @@ class Discretisation:
         return [(c, col[c.node]) for c in self.circuit.capacitors if not c.is_linear]
 
     def cell_charges(self, state_V: np.ndarray) -> np.ndarray:
-        """Cell strain charges q_k [C] (N, ...) from capacitor node voltages (ns, ...), non-linear capacitors included."""
+        """Cell strain charges q_k [C] (N, ...) from capacitor node voltages (ns, ...), non-linear capacitors
+        included."""
         Vs = np.asarray(state_V, dtype=float)
         q = np.tensordot(self.charge_map, Vs, axes=1)
         for c, i in self.nonlinear_capacitors:
@@ -195,6 +223,12 @@ class Discretisation:
         taus = [t for t in taus if t is not None]
         return taus[0] if taus else None
 
+    @property
+    def state_layout(self) -> StateLayout:
+        """The slices of the state vector of :meth:`state_space` (one object for every solver)."""
+        lag = self.cells if self.strain_lag_s is not None else 0
+        return StateLayout.of(len(self.mna.state_nodes), lag, beam_dofs(self.beam))
+
     def state_space(self) -> tuple[np.ndarray, np.ndarray, list[str]]:
         """Physical-coordinate state equations dx/dt = A x + B V of the linear model.
 
@@ -216,11 +250,11 @@ class Discretisation:
         electrical rows), so with non-linear capacitors ``dx/dt = A_x x + E q(v) + B V``
         where A_x is A without those columns.  Used by :mod:`pyactuator.solvers.nonlinear`.
         """
-        mna, beam = self.mna, self.beam
-        ns, nb, n = len(mna.state_nodes), beam_dofs(beam), self.cells
+        mna, beam, n = self.mna, self.beam, self.cells
+        layout = self.state_layout
+        ns, nb, nl, size = layout.electrical.stop, layout.displacements.stop - layout.displacements.start, \
+            layout.lag.stop - layout.lag.start, layout.size
         lag = self.strain_lag_s
-        nl = n if lag is not None else 0
-        size = ns + nl + 2 * nb
         A = np.zeros((size, size))
         B = np.zeros(size)
         A[:ns, :ns] = -mna.G_eff / mna.C_s[:, None]
@@ -231,7 +265,7 @@ class Discretisation:
             E[ns:ns + n] = self.curvature_per_charge * np.eye(n) / lag
             A[ns:ns + n, :ns] = kappa_from_v / lag
             A[ns:ns + n, ns:ns + n] = -np.eye(n) / lag
-        iv, iw = ns + nl, ns + nl + nb
+        iv, iw = layout.displacements.start, layout.velocities.start
         m = beam.mass_diagonal
         force = beam.active_force_operator @ self.beam_map                 # (nb, N) per curvature
         A[iv:iw, iw:] = np.eye(nb)

@@ -479,15 +479,17 @@ class NonlinearSolver:
         d = self.disc
         mna = d.mna
         A, B, names, E = d.state_space_charge_form()
-        ns, n = len(mna.state_nodes), d.cells
+        layout = d.state_layout
+        el, mech = layout.electrical, layout.mechanical
+        ns, n = el.stop, d.cells
         self.state_names = names
         self.ns = ns
-        self.size = A.shape[0]
-        self.A_ee = A[:ns, :ns].copy()
-        self.B_e = B[:ns].copy()
-        self.A_mm = A[ns:, ns:].copy()
-        self.E_m = E[ns:].copy()
-        if np.any(B[ns:]):
+        self.size = layout.size
+        self.A_ee = A[el, el].copy()
+        self.B_e = B[el].copy()
+        self.A_mm = A[mech, mech].copy()
+        self.E_m = E[mech].copy()
+        if np.any(B[mech]):
             raise SimulationError("internal: the drive must enter the electrical states only")
         self.C_s = mna.C_s.copy()
         self.S = d.charge_map.copy()
@@ -507,7 +509,7 @@ class NonlinearSolver:
         J0 = np.zeros((self.size, self.size))
         J0[ns:, ns:] = self.A_mm
         self._J0 = J0
-        self._EmS = self.E_m @ self.S
+        self._charge_input_at_0V = self.E_m @ self.S
         # readout maps
         ro = d.electrical_readouts()
         self._electrical = {k: ro[k] for k in ("current_A", "u_V", "i_A")}
@@ -589,7 +591,7 @@ class NonlinearSolver:
             out[ns:] = self.A_mm @ x[ns:] + self.E_m @ self._charges(v)
         else:
             out[:ns] = g
-            out[ns:] = self.A_mm @ x[ns:] + self._EmS @ v
+            out[ns:] = self.A_mm @ x[ns:] + self._charge_input_at_0V @ v
         return out
 
     def rhs_electrical(self, t: float, v: np.ndarray, V: float) -> np.ndarray:
@@ -614,7 +616,7 @@ class NonlinearSolver:
             J[ns:, :ns] = self.E_m @ self._charge_jacobian(v)
         else:
             J[:ns, :ns] = self.A_ee
-            J[ns:, :ns] = self._EmS
+            J[ns:, :ns] = self._charge_input_at_0V
         if self.sparse:
             import scipy.sparse as sp
 

@@ -33,7 +33,7 @@ def _half_periods(m: Measurement):
     return full, float(full_len)
 
 
-def _sig(effects: Sequence[str]) -> dict[str, str]:
+def _signatures(effects: Sequence[str]) -> dict[str, str]:
     from pyactuator.model.effects import registry
 
     reg = registry()
@@ -45,7 +45,7 @@ def _tau_fit(model: ActuatorModel) -> float:
     return (p.electrochemical.through_resistance_ohm + p.flat()["contact_resistance_ohm"]) * p.electrochemical.capacitance_F
 
 
-def _fold(y: np.ndarray, segs, sign_of) -> tuple[np.ndarray, int]:
+def _switch_aligned_mean(y: np.ndarray, segs, sign_of) -> tuple[np.ndarray, int]:
     """Mean over half periods of sign * y, aligned at the first sample after the switch."""
     L = min(b - a for _, a, b in segs) + 1
     acc = np.zeros(L)
@@ -59,7 +59,7 @@ def _fold(y: np.ndarray, segs, sign_of) -> tuple[np.ndarray, int]:
         return acc / np.where(cnt > 0, cnt, np.nan), int(cnt.max())
 
 
-def _alike(segs):
+def _same_size_half_periods(segs):
     """The half periods whose voltage step is the most common one (drops the first one from rest)."""
     if not segs:
         return segs
@@ -164,9 +164,9 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
             def per_volt(sw):
                 return math.copysign(1.0, sw.after_V - sw.before_V) / abs(sw.after_V - sw.before_V)
 
-            alike = _alike(segs)
+            alike = _same_size_half_periods(segs)
             if alike:
-                fy, nh = _fold(y, alike, per_volt)
+                fy, nh = _switch_aligned_mean(y, alike, per_volt)
                 step_V = float(np.mean([abs(sw.after_V - sw.before_V) for sw, _, _ in alike]))
                 level_V = float(np.mean([abs(sw.after_V) for sw, _, _ in alike]))
                 fits = _tail_fits(np.arange(fy.size) * dt, fy, s_i / step_V / math.sqrt(max(nh, 1)), tau)
@@ -260,7 +260,7 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
                f"second, longer time constant (> {1.5 * t1:.2g} s; not resolved within a half period)")
             + f"; one exponential to a plateau leaves chi^2 larger by {fits['chi_one'] - fits['chi_two']:.0f} "
             f"({z_tail:.0f} sigma): a second, slower charging path (ion_diffusion)",
-            effs, float(t2), "s", float(z_tail), _sig(effs)))
+            effs, float(t2), "s", float(z_tail), _signatures(effs)))
     elif best_plateau is not None:
         z, fits, step_V, level_V, src = best_plateau
         P = fits["one"][0]
@@ -275,7 +275,7 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
                 f"of {plateau * 1e6:.3g} uA at the +/-{level_V:.3g} V level (V / I = {level_V / plateau:.3g} ohm; "
                 f"mean {end_uA:.3g} uA over the last 10 % of the half periods, RC tail included; {z:.0f} sigma): "
                 "a steady current through the membrane (leakage)",
-                effs, float(plateau), "A", float(z), _sig(effs)))
+                effs, float(plateau), "A", float(z), _signatures(effs)))
         else:
             feats.append(Feature(
                 "end_current",
@@ -298,7 +298,7 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
                 f"{pm_ * 1e3:.4g} mA per volt of step (1/R_fit = {1e3 / R:.4g} mA/V; {abs(z):.0f} sigma)"
                 + (": a resistance in series with the double layer that the fit cannot place (contact or "
                    "surface resistance)" if lower else ""),
-                effs, rel, "", float(z), _sig(effs)))
+                effs, rel, "", float(z), _signatures(effs)))
     # ---------------------------------------------------------------- early decay shape
     if n1 and n2 and sig_i:
         s_i = float(np.mean(sig_i))
@@ -313,7 +313,7 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
                 f"more slowly afterwards ({m2 * 1e6:+.3g} uA from {tau / 3:.2g} to {2 * tau:.2g} s, {z2:.0f} sigma): "
                 "resistance distributed along or in series with the electrodes (surface or contact resistance), unless "
                 "the baseline bends this way to fit another missing effect",
-                effs, m1, "A", float(min(abs(z1), z2)), _sig(effs)))
+                effs, m1, "A", float(min(abs(z1), z2)), _signatures(effs)))
         elif z1 >= FEATURE_Z and z2 <= -FEATURE_Z:
             feats.append(Feature(
                 "early_decay",
@@ -342,7 +342,7 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
                     effs = ["leakage"]
                     text = (f"displacement leads the delivered charge by ~{-mean:.3g} s beyond the model ({-z:.0f} "
                             "sigma): part of the charge keeps flowing without straining (leakage)")
-                feats.append(Feature("displacement_lag", text, effs, mean, "s", float(z), _sig(effs)))
+                feats.append(Feature("displacement_lag", text, effs, mean, "s", float(z), _signatures(effs)))
     # ---------------------------------------------------------------- amplitude dependence
     for rows, what, unit_scale, unit, effs in ((charge_rows, "charge per volt of step in a half period", 1e3, "mC/V",
                                                 ["nonlinear_capacitance"]),
@@ -369,7 +369,7 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
                 + (": a voltage-dependent capacitance (nonlinear_capacitance)" if what.startswith("charge") else
                    (": sub-linear displacement at large amplitude (large_deflection)" if vd < 0 and
                     "large_deflection" in effs else "")),
-                effs, float(vd / ref), "", float(z), _sig(effs)))
+                effs, float(vd / ref), "", float(z), _signatures(effs)))
     # ---------------------------------------------------------------- drift and periodic disturbance
     other = fit if outside_fit is None else outside_fit
     prefix = ""

@@ -123,15 +123,23 @@ def _white_noise_of(y: np.ndarray, given: float | None, channel: str) -> ARNoise
     return white_noise(max(s, floor) if math.isfinite(s) else max(floor, 1e-30), "second differences")
 
 
-def _noise_of(meas: Measurement, drive, y: np.ndarray, given, channel: str, mode: str) -> ARNoise:
+def _noise_of(meas: Measurement, drive, y: np.ndarray, given, channel: str, mode: str,
+              notes: list[str]) -> ARNoise:
     """Given sigma (white); else, with ``auto`` and a drive with detected steps, the AR(p)
     noise of the data between the switches (:func:`estimate_noise`); else white noise of
-    the robust second-difference sigma (replaced after a first pass by the residual's AR)."""
-    if given is None and mode == "auto" and drive.hold == "auto" and drive.steps.size:
-        try:
-            return estimate_noise(meas.t_s, y, drive.steps)
-        except ValueError:
-            pass
+    the robust second-difference sigma (replaced after a first pass by the residual's AR,
+    which says so in ``notes``)."""
+    where = meas.source or "measurement"
+    if given is None and mode == "auto":
+        if drive.hold == "auto" and drive.steps.size:
+            try:
+                return estimate_noise(meas.t_s, y, drive.steps)
+            except ValueError as exc:
+                notes.append(f"{where} {channel}: {exc}; noise estimated from the residual of a first fit instead "
+                             "(it absorbs any misfit of the model)")
+        else:
+            notes.append(f"{where} {channel}: no switches to estimate the noise between: noise estimated from the "
+                         "residual of a first fit (it absorbs any misfit of the model)")
     return _white_noise_of(y, given, channel)
 
 
@@ -154,7 +162,7 @@ def _files(meas: list[Measurement], model: ActuatorModel, channels, weights_list
             noise = {c: noise_list[j][c] for c in use}
         drive = m.sampled_drive(drive_hold)
         if noise_list is None:
-            noise = {c: _noise_of(m, drive, data[c], weights_list[j].get(c), c, noise_mode) for c in use}
+            noise = {c: _noise_of(m, drive, data[c], weights_list[j].get(c), c, noise_mode, notes) for c in use}
         fit_delay = drive.has_unknown_instants and instrument.drive_delay and instrument.given_delay(j) is None
         files.append(FileData(m, drive, use, data, masks, noise, solver_outputs(use), fits_delay=fit_delay))
     return files
@@ -169,8 +177,11 @@ def _as_weights(weights, count: int) -> list[dict]:
     return out
 
 
-def residual_noise(problem: FitProblem, ev: Evaluation, source: str = "residual") -> list[dict[str, ARNoise]]:
-    """AR(p) noise model of every file's and channel's residual at ``ev`` (model + offset - data)."""
+def residual_noise(problem: FitProblem, ev: Evaluation, source: str = "residual",
+                   notes: list[str] | None = None) -> list[dict[str, ARNoise]]:
+    """AR(p) noise model of every file's and channel's residual at ``ev`` (model + offset - data);
+    channels whose noise was given or estimated from the data alone keep it."""
+    notes = [] if notes is None else notes
     out = []
     for f, o, off in zip(problem.files, ev.outputs, ev.offsets):
         d = {}
@@ -182,7 +193,8 @@ def residual_noise(problem: FitProblem, ev: Evaluation, source: str = "residual"
             r = o[c][mk] + off[c] - f.data[c][mk]
             try:
                 model = fit_ar(r, source=source)
-            except ValueError:
+            except ValueError as exc:
+                notes.append(f"{f.source or 'measurement'} {c}: {exc}: white noise of the robust sigma assumed")
                 d[c] = f.noise[c]
                 continue
             span = float(np.max(f.data[c][mk]) - np.min(f.data[c][mk]))
@@ -258,7 +270,8 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
                        + ", ".join(f"{p.name} = {p.start:g}" for p in fps))
     provisional = any(f.noise[c].source == "second differences" for f in files for c in f.channels)
     if noise == "auto" and provisional and status != "interrupted":
-        problem = FitProblem(_with_noise(files, residual_noise(problem, run.best)), model, fps, instrument, cells,
+        problem = FitProblem(_with_noise(files, residual_noise(problem, run.best, notes=notes)), model, fps, instrument,
+                             cells,
                              layout, problem.solver_options)
         first_nfev, first_njev = run.nfev, run.njev
         run, status, message = _run(problem, run.best.x, opts, progress, t_start)
