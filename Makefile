@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 OUT    := demo-output
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: demo test ngspice venv bench netlists clean
+.PHONY: demo test lint ngspice venv bench netlists clean
 
 ngspice:
 	@if command -v ngspice >/dev/null 2>&1 && ldconfig -p | grep -q 'libngspice.so.0'; then \
@@ -19,7 +19,7 @@ ngspice:
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -35,11 +35,14 @@ demo: ngspice $(STAMP)
 test: ngspice $(STAMP)
 	$(PY) -m pytest -q
 
+lint: $(STAMP)
+	$(VENV)/bin/ruff check pyactuator tests benchmarks examples
+
 bench: ngspice $(STAMP)
 	$(PY) benchmarks/run.py
 
 netlists: $(STAMP)
-	$(PY) -m pyactuator.cli netlist-refresh netlists
+	$(PY) -m pyactuator netlist --refresh-paper netlists
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache

@@ -53,12 +53,14 @@ def main() -> int:
     print(__doc__.split("\n\n")[0])
     run(3, 1e-2, 1.0)             # warm-up: imports and first calls
     print(f"{'N':>6s}{'samples':>9s}{'step':>8s}{'simulation':>12s}{'analysis':>10s}{'ratio':>7s}  "
-          f"{'integration':12s}{'elec. bal.':>11s}{'mech. bal.':>11s}{'pointwise':>11s}   analysis: fields / integration / junctions")
+          f"{'integration':12s}{'elec. bal.':>11s}{'mech. bal.':>11s}{'pointwise':>11s}"
+          "   analysis: fields / integration / junctions")
     for cells, step in CASES:
         r = run(cells, step)
         p = r["parts"]
         print(f"{r['cells']:6d}{r['samples']:9d}{r['step']:8.0e}{r['sim']:11.3f}s{r['analysis']:9.3f}s"
-              f"{r['analysis'] / r['sim']:7.2f}  {r['integration']:12s}{r['e']:11.1e}{r['m']:11.1e}{r['pointwise']:11.1e}"
+              f"{r['analysis'] / r['sim']:7.2f}  {r['integration']:12s}"
+              f"{r['e']:11.1e}{r['m']:11.1e}{r['pointwise']:11.1e}"
               f"   {p['fields_s']:.3f} / {p['integration_s']:.3f} / {p['junctions_s']:.3f} s", flush=True)
     return 0
 

@@ -65,7 +65,8 @@ def main() -> int:
         t_sub = best(lambda: sub.run(deck, vectors), repeat)
         print(f"{n:5d} {gen * 1e3:7.1f}ms {plain:10.3f}s {t_py:8.3f}s {t_sub:8.3f}s "
               f"{t_py / plain:14.2f} {t_sub / plain:14.2f} {mem_plain:8.0f}MB {mem_py:10.0f}MB", flush=True)
-    print("(every run stores only the requested vectors (.save); mem plain: peak RSS of the largest ngspice child so far; mem PySpice: growth of this process's peak RSS)")
+    print("(every run stores only the requested vectors (.save); mem plain: peak RSS of the largest ngspice "
+          "child so far; mem PySpice: growth of this process's peak RSS)")
     return 0
 
 

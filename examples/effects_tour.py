@@ -42,7 +42,8 @@ def main(argv=None) -> int:
     fig, axes = plt.subplots(len(BUILTIN) + 1, 3, figsize=(13, 2.2 * (len(BUILTIN) + 1)))
     t = base.t_s
     print(f"{'effect':22s} {'peak i [mA]':>11s} {'max change':>10s} {'peak tip [um]':>13s} {'max change':>10s}")
-    print(f"{'(baseline)':22s} {base.current_A.max() * 1e3:11.4f} {'':>10s} {base.tip_displacement_m.max() * 1e6:13.3f}")
+    print(f"{'(baseline)':22s} {base.current_A.max() * 1e3:11.4f} {'':>10s} "
+          f"{base.tip_displacement_m.max() * 1e6:13.3f}")
     for row, name in zip(axes, BUILTIN):
         sol = run(params, [name])
         di = (sol.current_A - base.current_A) / np.abs(base.current_A).max() * 100

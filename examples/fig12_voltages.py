@@ -30,14 +30,16 @@ def main(argv=None) -> int:
         sol = sim.solve(pa.SquareWave(v, 0.05), duration_s=40.0, step_s=2e-3)
         top.plot(sol.t_s, sol.current_A * 1e3, label=f"+/-{v:g} V")
         peaks.append(np.max(np.abs(sol.tip_displacement_m)))
-    top.set(xlabel="time [s]", ylabel="clamp current [mA]", title="6400 x 2000 x 200 um (assumed width, thickness), 0.05 Hz")
+    top.set(xlabel="time [s]", ylabel="clamp current [mA]",
+            title="6400 x 2000 x 200 um (assumed width, thickness), 0.05 Hz")
     top.legend()
     bottom.plot(VOLTAGES, np.array(peaks) * 1e6, "o-")
     bottom.set(xlabel="drive amplitude [V]", ylabel="max tip displacement [um]")
     for a in (top, bottom):
         a.grid(alpha=0.3)
     path = save_figure(fig, out / "fig12_voltages.png")
-    print(f"wrote {path}: max tip displacement " + ", ".join(f"{v:g} V -> {p * 1e6:.1f} um" for v, p in zip(VOLTAGES, peaks)))
+    peaks_text = ", ".join(f"{v:g} V -> {p * 1e6:.1f} um" for v, p in zip(VOLTAGES, peaks))
+    print(f"wrote {path}: max tip displacement {peaks_text}")
     return 0
 
 

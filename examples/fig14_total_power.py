@@ -29,7 +29,8 @@ def main(argv=None) -> int:
           f"(paper -2.8 mW), positive again at {back:.3f} s (paper 6.3 s); over 20 s the electrical domain "
           f"took {e.injected_J[-1] * 1e3:.3f} mJ and dissipated {e.dissipated_J[-1] * 1e3:.3f} mJ, the beam "
           f"dissipated {an.mechanical.dissipated_J[-1] * 1e9:.3g} nJ; balance residuals "
-          f"{an.balance['electrical']['relative']:.1e} (electrical), {an.balance['mechanical']['relative']:.1e} (mechanical)")
+          f"{an.balance['electrical']['relative']:.1e} (electrical), "
+          f"{an.balance['mechanical']['relative']:.1e} (mechanical)")
     return 0
 
 

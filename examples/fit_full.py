@@ -47,7 +47,8 @@ def main(argv=None) -> int:
     flat = truth.flat()
     print("\n  parameter                          true         fitted        (fitted - true) / sigma")
     for n in FREE:
-        print(f"  {n:32s} {flat[n]:12.5g} {res.values[n]:12.6g}   {(res.values[n] - flat[n]) / res.uncertainties[n]:+.2f}")
+        pull = (res.values[n] - flat[n]) / res.uncertainties[n]
+        print(f"  {n:32s} {flat[n]:12.5g} {res.values[n]:12.6g}   {pull:+.2f}")
     res.save_params(out / "fitted.toml")
     (out / "fit.json").write_text(json.dumps(res.to_dict(), indent=2))
     res.plot(out / "fit.png")

@@ -58,8 +58,8 @@ def main(argv=None) -> int:
         res = identify_damping(meas, paper, start_s=start)
         print(res.summary())
         print(f"  true: gamma = {gamma:.5g} 1/s, xi = {mech.damping_N_s_m2:g} N s/m^2; recovered xi "
-              f"{res.damping_N_s_m2:.4g} ({(res.damping_N_s_m2 - mech.damping_N_s_m2) / res.damping_uncertainty_N_s_m2:+.2f}"
-              " sigma)\n")
+              f"{res.damping_N_s_m2:.4g} "
+              f"({(res.damping_N_s_m2 - mech.damping_N_s_m2) / res.damping_uncertainty_N_s_m2:+.2f} sigma)\n")
         save_figure(plot_damping(res)[0].figure, out / f"decay_{name}.png")
     return 0
 

@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     runs = {port: paper_case(PAPER_SHEET_RESISTANCE_OHM_SQ, port=port) for port in ("mse", "tf")}
     plt = pyplot()
     fig, ax = plt.subplots(2, 2, figsize=(12, 8), constrained_layout=True)
-    for col, (port, (sol, an)) in enumerate(runs.items()):
+    for col, (port, (_sol, an)) in enumerate(runs.items()):
         m = an.mechanical
         a = ax[0, col]
         a.plot(an.t_s, 1e9 * m.injected_J, "b", label="injected (coupling port)")
@@ -42,9 +42,10 @@ def main(argv=None) -> int:
         a.set(title=f"{port.upper()}: mechanical energies", xlabel="time [s]", ylabel="energy [nJ]")
         a.legend(fontsize=8)
         a.grid(alpha=0.3)
-    for port, (sol, an) in runs.items():
+    for port, (_sol, an) in runs.items():
         ax[1, 0].semilogy(an.t_s, 100 * np.abs(an.efficiency_global), label=f"{port.upper()}: E_m,st / E_e,in")
-        ax[1, 0].semilogy(an.t_s, 100 * np.abs(an.efficiency_conversion), "--", label=f"{port.upper()}: E_m,in / E_e,in")
+        ax[1, 0].semilogy(an.t_s, 100 * np.abs(an.efficiency_conversion), "--",
+                          label=f"{port.upper()}: E_m,in / E_e,in")
     ax[1, 0].set(title="global and conversion efficiencies", xlabel="time [s]", ylabel="[%]", ylim=(1e-9, 1e-2))
     ax[1, 0].legend(fontsize=8)
     ax[1, 0].grid(alpha=0.3)
@@ -70,8 +71,10 @@ def main(argv=None) -> int:
     for name, fn in rows:
         print(f"{name:34s}{fn(a_mse):14.5g}{fn(a_tf):14.5g}")
     dI = np.max(np.abs(s_tf.current_A - s_mse.current_A)) / np.max(np.abs(s_mse.current_A))
+    tip_mse = s_mse.tip_displacement_m
+    d_tip = np.max(np.abs(s_tf.tip_displacement_m - tip_mse)) / np.max(np.abs(tip_mse))
     print(f"the back-coupling changes the clamp current by {dI:.2g} (relative) and the tip displacement by "
-          f"{np.max(np.abs(s_tf.tip_displacement_m - s_mse.tip_displacement_m)) / np.max(np.abs(s_mse.tip_displacement_m)):.2g}")
+          f"{d_tip:.2g}")
     return 0
 
 

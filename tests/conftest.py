@@ -1,20 +1,14 @@
-"""Shared fixtures and skips."""
+"""Shared fixtures (test modules import helpers from ``helpers``, never from here)."""
 
 from __future__ import annotations
 
-import shutil
-
 import pytest
 
+# Re-exported for the modules that still write ``from conftest import needs_ngspice``
+# (tests/test_nonlinear.py); new code imports them from ``helpers``.
+from helpers import needs_ngspice, ngspice_available  # noqa: F401
+
 from pyactuator.model.parameters import preset
-
-
-def ngspice_available() -> bool:
-    """True when the ngspice program is on PATH (the shared library comes with it on Debian)."""
-    return shutil.which("ngspice") is not None
-
-
-needs_ngspice = pytest.mark.skipif(not ngspice_available(), reason="ngspice not installed (make test installs it)")
 
 
 @pytest.fixture

@@ -25,8 +25,8 @@ import numpy as np
 from pyactuator.errors import ParameterError
 
 __all__ = ["INTEGRATIONS", "INTEGRATED_POWERS", "energy_time_grid", "with_breakpoints", "check_breakpoints",
-           "interval_steps", "check_integration", "resolve_integration", "derivatives_needed", "exact_interval_energies",
-           "hermite_intervals", "trapezoid_intervals", "cumulative", "interval_energies"]
+           "interval_steps", "check_integration", "resolve_integration", "derivatives_needed",
+           "exact_interval_energies", "hermite_intervals", "trapezoid_intervals", "cumulative", "interval_energies"]
 
 INTEGRATIONS = ("auto", "exact", "mixed", "hermite", "trapezoid")
 
@@ -329,9 +329,9 @@ def interval_energies(pm, integration: str, totals: dict, d_states: dict, d_driv
         energies.setdefault("e_to_mech", np.zeros(t.size - 1))
         return energies
     if integration in ("hermite", "mixed"):
-        energies = {k: hermite_intervals(totals[k][None], d_states[k][None], d_drive[k][None], h, slope)[0]
-                    for k in INTEGRATED_POWERS}
-        if integration == "mixed":   # the beam's unresolved fast modes make derivative corrections noise
-            energies.update({k: trapezoid_intervals(totals[k], h) for k in ("m_in", "m_diss")})
-        return energies
+        # "mixed": the beam's unresolved fast modes make derivative corrections noise, so m_in and
+        # m_diss use the trapezoid rule (and their derivatives are not computed: never read them)
+        corrected = derivatives_needed(integration, INTEGRATED_POWERS)
+        return {k: hermite_intervals(totals[k][None], d_states[k][None], d_drive[k][None], h, slope)[0]
+                if k in corrected else trapezoid_intervals(totals[k], h) for k in INTEGRATED_POWERS}
     return {k: trapezoid_intervals(totals[k], h) for k in INTEGRATED_POWERS}

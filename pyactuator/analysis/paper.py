@@ -168,5 +168,6 @@ def paper_comparison(sheet_resistance_ohm_sq: float = PAPER_SHEET_RESISTANCE_OHM
     if analysis is None:
         _, analysis = paper_case(sheet_resistance_ohm_sq, cells, coupling=coupling, layout=layout)
     n = paper_numbers(analysis)
-    tag = f"R_sq={analysis.meta.get('sheet_resistance_ohm_sq', sheet_resistance_ohm_sq):g} ohm/sq, N={cells}, {coupling}"
+    r_sq = analysis.meta.get("sheet_resistance_ohm_sq", sheet_resistance_ohm_sq)
+    tag = f"R_sq={r_sq:g} ohm/sq, N={cells}, {coupling}"
     return _informational_rows(n, tag) + _checked_rows(n, analysis.balance)

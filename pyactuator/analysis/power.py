@@ -10,8 +10,6 @@ domain into injected, stored and dissipated powers [W], integrates them in time
 
 from __future__ import annotations
 
-import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +37,7 @@ from pyactuator.analysis.integration import (
 )
 from pyactuator.analysis.power_model import PowerModel
 from pyactuator.errors import ParameterError
+from pyactuator.io.jsonout import write_json
 from pyactuator.solvers import PORTS
 
 __all__ = ["EnergyAnalysis", "analyse", "simulate_for_energy", "POWERS", "STORED_ENERGIES"]
@@ -237,10 +236,9 @@ class EnergyAnalysis:
         return "\n".join(lines)
 
     def to_json(self, path: str | Path, period_s: float | None = None) -> Path:
-        """Write :meth:`summary` (with the balance residuals) as JSON to ``path``; returns the path."""
-        p = Path(path)
-        p.write_text(json.dumps(_jsonable(self.summary(period_s)), indent=2), encoding="utf-8")
-        return p
+        """Write :meth:`summary` (with the balance residuals) as JSON to ``path`` (non-finite -> null,
+        written atomically); returns the path."""
+        return write_json(path, self.summary(period_s))
 
 
 def _domain_lines(name: str, d: dict) -> list[str]:
@@ -271,21 +269,6 @@ def _loss_lines(ll: dict, ce: dict) -> list[str]:
                  f"dissipated max {1e3 * di['value_W']:.4g} mW "
                  f"(x = {1e3 * di['x_m']:.3g} mm, t = {di['t_s']:.4g} s)")
     return lines
-
-
-def _jsonable(obj):
-    """``obj`` with numpy scalars and arrays as Python values and non-finite floats as None."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    return obj
 
 
 # ====================================================================== bookkeeping

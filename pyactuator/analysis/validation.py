@@ -273,13 +273,15 @@ def case_coupling_readings() -> list[Check]:
     tips = {}
     for coupling in ("curvature", "paper"):
         for n in (10, 20, 40):
-            r = NativeSolver(ActuatorModel(p, coupling=coupling).discretise(n)).response(wave, t, ["tip_displacement_m"])
+            disc = ActuatorModel(p, coupling=coupling).discretise(n)
+            r = NativeSolver(disc).response(wave, t, ["tip_displacement_m"])
             tips[coupling, n] = r["tip_displacement_m"][0, -1]
     rows = [Check.close("curvature coupling: tip(N=40) / tip(N=10)", 1.0,
                         tips["curvature", 40] / tips["curvature", 10], TOLERANCES["coupling_ratio"]),
             Check.close("paper coupling: tip(N=40) / tip(N=10)", 0.25,
                         tips["paper", 40] / tips["paper", 10], TOLERANCES["coupling_ratio"]),
-            Check.close("paper / curvature tip at N = 10 (= 6 dx / h)", 6 * p.geometry.length_m / 10 / p.geometry.thickness_m,
+            Check.close("paper / curvature tip at N = 10 (= 6 dx / h)",
+                        6 * p.geometry.length_m / 10 / p.geometry.thickness_m,
                         tips["paper", 10] / tips["curvature", 10], TOLERANCES["coupling_readings"])]
     return rows
 
@@ -305,7 +307,8 @@ def case_time_step(with_ngspice: bool = True) -> list[Check]:
         cs = CoSimulation(d, options="reltol=1e-9 abstol=1e-15 vntol=1e-12 chgtol=1e-18 method=trap")
         for h in steps:
             b = cs.solve(wave, t, fields=False, max_step_s=h)
-            errs.append(np.max(np.abs(b.tip_displacement_m - ref.tip_displacement_m)) / np.max(np.abs(ref.tip_displacement_m)))
+            ref_peak = np.max(np.abs(ref.tip_displacement_m))
+            errs.append(np.max(np.abs(b.tip_displacement_m - ref.tip_displacement_m)) / ref_peak)
         rows.append(Check.below("cosim tip error at ngspice max step 5e-4 s", errs[-1], TOLERANCES["cosim_step"],
                                 f"errors {', '.join(f'{e:.2e}' for e in errs)} at max step {steps}"))
     return rows

@@ -68,7 +68,7 @@ def run_energy(args: argparse.Namespace) -> int:
     print(f"(simulation {t_sim:.3g} s, analysis {an.timing['total_s']:.3g} s)")
     if args.compare_paper:
         print("\nbeside the paper (section 4.2); tolerance '-' = informational, see docs/energy.md")
-        for case, expected, obtained, tol, passed in paper_comparison(cells=args.cells, coupling=args.coupling,
+        for case, expected, obtained, _tol, passed in paper_comparison(cells=args.cells, coupling=args.coupling,
                                                                       layout=args.layout, analysis=an):
             ob = f"{obtained:.4g}" if isinstance(obtained, float) else str(obtained)
             ex = f"{expected:.4g}" if isinstance(expected, float) else str(expected)

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 from pyactuator.errors import ParameterError
 
@@ -98,7 +96,9 @@ def run_identify(args: argparse.Namespace) -> int:
         result = idf.identify_damping(meas, params, start_s=args.start, method=args.fit_method)
     print(result.summary())
     if args.json:
-        Path(args.json).write_text(json.dumps(result.to_dict(), indent=2) + "\n", encoding="utf-8")
+        from pyactuator.io.jsonout import write_json
+
+        write_json(args.json, result.to_dict())
         print(f"wrote {args.json}")
     if args.plot:
         from pyactuator.plotting import save_figure

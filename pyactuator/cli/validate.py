@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 
@@ -34,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
     rows = run_validation(args.case, with_ngspice, progress=lambda n: print(f"running {n} ...", file=sys.stderr))
     print(format_table(rows))
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump([r.__dict__ for r in rows], fh, indent=2)
+        from pyactuator.io.jsonout import write_json
+
+        write_json(args.json, [r.__dict__ for r in rows])
     return 0 if all(r.passed for r in rows) else 1

@@ -159,7 +159,8 @@ class StepWave(Waveform):
         t0 = self.start_s
         end = max(duration_s, t0 + self.rise_time_s) + 1.0
         if t0 > 0:
-            return np.array([0.0, t0, t0 + self.rise_time_s, end]), np.array([0.0, 0.0, self.amplitude_V, self.amplitude_V])
+            times = np.array([0.0, t0, t0 + self.rise_time_s, end])
+            return times, np.array([0.0, 0.0, self.amplitude_V, self.amplitude_V])
         return np.array([0.0, self.rise_time_s, end]), np.array([0.0, self.amplitude_V, self.amplitude_V])
 
     def describe(self) -> str:

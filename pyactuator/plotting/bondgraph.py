@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from pyactuator.errors import ParameterError
-from pyactuator.plotting import pyplot
+from pyactuator.plotting.figures import pyplot
 
 __all__ = ["bond_graph_plot", "DOMAIN_COLOURS"]
 

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from pyactuator.plotting import pyplot
+from pyactuator.plotting.figures import pyplot
 
 __all__ = ["power_maps_plot", "total_powers_plot", "efficiencies_plot", "MAX_MAP_COLUMNS"]
 
@@ -118,8 +118,8 @@ def total_powers_plot(an, axes=None):
         ax.set_title(f"({'cd'[col]}) {dom.name} energies", fontsize=10)
     for ax in axes.flat:
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"Total powers and energies ({an.port} port), R_sq = {an.meta.get('sheet_resistance_ohm_sq', '')} ohm/sq",
-                 fontsize=10)
+    r_sq = an.meta.get("sheet_resistance_ohm_sq", "")
+    fig.suptitle(f"Total powers and energies ({an.port} port), R_sq = {r_sq} ohm/sq", fontsize=10)
     return axes
 
 

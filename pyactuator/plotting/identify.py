@@ -30,7 +30,7 @@ def _axes_or_new(axes, rows: int, cols: int, **kwargs):
     """``axes`` when given, else a new figure's ``rows`` x ``cols`` axes; (axes, True when the figure is new)."""
     if axes is not None:
         return axes, False
-    from pyactuator.plotting import pyplot
+    from pyactuator.plotting.figures import pyplot
 
     _, axes = pyplot().subplots(rows, cols, **kwargs)
     return axes, True
@@ -107,8 +107,8 @@ def plot_stiffness(result, axes=None):
         axes[0].plot(x * 1e6, line * 1e6, "-", label=f"k = {result.stiffness_N_m:.4g} N/m")
         axes[1].plot(x * 1e6, (F - line) * 1e6, "o")
     axes[0].set_ylabel("force [uN]")
-    axes[0].set_title(f"E = {result.young_modulus_Pa / 1e6:.4g} +/- {result.young_modulus_uncertainty_Pa / 1e6:.2g} MPa",
-                      fontsize=9)
+    e_mpa, de_mpa = result.young_modulus_Pa / 1e6, result.young_modulus_uncertainty_Pa / 1e6
+    axes[0].set_title(f"E = {e_mpa:.4g} +/- {de_mpa:.2g} MPa", fontsize=9)
     axes[0].legend(loc="best", fontsize=8)
     axes[1].set_ylabel("residual [uN]")
     axes[1].set_xlabel("displacement [um]")

@@ -21,7 +21,7 @@ def plot_signals(sig, axes=None, label: str | None = None, style: str = "-"):
     when None); ``label`` names the lines (default: the solver name).  A missing current or
     displacement leaves its panel empty.  Returns the three axes.
     """
-    from pyactuator.plotting import pyplot
+    from pyactuator.plotting.figures import pyplot
 
     if axes is None:
         _, axes = pyplot().subplots(3, 1, sharex=True, figsize=(8, 7))
@@ -49,7 +49,7 @@ def plot_displacements(meas, ax=None, label: str | None = None):
 
     ``label`` names the tip line (default "tip").  Returns the axes.
     """
-    from pyactuator.plotting import pyplot
+    from pyactuator.plotting.figures import pyplot
 
     if ax is None:
         _, ax = pyplot().subplots(1, 1, figsize=(8, 3.5))

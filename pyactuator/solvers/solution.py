@@ -37,6 +37,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from pyactuator.errors import ParameterError
+from pyactuator.io.csvout import write_signal_csv
+from pyactuator.io.jsonout import jsonable
 
 __all__ = ["Solution", "write_signal_csv"]
 
@@ -187,7 +189,7 @@ class Solution:
         arrays = {k: getattr(self, k) for k in ("t_s", "voltage_V", "current_A", "tip_displacement_m",
                                                   "x_cells_m", "x_nodes_m")}
         arrays.update({k: getattr(self, k) for k in _FIELDS if getattr(self, k) is not None})
-        header = {"solver": self.solver, "meta": self.meta, "info": _jsonable(self.info),
+        header = {"solver": self.solver, "meta": self.meta, "info": _scalar_info(self.info),
                   "bending_stiffness_N_m2": self.bending_stiffness_N_m2}
         np.savez_compressed(p, __header__=np.array(json.dumps(header)), **arrays)
         return p
@@ -201,38 +203,8 @@ class Solution:
         return cls(**arrays, solver=header["solver"], meta=header["meta"], info=header["info"],
                    bending_stiffness_N_m2=header["bending_stiffness_N_m2"])
 
-    # ------------------------------------------------------------------ plotting
-    def plot(self, axes=None, label: str | None = None):
-        """Voltage, clamp current and tip displacement against time; returns the three axes.
 
-        Delegates to :func:`pyactuator.plotting.signals.plot_signals`, imported here, when
-        called, so that this module needs no plotting (save with
-        :func:`pyactuator.plotting.save_figure`).
-        """
-        from pyactuator.plotting.signals import plot_signals
-
-        return plot_signals(self, axes=axes, label=label)
-
-
-def write_signal_csv(path: str | Path, columns: dict[str, np.ndarray], meta: dict[str, Any]) -> Path:
-    """Write ``# key = value`` metadata lines, one header row and the columns (%.17g; NaN -> empty)."""
-    p = Path(path)
-    names = list(columns)
-    data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
-    with p.open("w", encoding="utf-8") as fh:
-        for k, v in meta.items():
-            fh.write(f"# {k} = {v}\n")
-        fh.write(",".join(names) + "\n")
-        for row in data:
-            fh.write(",".join("" if np.isnan(x) else repr(float(x)) for x in row) + "\n")
-    return p
-
-
-def _jsonable(d: dict) -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, (np.floating, np.integer)):
-            v = v.item()
-        if isinstance(v, (str, int, float, bool)) or v is None:
-            out[k] = v
-    return out
+def _scalar_info(info: dict) -> dict:
+    """The entries of ``info`` that are single numbers, strings or None, JSON-ready (inf, NaN -> None)."""
+    return jsonable({k: v for k, v in info.items()
+                     if v is None or isinstance(v, (str, bool, int, float, np.bool_, np.integer, np.floating))})

@@ -3,16 +3,14 @@
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
+from helpers import needs_ngspice
 
 import pyactuator as pa
 from pyactuator.analysis.power import analyse, simulate_for_energy
 from pyactuator.cli import main
-
-needs_ngspice = pytest.mark.skipif(shutil.which("ngspice") is None, reason="ngspice not installed (make test installs it)")
 
 
 def measured_style_drive(duration_s: float, seed: int = 3) -> pa.PiecewiseLinear:

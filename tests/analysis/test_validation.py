@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
-import shutil
 
 import pytest
+from helpers import ngspice_available
 
 from pyactuator.analysis.validation import (
     CASES,
@@ -15,11 +15,6 @@ from pyactuator.analysis.validation import (
     format_table,
     run_validation,
 )
-
-
-def ngspice_available() -> bool:
-    """True when the ngspice program is on PATH."""
-    return shutil.which("ngspice") is not None
 
 
 @pytest.mark.parametrize("case", list(CASES))

@@ -253,7 +253,8 @@ def test_plot_draws_the_channels(solution):
 
 # ----------------------------------------------------------------------------- force-displacement
 def test_force_displacement_reader(tmp_path):
-    fd = read_force_displacement(write(tmp_path, "# probe = FT-S\ndisplacement_um,force_mN\n10,0.01\n20,0.02\n30,0.03\n"))
+    text = "# probe = FT-S\ndisplacement_um,force_mN\n10,0.01\n20,0.02\n30,0.03\n"
+    fd = read_force_displacement(write(tmp_path, text))
     assert np.allclose(fd.displacement_m, [1e-5, 2e-5, 3e-5]) and np.allclose(fd.force_N, [1e-5, 2e-5, 3e-5])
     assert len(fd.conversions) == 2 and fd.meta == {"probe": "FT-S"}
     with pytest.raises(MeasurementError) as exc:

@@ -44,9 +44,9 @@ def test_signals_of_a_solution(solution):
     assert solution.meta["parameters"] in axes[0].get_title()
 
 
-def test_solution_plot_delegates_and_overlays_on_given_axes(solution):
-    axes = solution.plot()
-    again = solution.plot(axes=axes, label="second")
+def test_plot_signals_overlays_on_given_axes(solution):
+    axes = plot_signals(solution)
+    again = plot_signals(solution, axes=axes, label="second")
     assert again is axes and [len(a.get_lines()) for a in axes] == [2, 2, 2]
     assert [t.get_text() for t in axes[1].get_legend().get_texts()] == [solution.solver, "second"]
     assert np.array_equal(ydata(axes[2], 1), ydata(axes[2], 0))

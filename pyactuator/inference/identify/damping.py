@@ -110,8 +110,8 @@ class DampingResult:
                  f"(f_a = {self.pseudo_frequency_Hz:.4g} Hz, undamped {self.undamped_frequency_Hz:.4g} Hz, "
                  f"damping ratio {self.damping_ratio:.3g})"]
         if math.isfinite(self.damping_N_s_m2):
-            lines.append(f"  xi    = {format_uncertain(self.damping_N_s_m2, self.damping_uncertainty_N_s_m2, 'N s/m^2')} "
-                         "(= 2 rho A gamma)")
+            xi = format_uncertain(self.damping_N_s_m2, self.damping_uncertainty_N_s_m2, "N s/m^2")
+            lines.append(f"  xi    = {xi} (= 2 rho A gamma)")
         lines += [f"  note: {n}" for n in self.notes]
         return "\n".join(lines)
 
@@ -218,7 +218,8 @@ def _decay_record(data) -> tuple[np.ndarray, np.ndarray, str]:
     source = ""
     if isinstance(data, Measurement):
         if data.tip_displacement_m is None:
-            raise MeasurementError(f"{data.source or 'measurement'}: identify damping needs a tip_displacement_m column")
+            raise MeasurementError(f"{data.source or 'measurement'}: "
+                                   "identify damping needs a tip_displacement_m column")
         t_all, v_all, source = data.t_s, data.tip_displacement_m, data.source
     else:
         try:

@@ -1,7 +1,7 @@
 """What the bench methods share in their results: JSON sanitising, combining half periods, text.
 
 * :func:`jsonable` turns a result's fields into JSON-ready values (an infinite or
-  undefined number becomes ``null``);
+  undefined number becomes ``null``; it is :func:`pyactuator.io.jsonout.jsonable`);
 * :func:`weighted_mean` combines the per-half-period values of a method: the
   inverse-variance weighted mean, with the larger of the internal and the external
   (Birge) uncertainty;
@@ -12,43 +12,14 @@
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 
 from pyactuator.errors import ParameterError
+from pyactuator.io.jsonout import json_number, jsonable
 from pyactuator.model.parameters import ActuatorParameters, Geometry
 
 __all__ = ["jsonable", "json_number", "weighted_mean", "format_uncertain", "sample_geometry"]
-
-
-def json_number(x: Any) -> Any:
-    """JSON-ready number: bool, int or float, and None for None, inf and NaN."""
-    if x is None:
-        return None
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def jsonable(obj: Any) -> Any:
-    """``obj`` with every dict, list, tuple and array made JSON-ready (non-finite numbers -> None).
-
-    Dict keys become strings; strings and None pass unchanged; any other leaf goes
-    through :func:`json_number`.
-    """
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, str) or obj is None:
-        return obj
-    return json_number(obj)
 
 
 def weighted_mean(values: np.ndarray, sigmas: np.ndarray) -> tuple[float, float]:

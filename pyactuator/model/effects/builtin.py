@@ -211,8 +211,8 @@ class Timoshenko(Effect):
     :class:`pyactuator.model.timoshenko.TimoshenkoBeam` (DOFs v and psi, shear coefficient
     k = 5/6 of a rectangle, G = E / (2 (1 + nu))).  The natural frequencies drop by a
     relative amount of order (h / L)^2 (E / (k G) + 1); for the paper's L / h = 47 it is
-    0.038 % for the first mode (129.96 -> 129.91 Hz), 0.27 % and 0.63 % for the next two.  Under active curvature alone the static deflection is
-    unchanged (no shear force), so only the dynamics after a switch change.
+    0.038 % for the first mode (129.96 -> 129.91 Hz), 0.27 % and 0.63 % for the next two.  Under active
+    curvature alone the static deflection is unchanged (no shear force), so only the dynamics after a switch change.
 
     ``poisson_ratio``: 0.4 by default, an assumption for the PEO-NBR / PEDOT composite
     (elastomer-like network swollen by ionic liquid; rubbers approach 0.5).

@@ -57,7 +57,8 @@ def test_stiffness_without_intercept_and_with_few_points(truth, flexure_ramp):
 def test_stiffness_from_csv(tmp_path, truth, flexure_ramp, within):
     k, x, F = flexure_ramp(seed=3)
     p = tmp_path / "fd.csv"
-    p.write_text("displacement_um,force_uN\n" + "".join(f"{a * 1e6!r},{b * 1e6!r}\n" for a, b in zip(x.tolist(), F.tolist())))
+    rows = "".join(f"{a * 1e6!r},{b * 1e6!r}\n" for a, b in zip(x.tolist(), F.tolist()))
+    p.write_text("displacement_um,force_uN\n" + rows)
     r = identify_stiffness(read_force_displacement(p), geometry=truth)
     assert within(r.young_modulus_Pa, r.young_modulus_uncertainty_Pa, truth.mechanical.young_modulus_Pa, 0.02)
     assert r.source == str(p)

@@ -86,7 +86,8 @@ def test_6400_preset_is_the_documented_scaling():
     p = preset("paper-9375x2000x200").scaled_to(6.4e-3, 2e-3)
     q = preset("paper-6400x2000x200")
     assert q.electrochemical.capacitance_F == pytest.approx(p.electrochemical.capacitance_F, rel=1e-12)
-    assert q.electrochemical.through_resistance_ohm == pytest.approx(p.electrochemical.through_resistance_ohm, rel=1e-12)
+    assert q.electrochemical.through_resistance_ohm == pytest.approx(p.electrochemical.through_resistance_ohm,
+                                                                     rel=1e-12)
 
 
 @pytest.mark.parametrize("old,new,expect", [

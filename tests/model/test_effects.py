@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import needs_ngspice
+from helpers import needs_ngspice
 
 from pyactuator import SquareWave, StepWave
 from pyactuator.errors import ParameterError, SimulationError
@@ -33,7 +33,7 @@ from pyactuator.solvers.native import NativeSolver, time_grid
 DESIGN_NAMES = ("leakage", "surface_resistance", "contact_resistance", "ion_diffusion",
                 "nonlinear_capacitance", "strain_lag", "timoshenko", "large_deflection")
 LINEAR = ("leakage", "surface_resistance", "contact_resistance", "ion_diffusion", "strain_lag", "timoshenko")
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 V0, T_RISE = 1.5, 1e-4
 
 
@@ -109,7 +109,8 @@ def test_base_key_values_resolve_in_the_documented_order(paper):
     # base key set: it is the effect's value
     based = paper.replace(leakage_resistance_ohm=5000.0)
     assert leak.values(based)[key] == 5000.0
-    assert ActuatorModel(based, effects=["leakage"]).discretise(4).params.electrochemical.leakage_resistance_ohm == 5000.0
+    disc = ActuatorModel(based, effects=["leakage"]).discretise(4)
+    assert disc.params.electrochemical.leakage_resistance_ohm == 5000.0
     # effect parameter given (what a fit frees): it overrides the base key
     fitted = based.with_effect_parameters("leakage", leakage_resistance_ohm=7000.0)
     disc = ActuatorModel(fitted, effects=["leakage"]).discretise(4)
@@ -221,7 +222,8 @@ def test_timoshenko_approaches_euler_bernoulli_as_the_beam_gets_thin(paper):
                      / euler_bernoulli_cantilever_frequencies_Hz(gg, m, 1)[0])
     assert drops[0] / drops[1] == pytest.approx(4.0, rel=0.01)            # drop ~ (h / L)^2 -> 0
     # paper's L / h = 47: a 0.038 % drop; the N = 10 discretisation reproduces it
-    paper_drop = 1 - timoshenko_cantilever_frequencies_Hz(g, m, 0.4, 1)[0] / euler_bernoulli_cantilever_frequencies_Hz(g, m, 1)[0]
+    f_timoshenko = timoshenko_cantilever_frequencies_Hz(g, m, 0.4, 1)[0]
+    paper_drop = 1 - f_timoshenko / euler_bernoulli_cantilever_frequencies_Hz(g, m, 1)[0]
     assert 3.7e-4 < paper_drop < 3.9e-4
     disc = ActuatorModel(paper, effects=["timoshenko"]).discretise(10)
     assert isinstance(disc.beam, TimoshenkoBeam)
@@ -235,7 +237,8 @@ def test_timoshenko_approaches_euler_bernoulli_as_the_beam_gets_thin(paper):
 def test_large_deflection_tip_is_the_exact_arc(paper):
     strong = paper.replace(strain_to_charge_m3_C=paper.coupling.strain_to_charge_m3_C * 30)
     t = time_grid(30.0, 1e-2)
-    out = native(strong, ["large_deflection"], StepWave(V0), t, names=("tip_displacement_m", "kappa_1_m", "v_m", "vdot_m_s"))
+    out = native(strong, ["large_deflection"], StepWave(V0), t,
+                 names=("tip_displacement_m", "kappa_1_m", "v_m", "vdot_m_s"))
     lin = native(strong, [], StepWave(V0), t, names=("tip_displacement_m",))["tip_displacement_m"][0]
     kappa, L = out["kappa_1_m"][0, -1], strong.geometry.length_m
     assert np.ptp(out["kappa_1_m"][:, -1]) < 1e-12 * kappa                # uniform curvature

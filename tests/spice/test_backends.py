@@ -274,7 +274,7 @@ def test_fresh_process_loads_quietly(tmp_path):
         print("ok", len(res.scale), backend.ngspice_version)
         """
     )
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     path = os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))
     proc = subprocess.run(
         [sys.executable, "-c", script],

@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import needs_ngspice
+from helpers import needs_ngspice
 
 from pyactuator.cli import build_parser, main
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import needs_ngspice
+from helpers import needs_ngspice
 
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.circuit import build_circuit
@@ -18,7 +18,7 @@ from pyactuator.solvers.native import NativeSolver, time_grid
 from pyactuator.spice import get_backend
 from pyactuator.spice.netlist import ac_deck, transient_deck
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def rc_square_response(t, R, C, wave):
