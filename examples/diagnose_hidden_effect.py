@@ -21,6 +21,10 @@ import pyactuator as pa
 from pyactuator.inference.compare import compare
 from pyactuator.inference.diagnose import diagnose
 from pyactuator.inference.synthetic import make_measurement
+from pyactuator.plotting import save_figure
+from pyactuator.plotting.compare import comparison_plot
+from pyactuator.plotting.diagnose import steps_plot
+from pyactuator.plotting.report import write_report
 
 CANDIDATES = ["leakage", "surface_resistance", "contact_resistance", "ion_diffusion", "strain_lag", "timoshenko",
               "large_deflection"]
@@ -38,18 +42,18 @@ def main(argv=None) -> int:
     # 1. the nominal model against the data
     before = compare(meas, pa.ActuatorModel(nominal))
     print(before.summary())
-    before.plot(out / "diagnose_compare_nominal.png")
+    save_figure(comparison_plot(before).flat[0].figure, out / "diagnose_compare_nominal.png")
 
     # 2. which effect is missing?
     d = diagnose(meas, pa.ActuatorModel(nominal), effects=CANDIDATES, steps=2)
     print(d.summary())
-    d.report(out / "diagnose_report.html")
-    d.plot_steps(out / "diagnose_steps.png")
+    write_report(d, out / "diagnose_report.html")
+    save_figure(steps_plot(d)[0].figure, out / "diagnose_steps.png")
     (out / "diagnose.json").write_text(json.dumps(d.to_dict(), indent=2) + "\n", encoding="utf-8")
 
     # 3. add it: the error falls to the noise
     after = compare(meas, d.chosen.model)
-    after.plot(out / "diagnose_compare_with_effect.png")
+    save_figure(comparison_plot(after).flat[0].figure, out / "diagnose_compare_with_effect.png")
     for c, cc in after.channels.items():
         b = before.channels[c]
         print(f"{c:20s} NRMSE nominal {b.nrmse:.3g} -> fitted baseline {d.baseline.nrmse[pa_label(c)]:.3g} -> "

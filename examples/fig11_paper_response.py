@@ -6,7 +6,7 @@ v(x, t), (d) tip displacement.
 Assumptions, because the paper does not give everything:
 * the electrodes' sheet resistance is never given, yet fig. 11a depends on it: 20 ohm/sq is
   assumed here (with 0 ohm/sq, as Table 1 was measured, every cell takes the same current);
-* the coupling is the mesh-independent free curvature (DESIGN.md); the literal eq. 2.13 gives a
+* the coupling is the mesh-independent free curvature (docs/formats.md); the literal eq. 2.13 gives a
   tip displacement 6 dx / h = 28 times larger at N = 10 and is drawn for comparison in (d).
 """
 

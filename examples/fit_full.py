@@ -20,6 +20,8 @@ from _common import out_dir
 import pyactuator as pa
 from pyactuator.inference.fit import fit_model
 from pyactuator.io.measurement import Measurement, read_measurement, with_noise
+from pyactuator.plotting import save_figure
+from pyactuator.plotting.fit import fit_plot
 
 FREE = ["through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"]
 
@@ -51,7 +53,7 @@ def main(argv=None) -> int:
         print(f"  {n:32s} {flat[n]:12.5g} {res.values[n]:12.6g}   {pull:+.2f}")
     res.save_params(out / "fitted.toml")
     (out / "fit.json").write_text(json.dumps(res.to_dict(), indent=2))
-    res.plot(out / "fit.png")
+    save_figure(fit_plot(res).flat[0].figure, out / "fit.png")
 
     quasi = fit_model(meas[0], pa.ActuatorModel(truth.replace(young_modulus_Pa=3e8, damping_N_s_m2=0.6)),
                       ["young_modulus_Pa", "damping_N_s_m2"], max_nfev=60)

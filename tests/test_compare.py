@@ -27,6 +27,8 @@ from pyactuator.inference.synthetic import (
     square_drive,
 )
 from pyactuator.io.measurement import Measurement, read_measurement
+from pyactuator.plotting import save_figure
+from pyactuator.plotting.compare import comparison_plot
 
 PAPER = preset("paper-9375x2000x200")
 BASE = ["through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"]
@@ -207,7 +209,7 @@ def test_compare_plot_and_outputs_reuse(leaky, tmp_path):
     d = compare(leaky, fit.model)
     assert c.channels["current_A"].rmse == pytest.approx(d.channels["current_A"].rmse, rel=1e-6)
     path = tmp_path / "cmp.png"
-    a.plot(path)
+    save_figure(comparison_plot(a).flat[0].figure, path)
     assert path.stat().st_size > 20_000
 
 
@@ -218,7 +220,7 @@ def test_compare_multi_file_pools_channels(tmp_path):
     pooled = cmp.channels["current_A"]
     assert pooled.samples == sum(f.channels["current_A"].samples for f in cmp.files)
     assert pooled.max_abs_error == max(f.channels["current_A"].max_abs_error for f in cmp.files)
-    cmp.plot(tmp_path / "two.png")
+    save_figure(comparison_plot(cmp).flat[0].figure, tmp_path / "two.png")
     assert (tmp_path / "two.png").exists()
 
 

@@ -215,7 +215,10 @@ def test_two_hidden_effects_stepwise(tmp_path):
     obj = d.to_dict()
     assert [s["added"] for s in obj["steps"]] == [None] + d.added_effects
     assert obj["steps"][1]["delta_bic"] < DELTA_BIC_THRESHOLD
-    d.plot_steps(tmp_path / "steps.png")
+    from pyactuator.plotting import save_figure
+    from pyactuator.plotting.diagnose import steps_plot
+
+    save_figure(steps_plot(d)[0].figure, tmp_path / "steps.png")
     assert (tmp_path / "steps.png").stat().st_size > 10_000
 
 
@@ -289,7 +292,9 @@ def test_bad_arguments():
 @pytest.mark.parametrize("hidden", ["leakage"], indirect=True)
 def test_html_report_is_self_contained(hidden, tmp_path):
     name, m, d = hidden
-    path = d.report(tmp_path / "r.html")
+    from pyactuator.plotting.report import write_report
+
+    path = write_report(d, tmp_path / "r.html")
     text = path.read_text()
     assert text.startswith("<!DOCTYPE html>")
     assert text.count("data:image/png;base64,") >= 3        # baseline, chosen, steps

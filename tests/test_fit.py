@@ -265,7 +265,10 @@ def test_result_outputs(fitted, tmp_path):
     assert back.coupling.strain_to_charge_m3_C == fitted.values["strain_to_charge_m3_C"]
     text = fitted.summary()
     assert "converged" in text and "through_resistance_ohm" in text and "NRMSE" in text
-    fitted.plot(tmp_path / "fit.png")
+    from pyactuator.plotting import save_figure
+    from pyactuator.plotting.fit import fit_plot
+
+    save_figure(fit_plot(fitted).flat[0].figure, tmp_path / "fit.png")
     assert (tmp_path / "fit.png").stat().st_size > 30_000
 
 

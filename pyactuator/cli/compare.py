@@ -49,6 +49,9 @@ def run_compare(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(cmp.to_dict(), indent=2) + "\n", encoding="utf-8")
         print(f"wrote {args.json}")
     if args.plot:
-        cmp.plot(args.plot)
+        from pyactuator.plotting import save_figure
+        from pyactuator.plotting.compare import comparison_plot
+
+        save_figure(comparison_plot(cmp).flat[0].figure, args.plot)
         print(f"wrote {args.plot}")
     return 0

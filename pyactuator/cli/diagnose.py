@@ -85,9 +85,14 @@ def run_diagnose(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n", encoding="utf-8")
         print(f"wrote {args.json}")
     if args.plot_steps:
-        res.plot_steps(args.plot_steps)
+        from pyactuator.plotting import save_figure
+        from pyactuator.plotting.diagnose import steps_plot
+
+        save_figure(steps_plot(res)[0].figure, args.plot_steps)
         print(f"wrote {args.plot_steps}")
     if args.report:
-        res.report(args.report)
+        from pyactuator.plotting.report import write_report
+
+        write_report(res, args.report)
         print(f"wrote {args.report}")
     return 0

@@ -114,7 +114,10 @@ def run_fit(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n", encoding="utf-8")
         print(f"wrote {args.json}")
     if args.plot:
-        res.plot(args.plot)
+        from pyactuator.plotting import save_figure
+        from pyactuator.plotting.fit import fit_plot
+
+        save_figure(fit_plot(res).flat[0].figure, args.plot)
         print(f"wrote {args.plot}")
     if res.status == "interrupted":
         return 130

@@ -10,7 +10,7 @@ from pyactuator.errors import ParameterError
 _HELP = {
     "rc": ("R and C from the clamp current under a square voltage (eq. 3.1)",
            "Fit i(t) = a exp(-t/RC) (+ leakage offset) to every half period of a square-voltage record "
-           "(columns time_s, voltage_V, current_A; DESIGN.md section 4) and report the through-thickness "
+           "(columns time_s, voltage_V, current_A; docs/formats.md) and report the through-thickness "
            "resistance, the capacitance, the leakage resistance when the current does not return to zero, "
            "and whether the current looks like RC charging. --params is optional (only for --out)."),
     "coupling": ("strain-to-charge ratio alpha from charge and tip displacement (eqs. 3.2-3.3)",

@@ -1,4 +1,4 @@
-"""Measured signals: the CSV of DESIGN.md section 4 read into a :class:`Measurement`.
+"""Measured signals: the CSV of docs/formats.md read into a :class:`Measurement`.
 
 A :class:`Measurement` has the same signal interface as a :class:`pyactuator.solvers.solution.Solution`
 (``t_s``, ``voltage_V``, ``current_A``, ``tip_displacement_m``, ``displacement_at(x_m)``,
@@ -251,8 +251,8 @@ class Measurement:
 
     # ------------------------------------------------------------------ I/O
     def to_csv(self, path: str | Path) -> Path:
-        """Write the CSV of DESIGN.md section 4 in SI columns (floats as repr; NaN -> empty)."""
-        from pyactuator.solvers.solution import write_signal_csv
+        """Write the CSV of docs/formats.md in SI columns (floats as repr; NaN -> empty)."""
+        from pyactuator.io.csvout import write_signal_csv
 
         cols: dict[str, np.ndarray] = {"time_s": self.t_s}
         if self.voltage_V is not None:
@@ -264,19 +264,6 @@ class Measurement:
         for x in self.positions_m:
             cols[f"displacement_m@{x:.6g}"] = self.displacements_m[x]
         return write_signal_csv(path, cols, self.meta)
-
-    def plot(self, axes=None, label: str | None = None):
-        """Voltage, clamp current and tip displacement against time; returns the axes.
-
-        A record without voltage (a mechanical free decay) is drawn as one displacement panel.
-        Delegates to :func:`pyactuator.plotting.signals.plot_measurement`, imported here, when
-        called, so that this module needs no plotting (save with
-        :func:`pyactuator.plotting.save_figure`).
-        """
-        from pyactuator.plotting.signals import plot_measurement
-
-        return plot_measurement(self, axes=axes, label=label)
-
 
 def with_noise(meas: Measurement, current_A: float = 0.0, displacement_m: float = 0.0,
                seed: int | None = 0) -> Measurement:
@@ -486,7 +473,7 @@ def _check_increasing(table: _Table, name: str) -> None:
 
 
 def read_measurement(path: str | Path, require_voltage: bool = True) -> Measurement:
-    """Read a measurement / result CSV (DESIGN.md section 4; see the module docstring).
+    """Read a measurement / result CSV (docs/formats.md; see the module docstring).
 
     Values are converted to SI; conversions are listed in ``Measurement.conversions``.
     ``require_voltage=False`` accepts a purely mechanical record (time and displacement,

@@ -1,4 +1,4 @@
-"""The N-section electrochemical ladder (paper fig. 3, eqs. 2.1-2.2; DESIGN.md section 2).
+"""The N-section electrochemical ladder (paper fig. 3, eqs. 2.1-2.2; docs/model.md section 2).
 
 One description of the circuit, :class:`Circuit`, feeds both backends: the netlist
 writer (:mod:`pyactuator.spice.netlist`, for ngspice) and the native solver (through
@@ -203,7 +203,7 @@ class Circuit:
 
 
 def build_circuit(params: ActuatorParameters, cells: int, layout: str = "centred") -> Circuit:
-    """Build the N-cell ladder of DESIGN.md section 2 for ``params``.
+    """Build the N-cell ladder of docs/model.md section 2 for ``params``.
 
     Raises ParameterError for a non-positive cell count or an unknown layout.
     """

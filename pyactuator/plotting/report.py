@@ -34,6 +34,9 @@ ul.features li { margin-bottom: 0.4em; } .effects { color: #555; font-size: 0.9e
 .small { font-size: 0.85em; color: #555; }
 """
 
+from pyactuator.plotting.compare import comparison_plot  # noqa: E402
+from pyactuator.plotting.diagnose import steps_plot  # noqa: E402
+
 
 def _png(fig_or_axes) -> str:
     """Base64 PNG of a figure (or of the figure of an axes array) and close it."""
@@ -117,13 +120,13 @@ def render_report(diagnosis, title: str | None = None) -> str:
         parts.append("<p>Baseline fit (free: " + _e(", ".join(d.free)) + "). Residual panels: green band = noise "
                      "(+/-3 sigma of the smoothed residual), coloured spans = regions beyond it, by drive phase.</p>")
         parts.append(f"<img alt='baseline comparison' src='data:image/png;base64,"
-                     f"{_png(cmp_b.plot(title='baseline (' + ', '.join(d.free) + ') vs data'))}'>")
+                     f"{_png(comparison_plot(cmp_b, title='baseline (' + ', '.join(d.free) + ') vs data'))}'>")
         parts.append(f"<pre class='small'>{_e(cmp_b.summary())}</pre>")
         if d.chosen is not d.baseline:
             cmp_c = d.comparison("chosen")
             parts.append(f"<p>Chosen model: {_e(chosen)}.</p>")
             parts.append(f"<img alt='chosen model comparison' src='data:image/png;base64,"
-                         f"{_png(cmp_c.plot(title=chosen + ' vs data'))}'>")
+                         f"{_png(comparison_plot(cmp_c, title=chosen + ' vs data'))}'>")
             parts.append(f"<pre class='small'>{_e(cmp_c.summary())}</pre>")
     except Exception as exc:  # a report must still be written; say what failed
         parts.append(f"<p class='small'>comparison plot not available: {_e(type(exc).__name__)}: {_e(exc)}</p>")
@@ -160,7 +163,7 @@ def render_report(diagnosis, title: str | None = None) -> str:
         parts.append("<p>None beyond the noise.</p>")
     # ---------------------------------------------------------------- steps
     parts.append("<h2>Error at each step</h2>")
-    parts.append(f"<img alt='steps' src='data:image/png;base64,{_png(d.plot_steps())}'>")
+    parts.append(f"<img alt='steps' src='data:image/png;base64,{_png(steps_plot(d))}'>")
     parts.append("<table><tr><th>step</th><th>model</th><th>NRMSE</th><th>BIC</th><th>delta BIC</th>"
                  "<th>reduced chi<sup>2</sup></th></tr>")
     prev = None

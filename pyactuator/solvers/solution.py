@@ -23,7 +23,7 @@ attribute                     shape    meaning
 ``F_N``                       (N, T)   shear force at cell centres (derived)
 ============================  =======  ================================================
 
-It writes the result CSV of DESIGN.md section 4 (:meth:`to_csv`) and a lossless ``.npz``
+It writes the result CSV of docs/formats.md (:meth:`to_csv`) and a lossless ``.npz``
 with every field (:meth:`save` / :meth:`load`).
 """
 
@@ -172,7 +172,7 @@ class Solution:
 
     # ------------------------------------------------------------------ I/O
     def to_csv(self, path: str | Path, displacement_at_m: Sequence[float] = ()) -> Path:
-        """Write the result CSV of DESIGN.md section 4 (with ``displacement_m@X`` columns)."""
+        """Write the result CSV of docs/formats.md (with ``displacement_m@X`` columns)."""
         cols = {
             "time_s": self.t_s,
             "voltage_V": self.voltage_V,

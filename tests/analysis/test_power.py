@@ -69,7 +69,7 @@ def test_balance_cosimulation(paper_sheet, drive):
 
 
 def test_rc_step_dissipates_what_it_stores(paper_sheet):
-    """DESIGN.md section 3: a step on an RC network from rest dissipates C V^2 / 2 and stores C V^2 / 2."""
+    """docs/model.md section 3: a step on an RC network from rest dissipates C V^2 / 2 and stores C V^2 / 2."""
     params = paper_sheet.replace(capacitance_F=2e-5)            # tau ~ 13 ms, any N
     V = 1.2
     wave = pa.StepWave(V, rise_time_s=1e-9)   # a ramp of T_r dissipates ~ T_r / (3 tau) less: 3e-8 here

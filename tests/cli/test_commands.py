@@ -44,7 +44,10 @@ def test_simulate_native_writes_design_csv(tmp_path, capsys):
     meta, header, data = read_csv(out)
     assert header == ["time_s", "voltage_V", "current_A", "tip_displacement_m", "displacement_m@0.005"]
     assert "# parameters = paper-9375x2000x200" in meta
-    assert data.shape == (1001, 5)
+    # the uniform grid plus the ends of the two ramps that fall between its rows (0.0001 s,
+    # 5.0001 s: simulate writes every breakpoint of the drive, docs/formats.md)
+    assert data.shape == (1003, 5)
+    assert np.all(np.isin(np.round(np.arange(1001) * 0.01, 9), np.round(data[:, 0], 9)))
     assert data[:, 3].max() > 1e-4  # about 160 um at +1.5 V
     assert (tmp_path / "r.png").stat().st_size > 10_000
     assert "peak current" in capsys.readouterr().out
@@ -57,6 +60,7 @@ def test_simulate_ngspice_matches_native(tmp_path):
     assert main(["simulate", *common, "--solver", "ngspice", "--out", str(a)]) == 0
     assert main(["simulate", *common, "--solver", "native", "--out", str(b)]) == 0
     da, db = read_csv(a)[2], read_csv(b)[2]
+    # every row, the ends of the 0.1 ms ramps included (ngspice must land on the breakpoints)
     for col in (2, 3):
         assert np.max(np.abs(da[:, col] - db[:, col])) < 1e-3 * np.max(np.abs(db[:, col]))
 

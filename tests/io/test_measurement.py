@@ -233,9 +233,10 @@ def test_in_memory_validation():
 
 def test_plot_draws_the_channels(solution):
     from pyactuator.plotting import pyplot
+    from pyactuator.plotting.signals import plot_measurement
 
     m = Measurement.from_solution(solution)
-    axes = m.plot()
+    axes = plot_measurement(m)
     assert [a.get_ylabel() for a in axes] == ["voltage [V]", "clamp current [mA]", "tip displacement [um]"]
     assert [len(a.get_lines()) for a in axes] == [1, 1, 1]
     assert np.array_equal(axes[0].get_lines()[0].get_ydata(), m.voltage_V)
@@ -243,7 +244,7 @@ def test_plot_draws_the_channels(solution):
     assert np.array_equal(axes[2].get_lines()[0].get_ydata(), m.tip_displacement_m * 1e6)
     assert axes[1].get_lines()[0].get_label() == "measurement"
     mech = Measurement(m.t_s, None, None, m.tip_displacement_m)
-    (ax,) = mech.plot(label="laser")
+    (ax,) = plot_measurement(mech, label="laser")
     assert ax.get_ylabel() == "displacement [um]" and len(ax.figure.axes) == 1
     (line,) = ax.get_lines()
     assert line.get_label() == "laser"

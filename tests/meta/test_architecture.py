@@ -27,20 +27,9 @@ class KnownViolation(Exception):
     """Raised for a violation listed below, which the xfail marks expect (and nothing else)."""
 
 
-# Violations in modules that other work in progress owns (inference, io.measurement): each one
-# is an exact pair, xfail(strict=True): a new pair fails, a fixed one fails until removed here.
-KNOWN_UPWARD = {
-    "pyactuator.inference.compare": {"pyactuator.plotting"},
-    "pyactuator.inference.diagnose.result": {"pyactuator.plotting", "pyactuator.plotting.diagnose",
-                                             "pyactuator.plotting.report"},
-    "pyactuator.inference.fit.result": {"pyactuator.plotting", "pyactuator.plotting.fit"},
-    # write_signal_csv now lives in io.csvout (solvers.solution re-exports it); .plot() delegation
-    "pyactuator.io.measurement": {"pyactuator.solvers.solution", "pyactuator.plotting.signals"},
-}
-KNOWN_LOOPS = [
-    # FitResult.plot imports plotting.fit, which imports inference.fit (channel_label)
-    {"pyactuator.inference.fit", "pyactuator.inference.fit.result", "pyactuator.plotting.fit"},
-]
+# Violations still expected, each an exact pair (xfail(strict=True)): none left.
+KNOWN_UPWARD: dict[str, set[str]] = {}
+KNOWN_LOOPS: list[set[str]] = []
 
 
 @cache
@@ -157,13 +146,8 @@ def test_no_new_import_loops():
     assert new == [], f"import loops: {new}"
 
 
-@pytest.mark.xfail(raises=KnownViolation, strict=True,
-                   reason="known loop (WIP elsewhere): inference.fit -> inference.fit.result -> plotting.fit "
-                          "-> inference.fit")
 def test_no_import_loops_at_all():
-    assert [c for c in loops() if c not in KNOWN_LOOPS] == []
-    if loops():
-        raise KnownViolation(str([sorted(c) for c in loops()]))
+    assert loops() == [], [sorted(c) for c in loops()]
 
 
 def test_few_modules_directly_in_the_package():
@@ -173,5 +157,5 @@ def test_few_modules_directly_in_the_package():
 
 def test_the_graph_sees_lazy_imports():
     # imported inside functions only: a module-level-only reader would miss these edges
-    assert "pyactuator.plotting.signals" in imports()["pyactuator.io.measurement"]
+    assert "pyactuator.io.drive" in imports()["pyactuator.io.measurement"]
     assert "pyactuator.model.circuit" in imports()["pyactuator.cli.simulate"]

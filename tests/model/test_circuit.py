@@ -55,7 +55,7 @@ def test_zero_sheet_resistance_is_single_rc_eq_3_1(paper, cells, solver):
 
 
 def line_impedance(params, f_Hz):
-    """Closed-form input impedance of the finite RC line, open at the far end (DESIGN.md 3)."""
+    """Closed-form input impedance of the finite RC line, open at the far end (docs/formats.md 3)."""
     g, e = params.geometry, params.electrochemical
     L = g.length_m
     z = 2 * e.sheet_resistance_ohm_sq / g.width_m                 # series ohm / m, both electrodes

@@ -48,19 +48,96 @@ def native(params, effects, wave, t, cells=10, names=("current_A", "tip_displace
 
 
 # ---------------------------------------------------------------------------- registry
-def test_every_builtin_is_registered_and_self_describing():
+#: Unit suffixes of effect parameter names (SI, ``_`` for ``/``: ``1_V2`` is 1/V^2, ``m3_C`` m^3/C).
+UNIT_SUFFIXES = ("ohm", "ohm_sq", "F", "s", "V", "A", "C", "m", "N", "Pa", "Hz", "K", "J", "W", "H", "S", "rad",
+                 "kg", "m2", "m3", "1_s", "1_V", "1_V2", "m3_C", "N_m2", "kg_m3")
+#: Names of dimensionless parameters end in one of these (their doc gives the unit as [-]).
+DIMENSIONLESS = ("ratio", "factor", "fraction")
+
+
+def _has_unit(name: str) -> bool:
+    return any(name.endswith("_" + u) for u in UNIT_SUFFIXES + DIMENSIONLESS)
+
+
+def _no_evidence():
+    """Residual evidence of a fit without anything to read (no current, no displacement, one file)."""
+    from pyactuator.inference.diagnose.features import ResidualEvidence
+
+    return ResidualEvidence(feature_z=5.0, files=1, through_resistance_ohm=645.0, tau_s=1.35, long_run_sigma=[{}],
+                            folds=[], slow_tail=None, plateau=None, peak=None, early_decay=None,
+                            displacement_lag=None, charge_amplitude=None, displacement_amplitude=None)
+
+
+def test_the_documented_builtins_are_registered():
     reg = registry()
-    for name in DESIGN_NAMES:
-        assert name in reg
-        eff = reg[name]()
-        assert eff.name == name
-        assert len(type(eff).__doc__.strip()) > 200          # physics and reference
-        assert eff.signature and eff.signature[0].islower()
-        for p in eff.parameters:
-            assert p.lower <= p.default <= p.upper and p.doc
-        assert all(k in [p.name for p in eff.parameters] for k in eff.base_keys)
+    assert set(DESIGN_NAMES) <= set(reg)
     assert {n for n in DESIGN_NAMES if not reg[n]().linear} == {"nonlinear_capacitance", "large_deflection"}
     assert reg["large_deflection"]().has_linear_dynamics and not reg["nonlinear_capacitance"]().has_linear_dynamics
+    assert {n for n, c in reg.items() if c.replaces_beam} >= {"timoshenko"}
+    assert {n for n in DESIGN_NAMES if reg[n].replaces_beam} == {"timoshenko"}
+    assert {n for n in DESIGN_NAMES if reg[n].transforms_deflection} == {"large_deflection"}
+
+
+def test_every_registered_effect_is_self_describing(paper):
+    reg = registry()
+    evidence = _no_evidence()
+    for name, cls in reg.items():
+        eff = cls()
+        assert eff.name == name
+        doc = (type(eff).__doc__ or "").strip()
+        assert len(doc) > 100, f"{name}: docstring with the physics and a reference"
+        assert eff.signature and eff.signature[0].islower(), name
+        names = [p.name for p in eff.parameters]
+        for p in eff.parameters:
+            assert _has_unit(p.name), f"{name}.{p.name}: name without an SI unit suffix"
+            assert p.doc and "[" in p.doc and "]" in p.doc, f"{name}.{p.name}: doc with its unit in brackets"
+            assert p.lower <= p.default <= p.upper, f"{name}.{p.name}"
+        assert all(k in names for k in eff.base_keys), name
+        assert all(n != name and n.isidentifier() for n in eff.incompatible_with), name
+        for what, vals in (("defaults", eff.defaults(paper)), ("example_values", eff.example_values(paper))):
+            assert sorted(vals) == sorted(names), f"{name}.{what}: one value per parameter"
+            for k, v in vals.items():
+                spec = eff.parameter(k)
+                assert spec.lower <= v <= spec.upper, f"{name}.{what}: {k} = {v!r} outside the bounds"
+        example = eff.example_values(paper)
+        if example:         # what synthetic records hide: accepted as the effect's parameters
+            assert eff.values(paper.with_effect_parameters(name, **example)) == pytest.approx(example)
+        features = eff.residual_features(evidence)
+        assert isinstance(features, list) and features == [], f"{name}: nothing to read, no feature"
+
+
+def test_example_values_are_what_synthetic_records_hide(paper):
+    from pyactuator.inference.synthetic import example_effect_values, sample_parameters
+
+    examples = example_effect_values(paper)
+    assert set(examples) == set(registry())
+    for name in ("leakage", "ion_diffusion", "strain_lag"):
+        _, values = sample_parameters(paper, name, scatter=0.0)
+        assert values == examples[name]
+    assert examples["leakage"] == {"leakage_resistance_ohm": 20 * 645.0}
+    assert examples["contact_resistance"] == {"contact_resistance_ohm": 215.0}
+    assert examples["surface_resistance"] == {"sheet_resistance_ohm_sq": 20.0}
+
+
+def test_effects_that_cannot_act_together_are_refused(paper):
+    class OtherBeam(Effect):
+        """A test effect that would replace the beam too."""
+
+        name = "test_other_beam"
+        replaces_beam = True
+
+    class Exclusive(Effect):
+        """A test effect that cannot be combined with leakage."""
+
+        name = "test_exclusive"
+        incompatible_with = ("leakage",)
+
+    with pytest.raises(ParameterError, match=r"\['timoshenko', 'test_other_beam'\] all replace the beam"):
+        ActuatorModel(paper, effects=["timoshenko", OtherBeam()])
+    with pytest.raises(ParameterError, match="'test_exclusive' cannot be combined with 'leakage'"):
+        ActuatorModel(paper, effects=["leakage", Exclusive()])
+    assert ActuatorModel(paper, effects=[Exclusive(), "strain_lag"]).effect_names == ["test_exclusive", "strain_lag"]
+    assert ActuatorModel(paper, effects=["timoshenko", "large_deflection"]).effect_names
 
 
 def test_duplicate_names_are_refused():

@@ -55,8 +55,7 @@ Non-linear candidates (``nonlinear_capacitance``) use :data:`pyactuator.solvers.
 from pyactuator.inference.diagnose.engine import DiagnosisEngine, baseline_free, diagnose
 from pyactuator.inference.diagnose.features import residual_features
 from pyactuator.inference.diagnose.result import CandidateResult, Diagnosis, Feature, Step
-from pyactuator.inference.diagnose.thresholds import (DELTA_BIC_THRESHOLD, MIN_STRUCTURE_SHARE,
-                                                       SCREEN_MIN_CHI2)
+from pyactuator.inference.diagnose.thresholds import DELTA_BIC_THRESHOLD, MIN_STRUCTURE_SHARE, SCREEN_MIN_CHI2
 from pyactuator.inference.diagnose.verdict import ChannelTests, Verdict, residual_verdict
 
 __all__ = ["diagnose", "Diagnosis", "CandidateResult", "Step", "Feature", "ChannelTests", "Verdict",

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -255,24 +254,9 @@ class Diagnosis:
         if which not in ("baseline", "chosen"):
             raise ParameterError(f"which = {which!r}: allowed: baseline, chosen")
         outs = [dict(o) for o in fit.model_outputs]
-        return compare(self.measurements, fit.model, self.cells, layout=self.layout, outputs=outs)
-
-    def plot_steps(self, path: str | Path | None = None, axes=None):
-        """NRMSE and BIC at each step (:func:`pyactuator.plotting.diagnose.steps_plot`);
-        saved to ``path`` when given; returns the two axes."""
-        from pyactuator.plotting import save_figure
-        from pyactuator.plotting.diagnose import steps_plot
-
-        axes = steps_plot(self, axes=axes)
-        if path is not None:
-            save_figure(axes[0].figure, path)
-        return axes
-
-    def report(self, path: str | Path) -> Path:
-        """Write the self-contained HTML report (:func:`pyactuator.plotting.report.write_report`)."""
-        from pyactuator.plotting.report import write_report
-
-        return write_report(self, path)
+        cmp = compare(self.measurements, fit.model, self.cells, layout=self.layout, outputs=outs, noise=fit.noise)
+        cmp.instrument = list(fit.instrument)
+        return cmp
 
 
 def _step_label(step) -> str:

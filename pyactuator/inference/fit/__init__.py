@@ -8,7 +8,8 @@ displacement match one or several measurements at once::
     from pyactuator.inference.fit import fit_model
     res = fit_model([read_measurement("run1.csv")], ActuatorModel(preset("paper-9375x2000x200")),
                     free=["through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"])
-    print(res.summary()); res.save_params("fitted.toml"); res.plot("fit.png")
+    print(res.summary()); res.save_params("fitted.toml")
+    # plots: pyactuator.plotting.fit.fit_plot(res) returns the axes
 
 The package: :mod:`~pyactuator.inference.fit.parameters` (free parameters and their
 coordinates), :mod:`~pyactuator.inference.fit.instrument` (offsets, drive delay, sensor lag),

@@ -148,14 +148,3 @@ class FitResult:
             lines.append(f"  optimiser: {self.message}")
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
-
-    def plot(self, path: str | Path | None = None, axes=None):
-        """Model against measurement with residual panels (:func:`pyactuator.plotting.fit.fit_plot`);
-        saved to ``path`` when given; returns the axes."""
-        from pyactuator.plotting import save_figure
-        from pyactuator.plotting.fit import fit_plot
-
-        axes = fit_plot(self, axes=axes)
-        if path is not None:
-            save_figure(axes.flat[0].figure, path)
-        return axes

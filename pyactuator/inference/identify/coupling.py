@@ -131,7 +131,7 @@ def identify_coupling(measurement: Measurement, params: ActuatorParameters | Geo
       samples bridged linearly), minus the leakage current V / R_cc when
       ``leakage_resistance_ohm`` (default: the parameter set's) is finite; charge
       density rho_c = Q / (L w h), the sample volume.
-    * Strain: eps_b = h v / (L^2 + v^2) (eq. 3.3 as a fraction, not per cent; DESIGN.md
+    * Strain: eps_b = h v / (L^2 + v^2) (eq. 3.3 as a fraction, not per cent; docs/formats.md
       section 2), or h v / L^2 with ``strain="linear"`` (:func:`bending_strain`).
     * Peaks: charge and displacement are extreme at the end of each half period (the
       beam is quasi-static there); each end value is a local linear fit over the last

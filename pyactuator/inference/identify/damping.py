@@ -164,7 +164,7 @@ def identify_damping(data, params: ActuatorParameters | None = None, *, start_s:
     after a voltage pulse (uniform active curvature, like a tip moment) it carries 8 % and
     the bias is a few per cent.  Excite the first mode for this measurement.
 
-    With ``params``: xi = 2 rho A gamma [N s/m^2] (DESIGN.md section 2, "Damping"), with
+    With ``params``: xi = 2 rho A gamma [N s/m^2] (docs/model.md section 2, "Damping"), with
     the damping ratio gamma / omega_0 and omega_0 = sqrt(omega_a^2 + gamma^2).
     """
     if method not in ("cosine", "peaks"):
