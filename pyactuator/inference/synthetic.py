@@ -17,9 +17,10 @@ What it does, step by step (each choice is one a real bench makes too):
   exp(N(0, ``scatter``)) drawn from ``seed``: the nominal parameters are a starting point,
   never the truth.  The truth is recorded in the measurement's metadata
   (``true_<key>``, ``hidden_effect``, ``hidden_<param>``).
-* **Hidden effect.**  A built-in effect (``pyactuator.model.effects.registry()``) is added to
-  the model with the values of :data:`DEFAULT_EFFECT_VALUES` (chosen to be clearly
-  detectable at the default noise, yet of realistic size) or ``effect_values``.  The
+* **Hidden effect.**  A registered effect (``pyactuator.model.effects.registry()``) is added
+  to the model with its example values (``Effect.example_values(params)``, chosen by each
+  effect to be clearly detectable at the default noise, yet of realistic size;
+  :func:`example_effect_values` lists them) or ``effect_values``.  The
   names of :data:`OUTSIDE_STRUCTURES` add structure that no built-in effect describes:
   ``displacement_drift`` (a slow thermal creep of the displacement baseline,
   D (1 - exp(-t / tau)), common to every displacement channel) and
@@ -59,31 +60,10 @@ from pyactuator.io.measurement import Measurement
 from pyactuator.model.parameters import ActuatorParameters
 
 __all__ = ["make_measurement", "make_measurements", "sample_parameters", "square_drive",
-           "DEFAULT_EFFECT_VALUES", "OUTSIDE_STRUCTURES", "DEFAULT_NOISE", "hidden_choices"]
+           "example_effect_values", "OUTSIDE_STRUCTURES", "DEFAULT_NOISE", "hidden_choices"]
 
 #: Default noise of the synthetic bench: 5 uA on the current, 0.3 um on the displacements.
 DEFAULT_NOISE: dict[str, float] = {"current_A": 5e-6, "tip_displacement_m": 0.3e-6}
-
-#: Values of each built-in effect when hidden (chosen for the paper's 9375 um sample:
-#: clearly detectable at DEFAULT_NOISE, of realistic size).  A callable gets the sample's
-#: parameters.  ``timoshenko`` and ``large_deflection`` are mechanical effects that
-#: quasi-static data barely see; they are listed for completeness.
-DEFAULT_EFFECT_VALUES: dict[str, object] = {
-    # leakage current V / (R + R_cc) ~ 110 uA at 1.5 V, against 5 uA of noise
-    "leakage": lambda p: {"leakage_resistance_ohm": 20.0 * p.electrochemical.through_resistance_ohm},
-    # R_s = 2 R_sq L / w = 188 ohm along the electrodes (assumption; the paper gives none)
-    "surface_resistance": {"sheet_resistance_ohm_sq": 20.0},
-    # clamp and wiring: a third of the through resistance
-    "contact_resistance": lambda p: {"contact_resistance_ohm": round(p.electrochemical.through_resistance_ohm / 3.0)},
-    # a slow charging path of a quarter of the double layer, tau_d = 4 s
-    "ion_diffusion": lambda p: {"diffusion_capacitance_F": 0.25 * p.electrochemical.capacitance_F,
-                                "diffusion_time_s": 4.0},
-    # C grows by 11 % at 1.5 V
-    "nonlinear_capacitance": {"beta_1_V2": 0.05},
-    "strain_lag": {"strain_lag_time_s": 0.3},
-    "timoshenko": {"poisson_ratio": 0.4},
-    "large_deflection": {},
-}
 
 #: Structures no built-in effect describes (for the negative test of diagnose), with their
 #: default parameters: drift amplitude [m] and time constant [s]; disturbance amplitude [A]
@@ -98,6 +78,17 @@ def _builtin_names() -> list[str]:
     from pyactuator.model.effects import registry
 
     return sorted(registry())
+
+
+def example_effect_values(params: ActuatorParameters) -> dict[str, dict[str, float]]:
+    """Every registered effect's example ("truth") values for the sample ``params``.
+
+    ``{effect: {parameter: value}}`` from each effect's ``example_values(params)``: what
+    :func:`sample_parameters` hides unless ``effect_values`` says otherwise.
+    """
+    from pyactuator.model.effects import registry
+
+    return {name: dict(cls().example_values(params)) for name, cls in registry().items()}
 
 
 def hidden_choices() -> list[str]:
@@ -163,7 +154,7 @@ def sample_parameters(params: ActuatorParameters, hidden_effect: str | Sequence[
         unknown = set(given) - set(names)
         if unknown:
             raise ParameterError(f"effect_values: {sorted(unknown)} are not among the hidden effects {names}")
-        for k, name in enumerate(names):
+        for name in names:
             if name in OUTSIDE_STRUCTURES:
                 raise ParameterError(f"hidden_effect {name!r}: an outside structure cannot be combined with others")
             sub, vals = sample_parameters(p, name, given.get(name), 0.0, None)
@@ -181,10 +172,7 @@ def sample_parameters(params: ActuatorParameters, hidden_effect: str | Sequence[
     from pyactuator.model.effects import get_effect
 
     eff = get_effect(hidden_effect)       # unknown names list what exists
-    default = DEFAULT_EFFECT_VALUES.get(hidden_effect)
-    if callable(default):
-        default = default(p)
-    values = dict(default) if default is not None else dict(eff.defaults(p))
+    values = dict(eff.example_values(p))
     values.update({k: float(v) for k, v in (effect_values or {}).items()})
     known = {q.name for q in eff.parameters}
     unknown = set(values) - known
@@ -240,7 +228,7 @@ def make_measurement(params: ActuatorParameters, hidden_effect: str | Sequence[s
     params : nominal parameters (e.g. a preset); R, C and alpha are scattered around them.
     hidden_effect : None (control), a registered effect name, an outside structure
         (:data:`OUTSIDE_STRUCTURES`), or a sequence of registered effect names (several at once).
-    effect_values : the hidden effect's parameter values (default :data:`DEFAULT_EFFECT_VALUES`);
+    effect_values : the hidden effect's parameter values (default: its ``example_values``);
         for a sequence of effects, ``{effect: {param: value}}``.
     amplitude_V, frequency_Hz : square drive (+A first) [V], [Hz].
     duration_s, sample_rate_Hz : record length [s] and sampling [Hz].
@@ -283,7 +271,9 @@ def make_measurement(params: ActuatorParameters, hidden_effect: str | Sequence[s
     current = out["current_A"] + sig.get("current_A", 0.0) * e_i
     tip = out["tip_displacement_m"] + sig.get("tip_displacement_m", 0.0) * e_v
     disp = {x: v + sig.get("tip_displacement_m", 0.0) * rng.normal(0.0, 1.0, t.size) for x, v in disp.items()}
-    hidden_text = (hidden_effect if isinstance(hidden_effect, str) else "+".join(hidden_effect)) if hidden_effect else "none"
+    hidden_text = "none"
+    if hidden_effect:
+        hidden_text = hidden_effect if isinstance(hidden_effect, str) else "+".join(hidden_effect)
     meta = {"source": "pyactuator.inference.synthetic.make_measurement", "hidden_effect": hidden_text,
             "seed": str(seed), "cells": str(cells), "scatter": repr(scatter),
             "amplitude_V": repr(amplitude_V), "frequency_Hz": repr(frequency_Hz), "rest_s": repr(rest_s),

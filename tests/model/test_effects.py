@@ -366,7 +366,8 @@ def test_effects_compose_and_each_changes_the_response(paper, paper_sheet):
     assert all(0 < changed[e] < 1e-4 for e in tiny)
     both = native(paper_sheet, ["leakage", "strain_lag"], wave, t)
     only_leak = native(paper_sheet, ["leakage"], wave, t)
-    assert np.array_equal(both["current_A"], only_leak["current_A"])     # lag leaves electrics alone
+    # the lag leaves the electrics alone (to round-off: 4e-16 of the peak with the modal stepping)
+    assert np.max(np.abs(both["current_A"] - only_leak["current_A"])) <= 4e-15 * np.max(np.abs(only_leak["current_A"]))
     with pytest.raises(SimulationError, match="NonlinearSolver"):
         NativeSolver(ActuatorModel(paper_sheet, effects=["nonlinear_capacitance"]).discretise(4))
 

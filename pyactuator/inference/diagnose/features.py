@@ -1,8 +1,18 @@
-"""Features of a residual described in words, each naming the effects it points at."""
+"""Features of a residual described in words, each naming the effects it points at.
+
+:func:`residual_features` computes the effect-neutral statistics of a fit's residual once
+(:class:`ResidualEvidence`: the switch-aligned current with its exponential fits, the peak
+current, the early decay, the displacement-vs-charge lag, the change with the drive
+amplitude) and asks every registered effect which of them point at it
+(:meth:`pyactuator.model.effects.Effect.residual_features`).  What points at no built-in
+effect stays here: a current that overshoots zero, a peak above the model's, an early decay
+bent the other way, a drift and a periodic disturbance.
+"""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -42,7 +52,8 @@ def _signatures(effects: Sequence[str]) -> dict[str, str]:
 
 def _tau_fit(model: ActuatorModel) -> float:
     p = model.effective_params
-    return (p.electrochemical.through_resistance_ohm + p.flat()["contact_resistance_ohm"]) * p.electrochemical.capacitance_F
+    R_series = p.electrochemical.through_resistance_ohm + p.flat()["contact_resistance_ohm"]
+    return R_series * p.electrochemical.capacitance_F
 
 
 def _switch_aligned_mean(y: np.ndarray, segs, sign_of) -> tuple[np.ndarray, int]:
@@ -50,7 +61,7 @@ def _switch_aligned_mean(y: np.ndarray, segs, sign_of) -> tuple[np.ndarray, int]
     L = min(b - a for _, a, b in segs) + 1
     acc = np.zeros(L)
     cnt = np.zeros(L)
-    for s, a, b in segs:
+    for s, a, _ in segs:
         seg = sign_of(s) * y[a:a + L]
         ok = np.isfinite(seg)
         acc[ok] += seg[ok]
@@ -111,134 +122,294 @@ def _tail_fits(tt: np.ndarray, y: np.ndarray, sigma: float, tau0: float) -> dict
             "end": end, "t_max": 1e3 * T}
 
 
-def residual_features(measurements, fit, outside_fit=None, outside: bool = True) -> list[Feature]:
-    """Features of the residual of ``fit`` (normally the baseline) in words (module docstring, point 8).
+# ===================================================================== evidence
+@dataclass(eq=False)
+class FoldedCurrent:
+    """One file's switch-aligned mean current per volt of step, with its exponential fits.
 
-    Each is reported only when its statistic exceeds ``FEATURE_Z`` standard errors.  The
-    features that point at no built-in effect (a drift, a periodic disturbance) are computed
-    on ``outside_fit`` when given (the chosen model: what its effects do not explain), else
-    on ``fit``; ``outside=False`` skips them (diagnose does when the chosen model's residual
-    is consistent with the noise).
+    The half periods of the most common step are averaged sample by sample from the first
+    sample after each switch, each signed and divided by its step [A/V].  ``one`` =
+    (P, B1, tau1) of P + B1 exp(-t / tau1), an RC decay to a plateau P; ``two`` =
+    (P, B1, tau1, B2, tau2) with a second exponential (tau1 < tau2); ``*_err`` their
+    standard errors, ``chi_*`` their chi^2 over ``n`` samples.
     """
-    meas = _as_list(measurements)
-    feats: list[Feature] = []
-    tau = _tau_fit(fit.model)
-    R = fit.model.effective_params.electrochemical.through_resistance_ohm
-    # ---------------------------------------------------------------- per-file current features
-    peak_d, peak_m, peak_sig = [], [], []
-    early1, early2, n1, n2, sig_i = [], [], 0, 0, []
-    tails = []
-    lag_rows = []
-    charge_rows = []
-    disp_rows = []
-    dt_all = []
+
+    source: str
+    t_s: np.ndarray
+    current_per_V: np.ndarray
+    step_V: float
+    level_V: float
+    half_periods: int
+    one: np.ndarray
+    one_err: np.ndarray
+    chi_one: float
+    two: np.ndarray
+    two_err: np.ndarray
+    chi_two: float
+    n: int
+    #: mean of the last 10 % of the fold [A/V]
+    end_per_V: float
+    #: upper bound of the fitted time constants: 1e3 x the fold's length [s]
+    t_max_s: float
+    #: sqrt of the chi^2 gain of the second exponential (likelihood ratio of 2 parameters)
+    z_second: float
+    #: the second exponential is significant (``z_second`` >= feature_z), distinct
+    #: (tau2 > 1.5 tau1), positive (B2 > 0) and ends within the fold (tau2 < t_max_s / 2)
+    second_time_constant: bool
+    #: one exponential to a plateau describes the fold (chi_one within feature_z sigma of n)
+    single_exponential: bool
+    #: the plateau P of ``one`` in standard errors (0 when its error is 0)
+    z_plateau: float
+
+
+@dataclass(eq=False)
+class PeakCurrent:
+    """The first sample after each switch, per volt of step, data against the fitted model."""
+
+    data_per_V: float
+    model_per_V: float
+    err_per_V: float
+    #: (data - model) / err
+    z: float
+    #: data / model - 1 (NaN when the model's peak is 0)
+    relative: float
+    #: the comparison in words (lower / higher, both peaks, 1 / R_fit, sigma), no interpretation
+    description: str
+
+
+@dataclass(eq=False)
+class EarlyDecay:
+    """Mean signed residual current (data - model, in the direction of the step) after each switch."""
+
+    #: mean over the first tau / 3 [A], and in standard errors
+    first_A: float
+    z_first: float
+    #: mean from tau / 3 to 2 tau [A], and in standard errors
+    later_A: float
+    z_later: float
+    first_end_s: float
+    later_end_s: float
+
+
+@dataclass(eq=False)
+class DisplacementLag:
+    """Delay of the displacement's half-rise after the delivered charge's, data minus model."""
+
+    lag_s: float
+    se_s: float
+    z: float
+    #: the same delay in the fitted model alone
+    model_lag_s: float
+    #: median sampling interval of the files
+    sample_step_s: float
+    #: per half period: (data delay, model delay) [s]
+    rows: np.ndarray
+
+
+@dataclass(eq=False)
+class AmplitudeChange:
+    """How a per-volt quantity changes from the lowest to the highest drive amplitude, data against model."""
+
+    quantity: str
+    unit: str
+    unit_scale: float
+    low_V: float
+    high_V: float
+    #: data's mean per volt at the lowest and highest amplitude
+    low: float
+    high: float
+    #: high - low, in the data and in the fitted (linear) model
+    change: float
+    model_change: float
+    err: float
+    #: (change - model_change) / err
+    z: float
+    #: per file: (amplitude [V], data, model, err, source)
+    rows: list = field(repr=False)
+    #: the comparison in words (values, % changes, sigma), no interpretation; "" when low is 0
+    description: str = ""
+
+
+@dataclass(eq=False)
+class ResidualEvidence:
+    """The effect-neutral statistics of a fit's residual that residual features are read from.
+
+    Built once by :func:`residual_evidence`, handed to every effect's
+    :meth:`~pyactuator.model.effects.Effect.residual_features`.  Each record is None when
+    the data do not give it (no current, a single amplitude, too few half periods).
+    """
+
+    #: standard errors a statistic must reach to be reported (thresholds.FEATURE_Z)
+    feature_z: float
+    #: number of measurement files (a feature names its file when there are several)
+    files: int
+    #: R and (R + R_contact) C of the fitted model [ohm], [s]
+    through_resistance_ohm: float
+    tau_s: float
+    #: per file: the long-run noise sigma of each channel (the error of a mean of many samples)
+    long_run_sigma: list[dict[str, float]]
+    #: per file with a current: the switch-aligned current and its exponential fits
+    folds: list[FoldedCurrent]
+    #: the fold with the strongest second time constant, if any fold has one
+    slow_tail: FoldedCurrent | None
+    #: without a second time constant anywhere: the fold with the most significant plateau
+    #: among those one exponential describes, if those plateaus per volt agree across files
+    plateau: FoldedCurrent | None
+    peak: PeakCurrent | None
+    early_decay: EarlyDecay | None
+    displacement_lag: DisplacementLag | None
+    #: charge per volt of step in a half period, across amplitudes
+    charge_amplitude: AmplitudeChange | None
+    #: displacement swing per volt, across amplitudes
+    displacement_amplitude: AmplitudeChange | None
+
+
+@dataclass
+class _Rows:
+    """Per-half-period numbers collected file by file."""
+
+    peak_d: list = field(default_factory=list)
+    peak_m: list = field(default_factory=list)
+    peak_sig: list = field(default_factory=list)
+    early1: list = field(default_factory=list)
+    early2: list = field(default_factory=list)
+    n1: int = 0
+    n2: int = 0
+    sig_i: list = field(default_factory=list)
+    folds: list = field(default_factory=list)
+    lag: list = field(default_factory=list)
+    charge: list = field(default_factory=list)
+    disp: list = field(default_factory=list)
+    dt: list = field(default_factory=list)
+    sigma: list = field(default_factory=list)
+
+
+def _step_sign_per_volt(sw) -> float:
+    return math.copysign(1.0, sw.after_V - sw.before_V) / abs(sw.after_V - sw.before_V)
+
+
+def _current_rows(rows: _Rows, m: Measurement, segs, y, ym, s_i: float, tau: float, dt: float, src: str) -> None:
+    """Peak, early-decay sums and the folded current with its fits, of one file."""
+    rows.sig_i.append(s_i)
+    d = y - ym
+    for s, a, b in segs:
+        step = s.after_V - s.before_V
+        sgn = math.copysign(1.0, step)
+        if np.isfinite(y[a]):
+            rows.peak_d.append(sgn * y[a] / abs(step))
+            rows.peak_m.append(sgn * ym[a] / abs(step))
+            rows.peak_sig.append(s_i / abs(step))
+        tt = m.t_s[a:b + 1] - m.t_s[a]
+        w1 = tt < tau / 3
+        w2 = (tt >= tau / 3) & (tt < 2 * tau)
+        seg = sgn * d[a:b + 1]
+        rows.early1.append(float(np.nansum(seg[w1])))
+        rows.early2.append(float(np.nansum(seg[w2])))
+        rows.n1 += int(np.isfinite(seg[w1]).sum())
+        rows.n2 += int(np.isfinite(seg[w2]).sum())
+    alike = _same_size_half_periods(segs)
+    if alike:
+        fy, nh = _switch_aligned_mean(y, alike, _step_sign_per_volt)
+        step_V = float(np.mean([abs(sw.after_V - sw.before_V) for sw, _, _ in alike]))
+        level_V = float(np.mean([abs(sw.after_V) for sw, _, _ in alike]))
+        tt = np.arange(fy.size) * dt
+        fits = _tail_fits(tt, fy, s_i / step_V / math.sqrt(max(nh, 1)), tau)
+        if fits is not None:
+            rows.folds.append(_folded(fits, tt, fy, step_V, level_V, nh, src))
+
+
+def _folded(fits: dict, tt, fy, step_V: float, level_V: float, nh: int, src: str) -> FoldedCurrent:
+    t1, B2, t2 = fits["two"][2], fits["two"][3], fits["two"][4]
+    z_second = math.sqrt(max(fits["chi_one"] - fits["chi_two"], 0.0))
+    second = bool(z_second >= FEATURE_Z and t2 > 1.5 * t1 and B2 > 0 and t2 < 0.5 * fits["t_max"])
+    P, sP = fits["one"][0], fits["one_err"][0]
+    single = bool(fits["chi_one"] <= fits["n"] + FEATURE_Z * math.sqrt(2.0 * fits["n"]))
+    return FoldedCurrent(src, tt, fy, step_V, level_V, nh, fits["one"], fits["one_err"], fits["chi_one"],
+                         fits["two"], fits["two_err"], fits["chi_two"], fits["n"], fits["end"], fits["t_max"],
+                         z_second, second, single, P / sP if sP > 0 else 0.0)
+
+
+def _lag_rows(rows: _Rows, m: Measurement, segs, y, v, ym, vm) -> None:
+    """Per half period: the displacement's half-rise after the delivered charge's, data and model."""
+    from scipy.integrate import cumulative_trapezoid
+
+    y = np.nan_to_num(y)
+    for _, a, b in segs:
+        tt = m.t_s[a - 1:b + 1]
+        row = []
+        for cur, disp in ((y, v), (ym, vm)):
+            q = cumulative_trapezoid(cur[a - 1:b + 1], tt, initial=0.0)
+            dd = disp[a - 1:b + 1] - disp[a - 1]
+            row.append(_t50(tt, dd) - _t50(tt, q))
+        rows.lag.append(row)
+
+
+def _amplitude_row(m: Measurement, segs, cname: str, yy, yyM, sig: dict, dt: float, src: str) -> tuple:
+    """(amplitude, data, model, err, source) of one file: charge per volt or displacement swing per volt."""
+    from scipy.integrate import trapezoid
+
+    amp = float(np.median([abs(s.after_V) for s, _, _ in segs]))
+    vals, valsM, errs = [], [], []
+    for s, a, b in segs:
+        step = s.after_V - s.before_V
+        if cname == "current_A":
+            seg, segM = np.nan_to_num(yy[a - 1:b + 1]), yyM[a - 1:b + 1]
+            tt = m.t_s[a - 1:b + 1]
+            vals.append(trapezoid(seg, tt) / step)
+            valsM.append(trapezoid(segM, tt) / step)
+            errs.append(sig["current_A"] * dt * math.sqrt(seg.size) / abs(step))
+        else:
+            k = max(3, (b - a + 1) // 10)
+            vals.append((np.nanmean(yy[b - k + 1:b + 1]) - yy[a - 1]) / step)
+            valsM.append((np.mean(yyM[b - k + 1:b + 1]) - yyM[a - 1]) / step)
+            errs.append(sig[cname] * math.sqrt(1 + 1 / k) / abs(step))
+    return (amp, float(np.mean(vals)), float(np.mean(valsM)), float(np.sqrt(np.sum(np.square(errs)))) / len(errs),
+            src)
+
+
+def _collect(meas: list[Measurement], fit, tau: float) -> _Rows:
+    """The per-half-period numbers of every file."""
+    rows = _Rows()
     for j, m in enumerate(meas):
-        segs, half = _half_periods(m)
+        sig = _long_run_sigma(fit, j)          # means over many samples: the long-run noise sigma
+        rows.sigma.append(sig)
+        segs, _ = _half_periods(m)
         if not segs:
             continue
         dt = float(np.median(np.diff(m.t_s)))
-        dt_all.append(dt)
+        rows.dt.append(dt)
         ch = m.channels()
         mo = fit.model_outputs[j]
-        sig = _long_run_sigma(fit, j)          # means over many samples: the long-run noise sigma
+        src = m.source or f"file {j}"
         if "current_A" in ch:
-            y, ym, s_i = ch["current_A"], mo["current_A"], sig["current_A"]
-            sig_i.append(s_i)
-            d = y - ym
-            for s, a, b in segs:
-                step = s.after_V - s.before_V
-                sgn = math.copysign(1.0, step)
-                if np.isfinite(y[a]):
-                    peak_d.append(sgn * y[a] / abs(step))
-                    peak_m.append(sgn * ym[a] / abs(step))
-                    peak_sig.append(s_i / abs(step))
-                tt = m.t_s[a:b + 1] - m.t_s[a]
-                w1 = tt < tau / 3
-                w2 = (tt >= tau / 3) & (tt < 2 * tau)
-                seg = sgn * d[a:b + 1]
-                early1.append(float(np.nansum(seg[w1])))
-                early2.append(float(np.nansum(seg[w2])))
-                n1 += int(np.isfinite(seg[w1]).sum())
-                n2 += int(np.isfinite(seg[w2]).sum())
-            # plateau and slow tail: exponential fits of the folded current per volt of step
-            def per_volt(sw):
-                return math.copysign(1.0, sw.after_V - sw.before_V) / abs(sw.after_V - sw.before_V)
-
-            alike = _same_size_half_periods(segs)
-            if alike:
-                fy, nh = _switch_aligned_mean(y, alike, per_volt)
-                step_V = float(np.mean([abs(sw.after_V - sw.before_V) for sw, _, _ in alike]))
-                level_V = float(np.mean([abs(sw.after_V) for sw, _, _ in alike]))
-                fits = _tail_fits(np.arange(fy.size) * dt, fy, s_i / step_V / math.sqrt(max(nh, 1)), tau)
-                if fits is not None:
-                    tails.append((fits, step_V, level_V, nh, m.source or f"file {j}"))
-        # ------------------------------------------------------------ displacement vs charge lag
+            _current_rows(rows, m, segs, ch["current_A"], mo["current_A"], sig["current_A"], tau, dt, src)
         disp_name = "tip_displacement_m" if "tip_displacement_m" in ch else next(
             (c for c in ch if c.startswith("displacement_m@")), None)
         if "current_A" in ch and disp_name is not None:
-            from scipy.integrate import cumulative_trapezoid
+            _lag_rows(rows, m, segs, ch["current_A"], ch[disp_name], mo["current_A"], mo[disp_name])
+        for cname, out in (("current_A", rows.charge), (disp_name, rows.disp)):
+            if cname is not None and cname in ch:
+                out.append(_amplitude_row(m, segs, cname, ch[cname], mo[cname], sig, dt, src))
+    return rows
 
-            y = np.nan_to_num(ch["current_A"])
-            v = ch[disp_name]
-            ym, vm = mo["current_A"], mo[disp_name]
-            for s, a, b in segs:
-                tt = m.t_s[a - 1:b + 1]
-                row = []
-                for cur, disp in ((y, v), (ym, vm)):
-                    q = cumulative_trapezoid(cur[a - 1:b + 1], tt, initial=0.0)
-                    dd = disp[a - 1:b + 1] - disp[a - 1]
-                    t50q = _t50(tt, q)
-                    t50v = _t50(tt, dd)
-                    row.append(t50v - t50q)
-                lag_rows.append(row)
-        # ------------------------------------------------------------ amplitude dependence
-        amp = float(np.median([abs(s.after_V) for s, _, _ in segs]))
-        for cname, rows in (("current_A", charge_rows), (disp_name, disp_rows)):
-            if cname is None or cname not in ch:
-                continue
-            yy, yyM = ch[cname], mo[cname]
-            vals, valsM, errs = [], [], []
-            for s, a, b in segs:
-                step = s.after_V - s.before_V
-                if cname == "current_A":
-                    from scipy.integrate import trapezoid
 
-                    seg, segM = np.nan_to_num(yy[a - 1:b + 1]), yyM[a - 1:b + 1]
-                    tt = m.t_s[a - 1:b + 1]
-                    vals.append(trapezoid(seg, tt) / step)
-                    valsM.append(trapezoid(segM, tt) / step)
-                    errs.append(sig["current_A"] * dt * math.sqrt(seg.size) / abs(step))
-                else:
-                    k = max(3, (b - a + 1) // 10)
-                    sw = (np.nanmean(yy[b - k + 1:b + 1]) - yy[a - 1]) / step
-                    swM = (np.mean(yyM[b - k + 1:b + 1]) - yyM[a - 1]) / step
-                    vals.append(sw)
-                    valsM.append(swM)
-                    errs.append(sig[cname] * math.sqrt(1 + 1 / k) / abs(step))
-            rows.append((amp, float(np.mean(vals)), float(np.mean(valsM)),
-                         float(np.sqrt(np.sum(np.square(errs)))) / len(errs), m.source or f"file {j}"))
-    # ---------------------------------------------------------------- plateau current and slow tail
-    best_tail, best_plateau = None, None
+def _tail_and_plateau(folds: list[FoldedCurrent]) -> tuple[FoldedCurrent | None, FoldedCurrent | None]:
+    """The strongest second time constant; else the most significant plateau, if plateaus agree across files."""
+    tail = None
+    plateau = None
     plateaus = []
-    for fits, step_V, level_V, nh, src in tails:
-        gain = fits["chi_one"] - fits["chi_two"]
-        B2, t2 = fits["two"][3], fits["two"][4]
-        t1 = fits["two"][2]
-        z_tail = math.sqrt(max(gain, 0.0))          # likelihood-ratio: chi^2 gain of 2 parameters
-        t_max = fits["t_max"]
-        if z_tail >= FEATURE_Z and t2 > 1.5 * t1 and B2 > 0 and t2 < 0.5 * t_max:
-            if best_tail is None or z_tail > best_tail[0]:
-                best_tail = (z_tail, fits, src)
-        else:
-            P, sP = fits["one"][0], fits["one_err"][0]
-            z = P / sP if sP > 0 else 0.0
-            # the plateau means something only when one exponential to a plateau describes the fold
-            good = fits["chi_one"] <= fits["n"] + FEATURE_Z * math.sqrt(2.0 * fits["n"])
-            if good:
-                plateaus.append((P, sP))
-            if good and abs(z) >= FEATURE_Z and (best_plateau is None or abs(z) > abs(best_plateau[0])):
-                best_plateau = (z, fits, step_V, level_V, src)
-    if best_plateau is not None and len(plateaus) >= 2:
+    for f in folds:
+        if f.second_time_constant:
+            if tail is None or f.z_second > tail.z_second:
+                tail = f
+            continue
+        if f.single_exponential:
+            plateaus.append((f.one[0], f.one_err[0]))
+            if abs(f.z_plateau) >= FEATURE_Z and (plateau is None or abs(f.z_plateau) > abs(plateau.z_plateau)):
+                plateau = f
+    if tail is not None:
+        return tail, None
+    if plateau is not None and len(plateaus) >= 2:
         # a leakage current is proportional to the drive: the plateau per volt must agree across files
         P_ = np.array([p for p, _ in plateaus])
         w_ = 1.0 / np.square([e for _, e in plateaus])
@@ -246,131 +417,104 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
         chi = float(np.sum(w_ * (P_ - mean) ** 2))
         dof = len(plateaus) - 1
         if chi > dof + FEATURE_Z * math.sqrt(2.0 * dof):
-            best_plateau = None
-    if best_tail is not None:
-        z_tail, fits, src = best_tail
-        t1, t2, st2 = fits["two"][2], fits["two"][4], fits["two_err"][4]
-        known = math.isfinite(st2) and st2 < 0.5 * t2
-        where = f" ({src})" if len(meas) > 1 else ""
-        effs = ["ion_diffusion"]
-        feats.append(Feature(
-            "slow_tail",
-            f"slow tail: after the RC decay (time constant {t1:.3g} s) the measured current{where} decays with a "
-            + (f"second, longer time constant of ~{t2:.3g} s (+/- {st2:.2g} s)" if known else
-               f"second, longer time constant (> {1.5 * t1:.2g} s; not resolved within a half period)")
-            + f"; one exponential to a plateau leaves chi^2 larger by {fits['chi_one'] - fits['chi_two']:.0f} "
-            f"({z_tail:.0f} sigma): a second, slower charging path (ion_diffusion)",
-            effs, float(t2), "s", float(z_tail), _signatures(effs)))
-    elif best_plateau is not None:
-        z, fits, step_V, level_V, src = best_plateau
-        P = fits["one"][0]
-        where = f" ({src})" if len(meas) > 1 else ""
-        end_uA = fits["end"] * step_V * 1e6
-        plateau = P * step_V        # P is per volt of step; the plateau is in the direction of the level
-        if P > 0:
-            effs = ["leakage"]
-            feats.append(Feature(
-                "end_current",
-                f"the current does not return to zero at the end of half periods{where}: it decays to a plateau "
-                f"of {plateau * 1e6:.3g} uA at the +/-{level_V:.3g} V level (V / I = {level_V / plateau:.3g} ohm; "
-                f"mean {end_uA:.3g} uA over the last 10 % of the half periods, RC tail included; {z:.0f} sigma): "
-                "a steady current through the membrane (leakage)",
-                effs, float(plateau), "A", float(z), _signatures(effs)))
-        else:
-            feats.append(Feature(
-                "end_current",
-                f"the current overshoots zero at the end of half periods{where}: it decays to "
-                f"{plateau * 1e6:.3g} uA, against the drive level ({-z:.0f} sigma)",
-                [], float(plateau), "A", float(z), {}))
-    # ---------------------------------------------------------------- peak current
-    if peak_d:
-        pd_, pm_ = float(np.mean(peak_d)), float(np.mean(peak_m))
-        err = float(np.sqrt(np.sum(np.square(peak_sig)))) / len(peak_sig)
-        z = (pd_ - pm_) / err if err > 0 else 0.0
-        rel = pd_ / pm_ - 1.0 if pm_ else math.nan
-        if abs(z) >= FEATURE_Z and abs(rel) > 0.005:
-            lower = rel < 0
-            effs = ["contact_resistance", "surface_resistance"] if lower else []
-            feats.append(Feature(
-                "peak_current",
-                f"peak current (first sample after each switch) is {abs(rel) * 100:.2g} % "
-                f"{'lower' if lower else 'higher'} than the fitted model's: {pd_ * 1e3:.4g} against "
-                f"{pm_ * 1e3:.4g} mA per volt of step (1/R_fit = {1e3 / R:.4g} mA/V; {abs(z):.0f} sigma)"
-                + (": a resistance in series with the double layer that the fit cannot place (contact or "
-                   "surface resistance)" if lower else ""),
-                effs, rel, "", float(z), _signatures(effs)))
-    # ---------------------------------------------------------------- early decay shape
-    if n1 and n2 and sig_i:
-        s_i = float(np.mean(sig_i))
-        m1, m2 = float(np.sum(early1) / n1), float(np.sum(early2) / n2)
-        z1, z2 = m1 / (s_i / math.sqrt(n1)), m2 / (s_i / math.sqrt(n2))
-        if z1 <= -FEATURE_Z and z2 >= FEATURE_Z:
-            effs = ["surface_resistance", "contact_resistance"]
-            feats.append(Feature(
-                "early_decay",
-                f"the early decay is not one exponential: the measured current falls faster than the model's "
-                f"right after the switch ({m1 * 1e6:.3g} uA over the first {tau / 3:.2g} s, {z1:.0f} sigma) and "
-                f"more slowly afterwards ({m2 * 1e6:+.3g} uA from {tau / 3:.2g} to {2 * tau:.2g} s, {z2:.0f} sigma): "
-                "resistance distributed along or in series with the electrodes (surface or contact resistance), unless "
-                "the baseline bends this way to fit another missing effect",
-                effs, m1, "A", float(min(abs(z1), z2)), _signatures(effs)))
-        elif z1 >= FEATURE_Z and z2 <= -FEATURE_Z:
-            feats.append(Feature(
-                "early_decay",
-                f"the early decay is not one exponential: the measured current stays above the model's right "
-                f"after the switch ({m1 * 1e6:+.3g} uA over the first {tau / 3:.2g} s) and falls below it later "
-                f"({m2 * 1e6:.3g} uA from {tau / 3:.2g} to {2 * tau:.2g} s)",
-                [], m1, "A", float(min(z1, -z2)), {}))
-    # ---------------------------------------------------------------- displacement lag
-    if len(lag_rows) >= 2:
-        L = np.asarray(lag_rows)
-        dl = L[:, 0] - L[:, 1]
-        ok = np.isfinite(dl)
-        if ok.sum() >= 2:
-            mean = float(np.mean(dl[ok]))
-            se = float(np.std(dl[ok], ddof=1) / math.sqrt(ok.sum()))
-            dtm = float(np.median(dt_all))
-            se = max(se, dtm / math.sqrt(12 * ok.sum()))
-            z = mean / se
-            if abs(z) >= FEATURE_Z and abs(mean) > 2 * dtm:
-                if mean > 0:
-                    effs = ["strain_lag"]
-                    text = (f"displacement lags charge by ~{mean:.3g} s beyond the model (half-rise of the displacement "
-                            f"after the half-rise of the delivered charge; model lag {np.nanmean(L[:, 1]):.3g} s, "
-                            f"{z:.0f} sigma): the strain follows the charge with a delay (strain_lag)")
-                else:
-                    effs = ["leakage"]
-                    text = (f"displacement leads the delivered charge by ~{-mean:.3g} s beyond the model ({-z:.0f} "
-                            "sigma): part of the charge keeps flowing without straining (leakage)")
-                feats.append(Feature("displacement_lag", text, effs, mean, "s", float(z), _signatures(effs)))
-    # ---------------------------------------------------------------- amplitude dependence
-    for rows, what, unit_scale, unit, effs in ((charge_rows, "charge per volt of step in a half period", 1e3, "mC/V",
-                                                ["nonlinear_capacitance"]),
-                                               (disp_rows, "displacement swing per volt", 1e6, "um/V",
-                                                ["large_deflection", "nonlinear_capacitance"])):
-        amps = sorted({round(r[0], 6) for r in rows})
-        if len(amps) < 2:
-            continue
-        lo = [r for r in rows if round(r[0], 6) == amps[0]]
-        hi = [r for r in rows if round(r[0], 6) == amps[-1]]
-        vd = np.mean([r[1] for r in hi]) - np.mean([r[1] for r in lo])
-        vm = np.mean([r[2] for r in hi]) - np.mean([r[2] for r in lo])
-        err = math.hypot(np.mean([r[3] for r in hi]), np.mean([r[3] for r in lo]))
-        ref = np.mean([r[1] for r in lo])
-        z = (vd - vm) / err if err > 0 else 0.0
-        if abs(z) >= FEATURE_Z and ref:
-            if what.startswith("displacement") and any(f.name == "amplitude_dependence" for f in feats):
-                effs = ["nonlinear_capacitance"]
-            feats.append(Feature(
-                "amplitude_dependence" if what.startswith("charge") else "amplitude_dependence_displacement",
-                f"shape depends on amplitude: the {what} is {np.mean([r[1] for r in lo]) * unit_scale:.4g} {unit} at "
-                f"{amps[0]:g} V and {np.mean([r[1] for r in hi]) * unit_scale:.4g} {unit} at {amps[-1]:g} V "
-                f"({100 * vd / ref:+.2f} %; the fitted linear model: {100 * vm / ref:+.2f} %; {abs(z):.0f} sigma)"
-                + (": a voltage-dependent capacitance (nonlinear_capacitance)" if what.startswith("charge") else
-                   (": sub-linear displacement at large amplitude (large_deflection)" if vd < 0 and
-                    "large_deflection" in effs else "")),
-                effs, float(vd / ref), "", float(z), _signatures(effs)))
-    # ---------------------------------------------------------------- drift and periodic disturbance
+            plateau = None
+    return None, plateau
+
+
+def _peak(rows: _Rows, R: float) -> PeakCurrent | None:
+    if not rows.peak_d:
+        return None
+    pd_, pm_ = float(np.mean(rows.peak_d)), float(np.mean(rows.peak_m))
+    err = float(np.sqrt(np.sum(np.square(rows.peak_sig)))) / len(rows.peak_sig)
+    z = (pd_ - pm_) / err if err > 0 else 0.0
+    rel = pd_ / pm_ - 1.0 if pm_ else math.nan
+    text = (f"peak current (first sample after each switch) is {abs(rel) * 100:.2g} % "
+            f"{'lower' if rel < 0 else 'higher'} than the fitted model's: {pd_ * 1e3:.4g} against "
+            f"{pm_ * 1e3:.4g} mA per volt of step (1/R_fit = {1e3 / R:.4g} mA/V; {abs(z):.0f} sigma)")
+    return PeakCurrent(pd_, pm_, err, float(z), rel, text)
+
+
+def _early(rows: _Rows, tau: float) -> EarlyDecay | None:
+    if not (rows.n1 and rows.n2 and rows.sig_i):
+        return None
+    s_i = float(np.mean(rows.sig_i))
+    m1, m2 = float(np.sum(rows.early1) / rows.n1), float(np.sum(rows.early2) / rows.n2)
+    z1, z2 = m1 / (s_i / math.sqrt(rows.n1)), m2 / (s_i / math.sqrt(rows.n2))
+    return EarlyDecay(m1, z1, m2, z2, tau / 3, 2 * tau)
+
+
+def _lag(rows: _Rows) -> DisplacementLag | None:
+    if len(rows.lag) < 2:
+        return None
+    L = np.asarray(rows.lag)
+    dl = L[:, 0] - L[:, 1]
+    ok = np.isfinite(dl)
+    if ok.sum() < 2:
+        return None
+    mean = float(np.mean(dl[ok]))
+    se = float(np.std(dl[ok], ddof=1) / math.sqrt(ok.sum()))
+    dtm = float(np.median(rows.dt))
+    se = max(se, dtm / math.sqrt(12 * ok.sum()))
+    return DisplacementLag(mean, se, mean / se, float(np.nanmean(L[:, 1])), dtm, L)
+
+
+def _amplitude(rows: list, quantity: str, unit_scale: float, unit: str) -> AmplitudeChange | None:
+    amps = sorted({round(r[0], 6) for r in rows})
+    if len(amps) < 2:
+        return None
+    lo = [r for r in rows if round(r[0], 6) == amps[0]]
+    hi = [r for r in rows if round(r[0], 6) == amps[-1]]
+    low, high = np.mean([r[1] for r in lo]), np.mean([r[1] for r in hi])
+    vd = high - low
+    vm = np.mean([r[2] for r in hi]) - np.mean([r[2] for r in lo])
+    err = math.hypot(np.mean([r[3] for r in hi]), np.mean([r[3] for r in lo]))
+    z = (vd - vm) / err if err > 0 else 0.0
+    text = ""
+    if low:
+        text = (f"shape depends on amplitude: the {quantity} is {low * unit_scale:.4g} {unit} at "
+                f"{amps[0]:g} V and {high * unit_scale:.4g} {unit} at {amps[-1]:g} V "
+                f"({100 * vd / low:+.2f} %; the fitted linear model: {100 * vm / low:+.2f} %; {abs(z):.0f} sigma)")
+    return AmplitudeChange(quantity, unit, unit_scale, amps[0], amps[-1], low, high, vd, vm, err, z, rows, text)
+
+
+def residual_evidence(measurements, fit) -> ResidualEvidence:
+    """The effect-neutral statistics of the residual of ``fit`` (:class:`ResidualEvidence`)."""
+    meas = _as_list(measurements)
+    tau = _tau_fit(fit.model)
+    R = fit.model.effective_params.electrochemical.through_resistance_ohm
+    rows = _collect(meas, fit, tau)
+    tail, plateau = _tail_and_plateau(rows.folds)
+    return ResidualEvidence(
+        feature_z=FEATURE_Z, files=len(meas), through_resistance_ohm=R, tau_s=tau, long_run_sigma=rows.sigma,
+        folds=rows.folds, slow_tail=tail, plateau=plateau, peak=_peak(rows, R), early_decay=_early(rows, tau),
+        displacement_lag=_lag(rows),
+        charge_amplitude=_amplitude(rows.charge, "charge per volt of step in a half period", 1e3, "mC/V"),
+        displacement_amplitude=_amplitude(rows.disp, "displacement swing per volt", 1e6, "um/V"))
+
+
+# ===================================================================== features
+#: Order of the report: along the half period (tail or end current), the peak, the early decay,
+#: the displacement, the amplitude; features of other names follow in the registry's order.
+FEATURE_ORDER = ("slow_tail", "end_current", "peak_current", "early_decay", "displacement_lag",
+                 "amplitude_dependence", "amplitude_dependence_displacement")
+_FEATURE_KEYS = ("name", "text", "value", "unit", "z")
+
+
+def residual_features(measurements, fit, outside_fit=None, outside: bool = True) -> list[Feature]:
+    """Features of the residual of ``fit`` (normally the baseline) in words (module docstring, point 8).
+
+    Each is reported only when its statistic exceeds ``FEATURE_Z`` standard errors.  The
+    evidence is computed once (:func:`residual_evidence`); every registered effect says which
+    features point at it (``Effect.residual_features``), and the features that point at no
+    built-in effect are added here.  Those of the drift and the periodic disturbance are
+    computed on ``outside_fit`` when given (the chosen model: what its effects do not explain),
+    else on ``fit``; ``outside=False`` skips them (diagnose does when the chosen model's
+    residual is consistent with the noise).
+    """
+    meas = _as_list(measurements)
+    evidence = residual_evidence(meas, fit)
+    feats = _effect_features(evidence) + _unexplained_features(evidence)
+    feats.sort(key=lambda f: FEATURE_ORDER.index(f.name) if f.name in FEATURE_ORDER else len(FEATURE_ORDER))
     other = fit if outside_fit is None else outside_fit
     prefix = ""
     if other is not fit:
@@ -379,6 +523,56 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
         feats += _drift_features(meas, other, prefix)
         feats += _periodic_features(meas, other, prefix)
     return feats
+
+
+def _effect_features(evidence: ResidualEvidence) -> list[Feature]:
+    """Every registered effect's features, in the registry's order; same names merged."""
+    from pyactuator.model.effects import registry
+
+    found: dict[str, tuple[dict, list[str]]] = {}
+    for name, cls in registry().items():
+        out = cls().residual_features(evidence)
+        if not isinstance(out, list):
+            raise TypeError(f"effect {name!r}: residual_features must return a list of dicts, got {type(out).__name__}")
+        for d in out:
+            missing = [k for k in _FEATURE_KEYS if k not in d] if isinstance(d, dict) else list(_FEATURE_KEYS)
+            if missing:
+                raise TypeError(f"effect {name!r}: residual feature {d!r} lacks {', '.join(missing)}")
+            effects = list(d.get("effects", [name]))
+            if d["name"] in found:
+                known = found[d["name"]][1]
+                known += [e for e in effects if e not in known]
+            else:
+                found[d["name"]] = (d, effects)
+    return [Feature(d["name"], d["text"], effects, d["value"], d["unit"], d["z"], _signatures(effects))
+            for d, effects in found.values()]
+
+
+def _unexplained_features(ev: ResidualEvidence) -> list[Feature]:
+    """The current features that point at no built-in effect (the other sign of an effect's feature)."""
+    z_min = ev.feature_z
+    out = []
+    f = ev.plateau
+    if f is not None and not f.one[0] > 0:
+        where = f" ({f.source})" if ev.files > 1 else ""
+        plateau = f.one[0] * f.step_V
+        out.append(Feature(
+            "end_current",
+            f"the current overshoots zero at the end of half periods{where}: it decays to "
+            f"{plateau * 1e6:.3g} uA, against the drive level ({-f.z_plateau:.0f} sigma)",
+            [], float(plateau), "A", float(f.z_plateau), {}))
+    p = ev.peak
+    if p is not None and abs(p.z) >= z_min and abs(p.relative) > 0.005 and not p.relative < 0:
+        out.append(Feature("peak_current", p.description, [], p.relative, "", p.z, {}))
+    e = ev.early_decay
+    if e is not None and e.z_first >= z_min and e.z_later <= -z_min:
+        out.append(Feature(
+            "early_decay",
+            f"the early decay is not one exponential: the measured current stays above the model's right "
+            f"after the switch ({e.first_A * 1e6:+.3g} uA over the first {e.first_end_s:.2g} s) and falls below "
+            f"it later ({e.later_A * 1e6:.3g} uA from {e.first_end_s:.2g} to {e.later_end_s:.2g} s)",
+            [], e.first_A, "A", float(min(e.z_first, -e.z_later)), {}))
+    return out
 
 
 def _t50(t: np.ndarray, y: np.ndarray) -> float:
@@ -454,7 +648,8 @@ def _drift_features(meas: list[Measurement], fit, prefix: str = "") -> list[Feat
                 scale, unit, what = 1e6, "um", "displacement"
             out.append(Feature(
                 f"{what}_drift",
-                f"{prefix}the {what} drifts relative to the model: {slope * span * scale:+.3g} {unit} over {span:.3g} s, "
+                f"{prefix}the {what} drifts relative to the model: {slope * span * scale:+.3g} {unit} over "
+                f"{span:.3g} s, "
                 f"the same trend in positive and negative half periods ({abs(z):.0f} sigma): a slow baseline drift "
                 "that the drive does not explain (thermal creep, sensor drift; no built-in effect describes it)",
                 [], slope, f"{unit[0] if unit != 'um' else 'm'}/s", float(z), {}))

@@ -19,6 +19,12 @@ hook                               what it changes (who calls it)
                                    offer the :class:`pyactuator.model.beam.Beam` interface.
 ``transform_deflection(...)``      an output non-linearity of the beam readout (large
                                    deflection): transverse position from the linear slope.
+``example_values(p)``              a clearly detectable but realistic "truth" for synthetic
+                                   records (default: the defaults). ``inference.synthetic``
+``residual_features(evidence)``    the features of a fit's residual that point at the effect,
+                                   in words, read from the effect-neutral statistics the
+                                   diagnosis computes once (default: none).
+                                   ``inference.diagnose.features``
 =================================  ===========================================================
 
 Non-linear circuit elements need no hook of their own: a capacitor added or changed by
@@ -28,7 +34,11 @@ which ngspice receives as a behavioural capacitor and :mod:`pyactuator.solvers.n
 Flags: ``linear`` says whether the response stays linear in the drive (superposition
 holds); ``linear_dynamics`` (default: same as ``linear``) whether the *state equations* stay
 linear, so the exact modal solver applies (``large_deflection`` is linear in its dynamics,
-non-linear only in its readout).
+non-linear only in its readout).  ``replaces_beam`` marks an effect whose ``modify_beam``
+returns another beam than Euler-Bernoulli's, ``transforms_deflection`` one with a readout
+non-linearity (at most one active effect of each), and ``incompatible_with`` names effects
+that cannot be active together with it; :func:`resolve_effects` checks all three, so an
+``ActuatorModel`` never holds a combination that no solver can build.
 
 **Parameter values.**  ``effect.values(params)`` gives the value of each parameter:
 

@@ -60,6 +60,16 @@ class Effect:
     base_keys: ClassVar[tuple[str, ...]] = ()
     #: One sentence: what the effect looks like in a residual (for diagnose).
     signature: ClassVar[str] = ""
+    #: True for effects whose :meth:`modify_beam` returns another beam discretisation than the
+    #: Euler-Bernoulli :class:`pyactuator.model.beam.Beam` (timoshenko).  At most one active
+    #: effect may; what needs the Euler-Bernoulli beam (transformer coupling, energy, bond
+    #: graph) asks this flag instead of the beam's class.
+    replaces_beam: ClassVar[bool] = False
+    #: True for effects that implement :meth:`transform_deflection` (at most one active).
+    transforms_deflection: ClassVar[bool] = False
+    #: Names of effects that cannot be active together with this one (checked in both
+    #: directions by :func:`resolve_effects`; names not registered are ignored).
+    incompatible_with: ClassVar[tuple[str, ...]] = ()
 
     # ------------------------------------------------------------------ parameters
     @property
@@ -128,9 +138,6 @@ class Effect:
         """
         return beam
 
-    #: True for effects that implement :meth:`transform_deflection`.
-    transforms_deflection: ClassVar[bool] = False
-
     def transform_deflection(self, beam, v_m, slope_rad, vdot_m_s=None, slope_rate_rad_s=None):
         """Hook (output non-linearity): transformed transverse displacement from the linear beam.
 
@@ -141,6 +148,32 @@ class Effect:
         with ``transforms_deflection = True`` are asked.
         """
         raise NotImplementedError
+
+    # ------------------------------------------------------------------ synthetic data, diagnosis
+    def example_values(self, params) -> dict[str, float]:
+        """Hook: a "truth" for synthetic records (default: :meth:`defaults`).
+
+        A value of each parameter that is clearly detectable at the synthetic bench's default
+        noise (5 uA, 0.3 um) yet of realistic size for ``params``; it must lie within the
+        parameter's bounds.  :func:`pyactuator.inference.synthetic.sample_parameters` hides
+        the effect with these values unless others are given.
+        """
+        return self.defaults(params)
+
+    def residual_features(self, evidence) -> list[dict]:
+        """Hook: the features of a residual that point at this effect, in words (default: none).
+
+        ``evidence`` is the effect-neutral statistics of a fit's residual that the diagnosis
+        computes once (:class:`pyactuator.inference.diagnose.features.ResidualEvidence`:
+        plain numbers, arrays and small records, among them ``feature_z``, the number of
+        standard errors a statistic must reach).  Return one dict per feature with the keys
+        ``name`` (a short identifier), ``text`` (one sentence: what is seen, with its numbers,
+        and what it points at), ``value``, ``unit`` and ``z`` (the statistic in standard
+        errors), and optionally ``effects``: the names of the effects it points at when other
+        effects can produce it too (this effect first; default: this effect alone).  Features
+        of the same name from several effects are merged (their effects joined).
+        """
+        return []
 
     def __repr__(self) -> str:
         return f"<effect {self.name}>"
@@ -237,7 +270,19 @@ def resolve_effects(effects: Iterable) -> list[Effect]:
         if any(o.name == eff.name for o in out):
             raise ParameterError(f"effect {eff.name!r} given twice")
         out.append(eff)
-    deflect = [e.name for e in out if e.transforms_deflection]
-    if len(deflect) > 1:
-        raise ParameterError(f"effects {deflect} all transform the beam deflection; at most one may")
+    _check_compatible(out)
     return out
+
+
+def _check_compatible(effects: list[Effect]) -> None:
+    """Refuse effects that cannot act together (flags and ``incompatible_with``), naming them."""
+    for flag, what in (("transforms_deflection", "transform the beam deflection"),
+                       ("replaces_beam", "replace the beam")):
+        names = [e.name for e in effects if getattr(e, flag)]
+        if len(names) > 1:
+            raise ParameterError(f"effects {names} all {what}; at most one may")
+    active = {e.name for e in effects}
+    for e in effects:
+        clash = [n for n in e.incompatible_with if n in active and n != e.name]
+        if clash:
+            raise ParameterError(f"effect {e.name!r} cannot be combined with {', '.join(map(repr, clash))}")

@@ -1,4 +1,4 @@
-"""Built-in physical effects (stable names of DESIGN.md section 4).
+"""Built-in physical effects (stable names of docs/formats.md).
 
 =========================  ======  ==========================================================
 name                       linear  where it acts
@@ -22,12 +22,36 @@ the base key, so a fit can free ``"leakage.leakage_resistance_ohm"`` and so on.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pyactuator.model.effects.base import Effect, EffectParameter, register
 
 __all__ = ["Leakage", "SurfaceResistance", "ContactResistance", "IonDiffusion",
            "NonlinearCapacitance", "StrainLag", "Timoshenko", "LargeDeflection"]
+
+
+# ---------------------------------------------------------------- residual signatures
+# Each effect's ``residual_features`` reads the effect-neutral statistics of
+# :class:`pyactuator.inference.diagnose.features.ResidualEvidence` (plain numbers and small
+# records; nothing here imports the inference package) and words the features that point at it.
+def _where(evidence, fold) -> str:
+    """" (file name)" when the evidence comes from several files."""
+    return f" ({fold.source})" if evidence.files > 1 else ""
+
+
+def _lag_feature(evidence):
+    """The displacement-vs-charge delay when it is significant and above two samples, else None."""
+    lag = evidence.displacement_lag
+    if lag is None or not (abs(lag.z) >= evidence.feature_z and abs(lag.lag_s) > 2 * lag.sample_step_s):
+        return None
+    return lag
+
+
+def _amplitude_feature(change, evidence) -> bool:
+    """True when a change with the amplitude differs significantly from the fitted linear model's."""
+    return change is not None and abs(change.z) >= evidence.feature_z and bool(change.low)
 
 
 @register
@@ -57,6 +81,31 @@ class Leakage(Effect):
     def defaults(self, params) -> dict[str, float]:
         return {"leakage_resistance_ohm": 10.0 * params.electrochemical.through_resistance_ohm}
 
+    def example_values(self, params) -> dict[str, float]:
+        # leakage current V / (R + R_cc) ~ 110 uA at 1.5 V, against 5 uA of noise
+        return {"leakage_resistance_ohm": 20.0 * params.electrochemical.through_resistance_ohm}
+
+    def residual_features(self, evidence) -> list[dict]:
+        out = []
+        fold = evidence.plateau
+        if fold is not None and fold.one[0] > 0:
+            plateau = fold.one[0] * fold.step_V   # per volt of step; in the direction of the level
+            end_uA = fold.end_per_V * fold.step_V * 1e6
+            out.append({
+                "name": "end_current", "value": float(plateau), "unit": "A", "z": float(fold.z_plateau),
+                "text": f"the current does not return to zero at the end of half periods{_where(evidence, fold)}: "
+                        f"it decays to a plateau of {plateau * 1e6:.3g} uA at the +/-{fold.level_V:.3g} V level "
+                        f"(V / I = {fold.level_V / plateau:.3g} ohm; mean {end_uA:.3g} uA over the last 10 % of the "
+                        f"half periods, RC tail included; {fold.z_plateau:.0f} sigma): a steady current through the "
+                        "membrane (leakage)"})
+        lag = _lag_feature(evidence)
+        if lag is not None and lag.lag_s < 0:
+            out.append({
+                "name": "displacement_lag", "value": lag.lag_s, "unit": "s", "z": float(lag.z),
+                "text": f"displacement leads the delivered charge by ~{-lag.lag_s:.3g} s beyond the model "
+                        f"({-lag.z:.0f} sigma): part of the charge keeps flowing without straining (leakage)"})
+        return out
+
 
 @register
 class SurfaceResistance(Effect):
@@ -81,6 +130,24 @@ class SurfaceResistance(Effect):
     signature = ("a lower, sharper current peak followed by a non-exponential (sqrt-t like) early "
                  "decay and a slower tail; the tip displacement lags the charge slightly")
 
+    def example_values(self, params) -> dict[str, float]:
+        # R_s = 2 R_sq L / w = 188 ohm along the paper sample's electrodes
+        return {"sheet_resistance_ohm_sq": 20.0}
+
+    def residual_features(self, evidence) -> list[dict]:
+        e = evidence.early_decay
+        if e is None or not (e.z_first <= -evidence.feature_z and e.z_later >= evidence.feature_z):
+            return []
+        return [{
+            "name": "early_decay", "value": e.first_A, "unit": "A", "z": float(min(abs(e.z_first), e.z_later)),
+            "effects": ["surface_resistance", "contact_resistance"],
+            "text": f"the early decay is not one exponential: the measured current falls faster than the model's "
+                    f"right after the switch ({e.first_A * 1e6:.3g} uA over the first {e.first_end_s:.2g} s, "
+                    f"{e.z_first:.0f} sigma) and more slowly afterwards ({e.later_A * 1e6:+.3g} uA from "
+                    f"{e.first_end_s:.2g} to {e.later_end_s:.2g} s, {e.z_later:.0f} sigma): resistance distributed "
+                    "along or in series with the electrodes (surface or contact resistance), unless the baseline "
+                    "bends this way to fit another missing effect"}]
+
 
 @register
 class ContactResistance(Effect):
@@ -102,6 +169,19 @@ class ContactResistance(Effect):
     )
     signature = ("a lower current peak V/(R + R_contact) with a proportionally longer single "
                  "time constant; no change of the plateau charge")
+
+    def example_values(self, params) -> dict[str, float]:
+        # clamp and wiring: a third of the through resistance
+        return {"contact_resistance_ohm": float(round(params.electrochemical.through_resistance_ohm / 3.0))}
+
+    def residual_features(self, evidence) -> list[dict]:
+        p = evidence.peak
+        if p is None or not (abs(p.z) >= evidence.feature_z and abs(p.relative) > 0.005 and p.relative < 0):
+            return []
+        return [{"name": "peak_current", "value": p.relative, "unit": "", "z": p.z,
+                 "effects": ["contact_resistance", "surface_resistance"],
+                 "text": p.description + ": a resistance in series with the double layer that the fit cannot "
+                                         "place (contact or surface resistance)"}]
 
 
 @register
@@ -134,6 +214,25 @@ class IonDiffusion(Effect):
     def defaults(self, params) -> dict[str, float]:
         return {"diffusion_capacitance_F": 0.5 * params.electrochemical.capacitance_F,
                 "diffusion_time_s": 10.0}
+
+    def example_values(self, params) -> dict[str, float]:
+        # a slow charging path of a quarter of the double layer, tau_d = 4 s
+        return {"diffusion_capacitance_F": 0.25 * params.electrochemical.capacitance_F, "diffusion_time_s": 4.0}
+
+    def residual_features(self, evidence) -> list[dict]:
+        fold = evidence.slow_tail
+        if fold is None:
+            return []
+        t1, t2, st2 = fold.two[2], fold.two[4], fold.two_err[4]
+        known = math.isfinite(st2) and st2 < 0.5 * t2
+        second = (f"second, longer time constant of ~{t2:.3g} s (+/- {st2:.2g} s)" if known else
+                  f"second, longer time constant (> {1.5 * t1:.2g} s; not resolved within a half period)")
+        return [{
+            "name": "slow_tail", "value": float(t2), "unit": "s", "z": float(fold.z_second),
+            "text": f"slow tail: after the RC decay (time constant {t1:.3g} s) the measured current"
+                    f"{_where(evidence, fold)} decays with a {second}; one exponential to a plateau leaves chi^2 "
+                    f"larger by {fold.chi_one - fold.chi_two:.0f} ({fold.z_second:.0f} sigma): a second, slower "
+                    "charging path (ion_diffusion)"}]
 
     def modify_circuit(self, circuit, params) -> None:
         vals = self.values(params)
@@ -174,6 +273,24 @@ class NonlinearCapacitance(Effect):
     signature = ("charge and displacement plateaus grow faster than linearly with the drive "
                  "amplitude, and the current decays more slowly at high voltage")
 
+    def example_values(self, params) -> dict[str, float]:
+        # C grows by 11 % at 1.5 V
+        return {"beta_1_V2": 0.05}
+
+    def residual_features(self, evidence) -> list[dict]:
+        charge = evidence.charge_amplitude
+        if not _amplitude_feature(charge, evidence):
+            return []
+        out = [{"name": "amplitude_dependence", "value": float(charge.change / charge.low), "unit": "",
+                "z": float(charge.z),
+                "text": charge.description + ": a voltage-dependent capacitance (nonlinear_capacitance)"}]
+        disp = evidence.displacement_amplitude
+        if _amplitude_feature(disp, evidence):
+            # with the charge changing too, the displacement follows the charge (large_deflection does not)
+            out.append({"name": "amplitude_dependence_displacement", "value": float(disp.change / disp.low),
+                        "unit": "", "z": float(disp.z), "text": disp.description})
+        return out
+
     def modify_circuit(self, circuit, params) -> None:
         beta = self.values(params)["beta_1_V2"]
         for k in range(circuit.cells):
@@ -202,6 +319,19 @@ class StrainLag(Effect):
     def strain_lag_time_s(self, params) -> float:
         return self.values(params)["strain_lag_time_s"]
 
+    def example_values(self, params) -> dict[str, float]:
+        return {"strain_lag_time_s": 0.3}
+
+    def residual_features(self, evidence) -> list[dict]:
+        lag = _lag_feature(evidence)
+        if lag is None or not lag.lag_s > 0:
+            return []
+        return [{
+            "name": "displacement_lag", "value": lag.lag_s, "unit": "s", "z": float(lag.z),
+            "text": f"displacement lags charge by ~{lag.lag_s:.3g} s beyond the model (half-rise of the displacement "
+                    f"after the half-rise of the delivered charge; model lag {lag.model_lag_s:.3g} s, {lag.z:.0f} "
+                    "sigma): the strain follows the charge with a delay (strain_lag)"}]
+
 
 @register
 class Timoshenko(Effect):
@@ -219,6 +349,7 @@ class Timoshenko(Effect):
     """
 
     name = "timoshenko"
+    replaces_beam = True
     parameters = (
         EffectParameter("poisson_ratio", 0.4, 0.0, 0.5,
                         "Poisson's ratio nu, giving G = E / (2 (1 + nu)) [-]", log_scale=False),
@@ -244,7 +375,7 @@ class LargeDeflection(Effect):
     nodes so that each segment integrates exactly (dx [sin(psi_m) sinc(dpsi / 2) - psi_m],
     psi_m the segment mean, dpsi its change): small deflections stay exactly the linear
     ones, and a uniform curvature kappa gives the exact arc, tip (1 - cos kappa L) / kappa,
-    instead of kappa L^2 / 2 (DESIGN.md section 3).  vdot is the exact time derivative.
+    instead of kappa L^2 / 2 (docs/model.md section 3).  vdot is the exact time derivative.
 
     Validity: an output non-linearity, exact quasi-statically (drive far below the first
     resonance, about 130 Hz for the paper's sample) and for tip angles where the linear
@@ -260,6 +391,15 @@ class LargeDeflection(Effect):
     parameters = ()
     signature = ("the tip displacement saturates at large amplitude (1 - cos kappa L)/kappa "
                  "instead of kappa L^2/2: sub-linear in the drive, current unchanged")
+
+    def residual_features(self, evidence) -> list[dict]:
+        disp = evidence.displacement_amplitude
+        if not _amplitude_feature(disp, evidence) or _amplitude_feature(evidence.charge_amplitude, evidence):
+            return []           # with the charge changing too: nonlinear_capacitance's feature
+        sub = ": sub-linear displacement at large amplitude (large_deflection)" if disp.change < 0 else ""
+        return [{"name": "amplitude_dependence_displacement", "value": float(disp.change / disp.low), "unit": "",
+                 "z": float(disp.z), "effects": ["large_deflection", "nonlinear_capacitance"],
+                 "text": disp.description + sub}]
 
     def transform_deflection(self, beam, v_m, slope_rad, vdot_m_s=None, slope_rate_rad_s=None):
         psi = np.asarray(slope_rad, dtype=float)
