@@ -4,10 +4,6 @@ from __future__ import annotations
 
 import pytest
 
-# Re-exported for the modules that still write ``from conftest import needs_ngspice``
-# (tests/test_nonlinear.py); new code imports them from ``helpers``.
-from helpers import needs_ngspice, ngspice_available  # noqa: F401
-
 from pyactuator.model.parameters import preset
 
 

@@ -85,12 +85,12 @@ def _fmt_si(v: float, unit: str) -> str:
 
 def _check_supported(disc, port: str) -> None:
     """Refuse ports and models the bond graph does not describe."""
-    from pyactuator.model.beam import Beam
 
     if port not in ("mse", "tf"):
         raise ParameterError(f"port = {port!r}: unknown; allowed: mse, tf")
-    if not isinstance(disc.beam, Beam):
-        raise ParameterError(f"the bond graph describes the Euler-Bernoulli beam; got {type(disc.beam).__name__}")
+    if disc.beam_effect is not None:
+        raise ParameterError(f"the bond graph describes the Euler-Bernoulli beam; effect {disc.beam_effect.name} "
+                             "replaces it")
     if not disc.circuit.is_linear:
         raise ParameterError("the bond graph has linear elements; the circuit has non-linear capacitors")
     if port == "tf":

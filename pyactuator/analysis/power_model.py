@@ -71,7 +71,6 @@ class PowerModel:
     @staticmethod
     def _check_supported(disc, port: str) -> None:
         """Refuse ports, non-linear models and beams the bookkeeping does not describe."""
-        from pyactuator.model.beam import Beam
 
         if port not in PORTS:
             raise ParameterError(f"port = {port!r}: unknown; allowed: {', '.join(PORTS)}")
@@ -79,9 +78,9 @@ class PowerModel:
         if not (m.has_linear_dynamics and disc.circuit.is_linear) or disc.deflection_effect is not None:
             raise SimulationError("energy analysis needs a linear model (linear state equations and readout); "
                                   "active effects: " + (", ".join(m.effect_names) or "none"))
-        if not isinstance(disc.beam, Beam):
-            raise ParameterError(f"energy analysis supports the Euler-Bernoulli beam only, not "
-                                 f"{type(disc.beam).__name__} (effect timoshenko)")
+        if disc.beam_effect is not None:
+            raise ParameterError(f"energy analysis supports the Euler-Bernoulli beam only; effect "
+                                 f"{disc.beam_effect.name} replaces it")
 
     def _set_state_layout(self, disc) -> None:
         """Sizes and named slices of the state vector."""

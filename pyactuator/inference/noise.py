@@ -348,16 +348,20 @@ def _debiased_ar(pieces: list[np.ndarray], bases: list[np.ndarray], order: int) 
 
 
 def _fit_ar_pieces(pieces: list[np.ndarray], max_order: int) -> ARNoise:
-    """AR(p) fitted to several independent pieces (lagged products never cross a piece)."""
-    best = None
+    """AR(p) fitted to several independent pieces (lagged products never cross a piece), p in
+    0 .. ``max_order`` by BIC; every order is judged on the same samples (each piece without
+    its first ``max_order`` ones), since ln(sigma^2) of a few samples more or less would
+    otherwise outweigh the fit (sigma^2 << 1 in SI units)."""
     total = sum(p.size for p in pieces)
-    for order in range(int(min(max_order, min(p.size for p in pieces) // 10)) + 1):
-        X = [np.column_stack([p[order - k: p.size - k] for k in range(1, order + 1)]) if order else
-             np.zeros((p.size, 0)) for p in pieces]
-        Y = [p[order:] for p in pieces]
-        Xa, Ya = np.vstack(X), np.concatenate(Y)
-        phi = np.linalg.lstsq(Xa, Ya, rcond=None)[0] if order else np.zeros(0)
-        e = Ya - Xa @ phi if order else Ya
+    top = int(min(max_order, min(p.size for p in pieces) // 10))
+    Y = np.concatenate([p[top:] for p in pieces])
+    lags = np.vstack([np.column_stack([p[top - k: p.size - k] for k in range(1, top + 1)]) if top else
+                      np.zeros((p.size - top, 0)) for p in pieces])
+    best = None
+    for order in range(top + 1):
+        X = lags[:, :order]
+        phi = np.linalg.lstsq(X, Y, rcond=None)[0] if order else np.zeros(0)
+        e = Y - X @ phi if order else Y
         s2 = float(e @ e / e.size)
         bic = e.size * math.log(max(s2, 1e-300)) + order * math.log(total)
         if best is None or bic < best[0] - 1e-9:

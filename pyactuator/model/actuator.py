@@ -224,6 +224,11 @@ class Discretisation:
         return taus[0] if taus else None
 
     @property
+    def beam_effect(self):
+        """The active effect that replaces the Euler-Bernoulli beam (``replaces_beam``), or None."""
+        return next((e for e in self.model.effects if getattr(e, "replaces_beam", False)), None)
+
+    @property
     def state_layout(self) -> StateLayout:
         """The slices of the state vector of :meth:`state_space` (one object for every solver)."""
         lag = self.cells if self.strain_lag_s is not None else 0

@@ -65,15 +65,14 @@ def check_tf_supported(disc) -> None:
     strain lag (a lag is a signal, it has no energy port), and capacitor nodes that are either
     entirely strain capacitors of one cell or carry no strain capacitor.
     """
-    from pyactuator.model.beam import Beam
 
     m = disc.model
     if not (m.has_linear_dynamics and disc.circuit.is_linear) or disc.deflection_effect is not None:
         raise SimulationError("the TF coupling needs a linear model; active effects: "
                               + (", ".join(m.effect_names) or "none"))
-    if not isinstance(disc.beam, Beam):
-        raise ParameterError(f"the TF coupling needs the Euler-Bernoulli beam; got {type(disc.beam).__name__} "
-                             "(effect timoshenko is not supported)")
+    if disc.beam_effect is not None:
+        raise ParameterError(f"the TF coupling needs the Euler-Bernoulli beam; effect {disc.beam_effect.name} "
+                             "replaces it")
     if disc.strain_lag_s is not None:
         raise ParameterError("the TF coupling has no strain lag: a first-order lag between charge and "
                              "strain is a signal, not an energy port (remove effect strain_lag, or use port='mse')")

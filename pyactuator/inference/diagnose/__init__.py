@@ -35,7 +35,7 @@ The package: :mod:`~.engine` (the procedure), :mod:`~.verdict` (is the residual 
    (-10: "very strong" on the Kass-Raftery scale, J. Am. Stat. Assoc. 90 (1995) 773), its
    fit converged, its parameters are identifiable (none at a bound, uncertainty below half
    the value), **the baseline's residual is not noise** (:mod:`~.verdict`) and the effect
-   removes at least ``MIN_STRUCTURE_SHARE`` (25 %) of the structure that residual leaves.
+   removes at least ``MIN_STRUCTURE_SHARE`` (5 %) of the excess chi^2 that residual leaves.
    An effect whose fitted time constant is shorter than the sampling interval is "not
    resolvable at this sampling rate: sensor or timing", never missing physics.
 7. **Stepwise** (``steps=K``): the best significant effect joins the model, and the

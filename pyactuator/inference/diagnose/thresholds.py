@@ -11,7 +11,7 @@ SCREEN_MIN_CHI2 = 1.0
 MIN_CONTRIBUTION_SIGMA = 1.0
 #: A significant candidate must remove at least this share of the excess chi^2 of the
 #: baseline's whitened residual (chi^2 - (n - k): what it leaves beyond the noise).
-MIN_STRUCTURE_SHARE = 0.1
+MIN_STRUCTURE_SHARE = 0.05
 #: Largest relative standard uncertainty of an identifiable effect parameter.
 MAX_RELATIVE_UNCERTAINTY = 0.5
 #: A residual feature is reported when its statistic exceeds this many standard errors.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import needs_ngspice
+from helpers import needs_ngspice
 
 from pyactuator import Simulation, SquareWave, StepWave
 from pyactuator.errors import ParameterError, SimulationError
