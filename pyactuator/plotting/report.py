@@ -85,18 +85,9 @@ def _nrmse(n: dict) -> str:
     return "<br>".join(f"{_e(k)} {_num(v, 3)}" for k, v in n.items()) or "&ndash;"
 
 
-def render_report(diagnosis, title: str | None = None) -> str:
-    """The report's HTML text (see :func:`write_report`)."""
-    d = diagnosis
-    srcs = [m.source or f"measurement {k}" for k, m in enumerate(d.measurements)]
-    title = title or "pyactuator diagnosis"
-    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{_e(title)}</title><style>{_CSS}</style>"
-             "</head><body>", f"<h1>{_e(title)}</h1>",
-             f"<p class='meta'>data: {_e(', '.join(srcs))}<br>model: {d.cells} cells, effects "
-             f"{_e(', '.join(d.model.effect_names) or 'none')}, coupling {_e(d.model.coupling)}; "
-             f"{d.nfev} model evaluations in {d.elapsed_s:.3g} s</p>"]
-    # ---------------------------------------------------------------- verdict
-    chosen = " + ".join(["baseline"] + d.added_effects)
+def _section_verdict(d, chosen: str, srcs: list[str]) -> list[str]:
+    """The report's verdict section (HTML fragments)."""
+    parts: list[str] = []
     if d.missing_effect:
         sig = next((c.signature for c in d.candidates if c.effect == d.missing_effect), "")
         what = (f"Missing effect: <b>{_e(d.missing_effect)}</b>"
@@ -113,7 +104,12 @@ def render_report(diagnosis, title: str | None = None) -> str:
              "something is missing that no candidate describes (see the tests under 'Is the rest noise?')")
     parts.append(f"<div class='verdict {'ok' if d.residual_explained else 'bad'}'>{what}<br>{resid}.<br>"
                  f"<span class='small'>{err}</span></div>")
-    # ---------------------------------------------------------------- comparison plots
+    return parts
+
+
+def _section_comparison_plots(d, chosen: str, srcs: list[str]) -> list[str]:
+    """The report's comparison plots section (HTML fragments)."""
+    parts: list[str] = []
     parts.append("<h2>Model against data</h2>")
     try:
         cmp_b = d.comparison("baseline")
@@ -130,7 +126,12 @@ def render_report(diagnosis, title: str | None = None) -> str:
             parts.append(f"<pre class='small'>{_e(cmp_c.summary())}</pre>")
     except Exception as exc:  # a report must still be written; say what failed
         parts.append(f"<p class='small'>comparison plot not available: {_e(type(exc).__name__)}: {_e(exc)}</p>")
-    # ---------------------------------------------------------------- ranking
+    return parts
+
+
+def _section_ranking(d, chosen: str, srcs: list[str]) -> list[str]:
+    """The report's ranking section (HTML fragments)."""
+    parts: list[str] = []
     parts.append("<h2>Candidate effects, best first</h2>"
                  "<p class='small'>delta BIC = BIC(baseline + effect) - BIC(baseline), with the same data-estimated "
                  "noise for every fit; significant when below -10 (very strong evidence, Kass-Raftery), the fit "
@@ -150,7 +151,12 @@ def render_report(diagnosis, title: str | None = None) -> str:
                      f"<td class='small'>{_e('; '.join([c.status] + [n for n in c.notes if not n.startswith('fit ')]))}</td>"
                      f"<td class='small'>{_e(c.signature)}</td></tr>")
     parts.append("</table>")
-    # ---------------------------------------------------------------- features
+    return parts
+
+
+def _section_features(d, chosen: str, srcs: list[str]) -> list[str]:
+    """The report's features section (HTML fragments)."""
+    parts: list[str] = []
     parts.append("<h2>Residual features (in words)</h2>")
     if d.features:
         parts.append("<ul class='features'>")
@@ -161,7 +167,12 @@ def render_report(diagnosis, title: str | None = None) -> str:
         parts.append("</ul>")
     else:
         parts.append("<p>None beyond the noise.</p>")
-    # ---------------------------------------------------------------- steps
+    return parts
+
+
+def _section_steps(d, chosen: str, srcs: list[str]) -> list[str]:
+    """The report's steps section (HTML fragments)."""
+    parts: list[str] = []
     parts.append("<h2>Error at each step</h2>")
     parts.append(f"<img alt='steps' src='data:image/png;base64,{_png(steps_plot(d))}'>")
     parts.append("<table><tr><th>step</th><th>model</th><th>NRMSE</th><th>BIC</th><th>delta BIC</th>"
@@ -180,7 +191,12 @@ def render_report(diagnosis, title: str | None = None) -> str:
                      f"on top of this model (best: {_e(best.effect)}, delta BIC {_num(best.delta_bic, 4)}): the search "
                      "stops</td></tr>")
     parts.append("</table>")
-    # ---------------------------------------------------------------- parameters
+    return parts
+
+
+def _section_parameters(d, chosen: str, srcs: list[str]) -> list[str]:
+    """The report's parameters section (HTML fragments)."""
+    parts: list[str] = []
     parts.append("<h2>Fitted parameters (standard uncertainties)</h2><table><tr><th>parameter</th>"
                  "<th>baseline</th>" + (f"<th>{_e(chosen)}</th>" if d.chosen is not d.baseline else "") + "</tr>")
     names = list(d.chosen.values) if d.chosen is not d.baseline else list(d.baseline.values)
@@ -194,7 +210,12 @@ def render_report(diagnosis, title: str | None = None) -> str:
     warn = d.chosen.warnings
     if warn:
         parts.append("<p class='small'>fit warnings: " + _e("; ".join(warn)) + "</p>")
-    # ---------------------------------------------------------------- residual tests and noise
+    return parts
+
+
+def _section_residual_tests_noise(d, chosen: str, srcs: list[str]) -> list[str]:
+    """The report's residual tests and noise section (HTML fragments)."""
+    parts: list[str] = []
     parts.append("<h2>Is the rest noise?</h2><p class='small'>Per channel, pooled over files, on the residual "
                  "whitened by each channel's AR(p) noise model (estimated from the data between the switches): "
                  "variance (chi<sup>2</sup> against its chi-square law), Ljung-Box whiteness over 20 lags, and the "
@@ -220,6 +241,23 @@ def render_report(diagnosis, title: str | None = None) -> str:
     if d.notes:
         parts.append("<p class='small'>notes: " + _e("; ".join(d.notes)) + "</p>")
     parts.append("<p class='small'>generated by pyactuator diagnose (docs/diagnose.md)</p></body></html>")
+    return parts
+
+
+def render_report(diagnosis, title: str | None = None) -> str:
+    """The report's HTML text (see :func:`write_report`)."""
+    d = diagnosis
+    srcs = [m.source or f"measurement {k}" for k, m in enumerate(d.measurements)]
+    title = title or "pyactuator diagnosis"
+    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{_e(title)}</title><style>{_CSS}</style>"
+             "</head><body>", f"<h1>{_e(title)}</h1>",
+             f"<p class='meta'>data: {_e(', '.join(srcs))}<br>model: {d.cells} cells, effects "
+             f"{_e(', '.join(d.model.effect_names) or 'none')}, coupling {_e(d.model.coupling)}; "
+             f"{d.nfev} model evaluations in {d.elapsed_s:.3g} s</p>"]
+    chosen = " + ".join(["baseline"] + d.added_effects)
+    for section in (_section_verdict, _section_comparison_plots, _section_ranking, _section_features,
+                    _section_steps, _section_parameters, _section_residual_tests_noise):
+        parts += section(d, chosen, srcs)
     return "\n".join(parts)
 
 
