@@ -21,6 +21,15 @@ measured in one run next to it on a loaded 2-core machine (the s1_control record
 sheet resistance 297 ms -> 36 ms (8.4x; 490 -> 91 ms, 5.4x, under heavier load), with 20
 ohm/sq 295 ms -> 63 ms (4.7x; 535 -> 144 ms); error against rtol 1e-10 from 2e-7 to 3e-8
 of the peak (2e-7 with sheet resistance).
+
+``bench_fit_response`` (issue 12, linear fits): a new NativeSolver plus one response per
+evaluation on the same record-like drive, N = 10, with the segment evaluation of
+ModalSystem.simulate against the per-step lfilter recursion in the same run.  Measured
+against the previous code (a copy of the package before it, interleaved runs, best of
+150 calls each, loaded 2-core machine; the stored control record, N = 10): 4.9 -> 1.6 ms
+(3.1x) without effects, 5.5 -> 1.7 ms (3.3x) strain lag, 5.5 -> 1.7 ms (3.2x) ion
+diffusion, 4.8 -> 2.3 ms (2.1x) sheet resistance, where 1.2 ms of what remains is the
+solver's construction (0.6 ms of it the MNA assembly); outputs within 2e-13 of the peak.
 """
 
 from __future__ import annotations
@@ -107,6 +116,56 @@ def bench_nonlinear_fit() -> None:
         print(f"{sheet:12.0f} {dt * 1e3:8.1f}ms {st['lumped_states']:14d} {st['steps']:6d} {err:13.2e}", flush=True)
 
 
+FIT_EFFECTS = ((), ("strain_lag",), ("ion_diffusion",), ("surface_resistance",))
+
+
+def bench_fit_response(repeat: int = 30) -> None:
+    """Issue 12, the linear fit evaluation: a new NativeSolver (new parameters) plus one
+    ``response(wave, t, [current, tip])`` on a 31 s record at 100 Hz (3101 samples) with a
+    square drive of 6 steps (1 us ramps between samples), N = 10 cells.
+
+    Both evaluations of ModalSystem.simulate run in the same process: ``segments`` (the
+    default, closed form per linear segment of the drive) and ``recursive`` (the per-step
+    lfilter recursion used before).  Times are the best of ``repeat`` calls; the error is the
+    segment result against the recursive one, as a fraction of each output's peak.
+    """
+    from pyactuator.solvers.native import deflection_readout_plan, drive_on_grid
+
+    wave, t = square_drive(1.5, 5.0, 31.0), time_grid(31.0, 1e-2)
+    names = ["current_A", "tip_displacement_m"]
+    params = preset("paper-9375x2000x200").replace(sheet_resistance_ohm_sq=20.0)
+
+    def evaluate(model, method):
+        solver = NativeSolver(model.discretise(10))
+        drive = drive_on_grid(wave, t)
+        inner, finish = deflection_readout_plan(solver.disc, names)
+        C, D, slices = solver.output_matrix(inner)
+        Y = solver.system.simulate(drive.grid, drive.V[None, :], C, method=method, knots=drive.knots)
+        Y = Y.take(drive.idx, axis=1) + D[:, None] * drive.V.take(drive.idx)
+        return finish({n: Y[s] for n, s in zip(inner, slices)})
+
+    def best(fn):
+        fn()
+        times = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            r = fn()
+            times.append(time.perf_counter() - t0)
+        return min(times), r
+
+    print(f"\nlinear fit evaluation (31 s at 100 Hz, 6 steps, N = 10): new solver + one response\n"
+          f"{'effects':>20s} {'construct':>10s} {'recursive':>10s} {'segments':>10s} {'speed-up':>9s} "
+          f"{'error / peak':>13s}")
+    for effects in FIT_EFFECTS:
+        model = ActuatorModel(params.replace(sheet_resistance_ohm_sq=0.0) if not effects else params, list(effects))
+        t_build = best(lambda: NativeSolver(model.discretise(10)))[0]
+        t_rec, ref = best(lambda: evaluate(model, "recursive"))
+        t_seg, out = best(lambda: evaluate(model, "auto"))
+        err = max(float(np.max(np.abs(out[n] - ref[n])) / np.max(np.abs(ref[n]))) for n in names)
+        print(f"{'+'.join(effects) or 'none':>20s} {t_build * 1e3:8.2f}ms {t_rec * 1e3:8.2f}ms "
+              f"{t_seg * 1e3:8.2f}ms {t_rec / t_seg:8.1f}x {err:13.1e}", flush=True)
+
+
 def main() -> int:
     params = preset("paper-9375x2000x200").replace(sheet_resistance_ohm_sq=20.0)
     wave = SquareWave(1.5, 0.1)
@@ -134,6 +193,7 @@ def main() -> int:
               f"{t_cosim / t_out:13.1f} {t_ivp / t_nat_w:11.0f} {us:14.4f} {peak:8.1f}", flush=True)
     print("cosim/native uses the native outputs-only time (what fits call); ivp/native compares both on the "
           f"first {IVP_WINDOW_S} s; us per N*step should not grow with N")
+    bench_fit_response()
     bench_nonlinear_fit()
     return 0
 

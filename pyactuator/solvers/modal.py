@@ -5,9 +5,29 @@ For ``dz/dt = lam * z + x(t)`` with ``x`` linear on [t_n, t_{n+1}], the exact st
     z_{n+1} = p z_n + h [ (phi1 - phi2) x_n + phi2 x_{n+1} ],   p = exp(lam h),
     phi1 = (e^s - 1) / s,  phi2 = (e^s - 1 - s) / s^2,  s = lam h,
 
-(first-order hold).  It is exact for every stiff or oscillatory mode and any step.  Runs
-of equal steps are filtered with :func:`scipy.signal.lfilter` (C speed); irregular steps
-use a vectorised loop.  Modes are processed in chunks so that memory stays bounded.
+(first-order hold).  It is exact for every stiff or oscillatory mode and any step.
+
+:meth:`ModalSystem.simulate` has two evaluations of the same exact solution:
+
+* **segments** (drives that are linear over many grid points, e.g. a measured square
+  wave): the grid is cut at the input's knots (:func:`linear_knots`); the state is stepped
+  exactly from knot to knot (the step above, one per segment), and inside a segment every
+  mode's closed form ``z(tau) = e^{lam tau} (z_0 - P(0)) + P(tau)`` (``P`` the particular
+  solution of the linear input, ``tau`` the time since the segment's start) is evaluated
+  for all modes and all samples at once (an outer product modes x samples, real
+  arithmetic for real modes).  Modes of equal eigenvalue are merged (exact for a scalar
+  input).  Slow modes (``|lam| T`` below SPLIT_MIN over the segment length ``T``, where
+  the split would cancel) use the phi-function form instead.
+* **recursive** (any other input): runs of equal steps are filtered with
+  :func:`scipy.signal.lfilter`, irregular steps use a vectorised loop; modes are processed in
+  chunks so that memory stays bounded.
+
+Error of the segment evaluation against the exact response of the first-order-hold input,
+besides rounding in each mode (a few eps of its amplitude, like the recursion): the input
+is replaced by its chords between knots, within CHORD_TOL = 1e-14 of max |u|; the split
+form cancels at most 1 / SPLIT_MIN (= 100) of a mode's amplitude, i.e. ~2e-14; transients
+are dropped once below e^-41.5 < 1e-18 of their amplitude.  Tested against the recursion
+and against matrix-exponential stepping: <= 2e-13 of each output's peak.
 
 :func:`diagonalise_cascade` turns a block lower-triangular system whose diagonal blocks
 are already diagonal (electrical modes -> optional lag -> mechanical modes) into one
@@ -20,15 +40,33 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["phi_functions", "step_coefficients", "ModalSystem", "diagonalise_cascade", "Block"]
+__all__ = ["phi_functions", "step_coefficients", "linear_knots", "ModalSystem",
+           "diagonalise_cascade", "Block"]
 
 _LFILTER_MIN_RUN = 24
+#: The input replaced by its chords between knots deviates from it by at most this
+#: fraction of max |u| (:func:`linear_knots`).
+CHORD_TOL = 1e-14
+#: ``method="auto"`` evaluates by segments when there are at least this many grid
+#: points per linear segment of the input, recursively otherwise.
+SEGMENT_MIN_POINTS = 8
+#: A transient e^{lam tau} is not evaluated once Re(lam) tau < -TAIL_CUT (e^-41.5 < 1e-18).
+TAIL_CUT = 41.5
+#: Inside a segment of length T the split form is used when |lam| T >= this, for a
+#: constant input (cancellation <= 1 / (|lam| T) of the mode's amplitude) and for a ramp
+#: (<= 1 / (|lam| T)^2); slower modes use the phi-function form.
+SPLIT_MIN = {"constant": 1e-2, "ramp": 1e-1}
+#: Samples per block inside a segment: modes x block stays near this many numbers.
+BLOCK_ELEMENTS = 1 << 17
 
 
 def phi_functions(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """phi1(s) = (e^s - 1)/s and phi2(s) = (e^s - 1 - s)/s^2, accurate for small |s|."""
     s = np.asarray(s, dtype=complex)
     small = np.abs(s) < 1e-3
+    if not small.any():   # the same values as below, without the series
+        em1 = np.expm1(s)
+        return em1 / s, (em1 - s) / (s * s)
     ss = np.where(small, 1.0, s)
     em1 = np.expm1(ss)
     phi1 = np.where(small, 1 + s / 2 + s * s / 6 + s**3 / 24, em1 / ss)
@@ -41,6 +79,237 @@ def step_coefficients(lam: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
     s = lam * h
     phi1, phi2 = phi_functions(s)
     return np.exp(s), h * (phi1 - phi2), h * phi2
+
+
+def linear_knots(t: np.ndarray, u: np.ndarray, tol: float = CHORD_TOL) -> np.ndarray:
+    """Grid indices (first and last included) between which every input row is linear.
+
+    ``t`` (n_t) [s], ``u`` (m x n_t).  A grid point is a knot where the slope of any row
+    changes by more than ``ds = tol max|u| / (n_t (t_end - t_0))``.  Within a segment the
+    slopes then differ from its chord's by at most ``n_t ds``, so the input deviates from
+    the chord by at most ``tol * max|u|``: the response to the chords (what the segment
+    evaluation computes) is that of the input to this relative accuracy.  Extra knots
+    (slopes equal only to rounding, e.g. a ramp through many samples) cost time, not accuracy.
+    """
+    t = np.asarray(t, dtype=float)
+    u = np.atleast_2d(u)
+    if t.size < 3:
+        return np.arange(t.size)
+    if u.shape[0] == 1:
+        u = u[0]
+    slope = (u[..., 1:] - u[..., :-1]) / (t[1:] - t[:-1])
+    ds = tol * max(float(u.max()), -float(u.min())) / (t.size * (t[-1] - t[0]))
+    kink = np.abs(slope[..., 1:] - slope[..., :-1]) > ds
+    if kink.ndim == 2:
+        kink = kink.any(axis=0)
+    return np.r_[0, np.flatnonzero(kink) + 1, t.size - 1]
+
+
+def _allclose(a: np.ndarray, b: np.ndarray, rtol: float, atol: float) -> bool:
+    """np.allclose(a, b, rtol, atol) for finite arrays, without its overhead."""
+    return bool(np.all(np.abs(a - b) <= atol + rtol * np.abs(b)))
+
+
+def _re_matmul(A: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """Re(A @ Z) with real BLAS calls only."""
+    out = A.real @ Z.real
+    if np.iscomplexobj(A) and np.iscomplexobj(Z):
+        out -= A.imag @ Z.imag
+    return out
+
+
+def _knot_states(lam: np.ndarray, X: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Modal states at the knots (modes x S+1) from rest, for the modal input ``X``
+    (modes x S+1) linear between knots ``T`` [s] apart: the exact first-order-hold step."""
+    p, g0, g1 = step_coefficients(lam[None, :], T[:, None])          # segments x modes
+    f = g0 * X[:, :-1].T + g1 * X[:, 1:].T
+    Z = np.zeros((T.size + 1, lam.size), dtype=f.dtype)
+    for s in range(T.size):
+        np.multiply(p[s], Z[s], out=Z[s + 1])
+        Z[s + 1] += f[s]
+    return Z.T
+
+
+def _phi_form(lam: np.ndarray, z0: np.ndarray, x0: np.ndarray, b: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """z(tau) (modes x n_tau) of dz/dt = lam z + x0 + b tau from z(0) = z0, by phi functions
+    (accurate for any lam, also lam ~ 0): z = e^s z0 + tau phi1(s) x0 + tau^2 phi2(s) b, s = lam tau."""
+    s = lam[:, None] * tau[None, :]
+    phi1, phi2 = phi_functions(s)
+    return np.exp(s) * z0[:, None] + tau * (phi1 * x0[:, None] + tau * phi2 * b[:, None])
+
+
+@dataclass(frozen=True)
+class _Group:
+    """Modes of one kind (real arrays for the real modes) over the segments (columns).
+
+    ``D`` (modes x S) is the transient amplitude ``z_0 - P(0)`` of the fast modes (0 for the
+    slow ones); ``start`` and ``steady`` (n_out x S) are the group's output at the segment's
+    start, ``Re(Cw z_0)``, and of its particular solution there, ``Re(Cw P(0))``; ``cut`` [s]
+    is when its slowest transient is below e^-TAIL_CUT (< 1e-18) of its amplitude.
+    """
+
+    lam: np.ndarray
+    Cw: np.ndarray
+    D: np.ndarray
+    start: np.ndarray
+    steady: np.ndarray
+    cut: float
+
+    def output(self, seg: slice, counts: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Re(Cw z) of the fast modes without the particular solution's slope term (n_out x n),
+        at ``tau`` [s] after the start of segments ``seg``, ``counts`` samples in each.
+
+        While every transient lives (``tau < cut``) it is ``start + Re(Cw D expm1(lam tau))``:
+        no cancellation at small ``lam tau`` (slow modes, early samples).  Otherwise it is
+        ``steady + Re(Cw D e^{lam tau})``, the transients evaluated only where ``tau < cut``
+        (the dropped part is below 1e-18 sum_j |Cw_j D_j|).
+        """
+        D = self.D[:, seg]
+        if tau.max() < self.cut:
+            Z = np.expm1(self.lam[:, None] * tau) * np.repeat(D, counts, axis=1)
+            return np.repeat(self.start[:, seg], counts, axis=1) + _re_matmul(self.Cw, Z)
+        Y = np.repeat(self.steady[:, seg], counts, axis=1)
+        cols = np.flatnonzero(tau < self.cut)
+        if cols.size:
+            owner = np.repeat(np.arange(counts.size), counts)[cols]
+            Y[:, cols] += _re_matmul(self.Cw, np.exp(self.lam[:, None] * tau[cols]) * D[:, owner])
+        return Y
+
+
+@dataclass
+class _Segments:
+    """Closed form of ``dz/dt = lam z + B u`` over the S linear segments of the input.
+
+    Columns are segments: ``Z`` the state at each segment's start (last column: the end),
+    ``X`` / ``slope`` the modal input [input units] and its slope [1/s] there.  ``fast`` modes
+    of a segment are evaluated by the split form ``z = e^{lam tau} (z_0 - P(0)) + P(tau)``
+    (``P`` the particular solution of the linear input, whose output slope is ``beta``,
+    n_out x S), in two :class:`_Group` (real modes, then complex ones); the others by
+    :func:`_phi_form`.  The real modes must come first (views, not copies, of the readout).
+    """
+
+    lam: np.ndarray
+    Cw: np.ndarray
+    Z: np.ndarray
+    X: np.ndarray
+    slope: np.ndarray
+    fast: np.ndarray
+    beta: np.ndarray
+    groups: list
+
+    @classmethod
+    def build(cls, lam, B, Cw, T, u_knots) -> "_Segments":
+        """From eigenvalues ``lam``, input matrix ``B`` (modes x m), weighted readout ``Cw``
+        (n_out x modes), segment lengths ``T`` [s] and the input at the knots (m x S+1)."""
+        X = B * u_knots if B.shape[1] == 1 else cmatmul(B, u_knots)
+        slope = (X[:, 1:] - X[:, :-1]) / T
+        Z = _knot_states(lam, X, T)
+        ramp = np.any(slope != 0, axis=0)
+        fast = np.abs(lam)[:, None] * T >= np.where(ramp, SPLIT_MIN["ramp"], SPLIT_MIN["constant"])
+        inv = np.divide(1.0, lam, out=np.zeros_like(lam), where=lam != 0)[:, None]
+        P0 = np.where(fast, -(X[:, :-1] + slope * inv) * inv, 0)      # P(0) = -x0/lam - b/lam^2
+        Pb = np.where(fast, -slope * inv, 0)                            # dP/dtau = -b/lam
+        Z0 = np.where(fast, Z[:, :-1], 0)
+        decay = -lam.real
+        cut = np.divide(TAIL_CUT, decay, out=np.full(lam.size, np.inf), where=decay > 0)
+        n_real = int(np.count_nonzero(lam.imag == 0))       # real modes come first (_MergedModes)
+        groups = []
+        for g in (slice(0, n_real), slice(n_real, lam.size)):
+            if g.start == g.stop:
+                continue
+            real = g.start == 0 and n_real > 0
+            lam_g, Cw_g = (lam[g].real, Cw[:, g].real) if real else (lam[g], Cw[:, g])
+            D = Z0[g] - P0[g]
+            groups.append(_Group(lam_g, Cw_g, D.real if real else D, _re_matmul(Cw[:, g], Z0[g]),
+                                 _re_matmul(Cw[:, g], P0[g]), float(cut[g].max())))
+        return cls(lam, Cw, Z, X, slope, fast, _re_matmul(Cw, Pb), groups)
+
+    def fast_part(self, s0: int, counts: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Re(Cw z) of the fast modes (n_out x n) at samples ``tau`` [s] after their segment's
+        start, the samples running over segments s0, s0 + 1, ..., ``counts`` in each."""
+        seg = slice(s0, s0 + counts.size)
+        Y = np.repeat(self.beta[:, seg], counts, axis=1) * tau
+        for group in self.groups:
+            Y += group.output(seg, counts, tau)
+        return Y
+
+    def slow_part(self, s: int, tau: np.ndarray) -> np.ndarray:
+        """Re(Cw z) (n_out x n) of segment ``s``'s slow modes at ``tau`` [s] after its start."""
+        slow = ~self.fast[:, s]
+        Z = _phi_form(self.lam[slow], self.Z[slow, s], self.X[slow, s], self.slope[slow, s], tau)
+        return _re_matmul(self.Cw[:, slow], Z)
+
+
+def _segment_response(lam, B, Cw, t, u, knots) -> np.ndarray:
+    """Re(Cw z) on the grid ``t`` (n_out x n_t) of ``dz/dt = lam z + B u`` from rest, the
+    input ``u`` (m x n_t) being linear between the grid indices ``knots``.
+
+    Every grid point is evaluated from its segment's start (knots from the knot states);
+    samples are taken in blocks so that modes x samples stays near BLOCK_ELEMENTS.
+    """
+    tk = t[knots]
+    seg = _Segments.build(lam, B, Cw, np.diff(tk), u[:, knots])
+    Y = np.empty((Cw.shape[0], t.size))
+    block = max(64, BLOCK_ELEMENTS // max(lam.size, 1))
+    for a in range(0, t.size - 1, block):
+        b = min(a + block, t.size - 1)
+        s0, s1 = np.searchsorted(knots, [a, b - 1], side="right") - 1
+        counts = np.diff(np.clip(knots[s0:s1 + 2], a, b))
+        Y[:, a:b] = seg.fast_part(s0, counts, t[a:b] - np.repeat(tk[s0:s1 + 1], counts))
+    for s in np.flatnonzero(~seg.fast.all(axis=0) & (np.diff(knots) > 1)):
+        for a in range(knots[s] + 1, knots[s + 1], block):
+            b = min(a + block, knots[s + 1])
+            Y[:, a:b] += seg.slow_part(s, t[a:b] - tk[s])
+    Y[:, knots] = _re_matmul(Cw, seg.Z)
+    return Y
+
+
+@dataclass(frozen=True)
+class _MergedModes:
+    """Kept modes of a :class:`ModalSystem` for the segment evaluation.
+
+    Real modes (relative imaginary part <= 1e-12) get exactly real eigenvalues and inputs,
+    as in the recursion, and come first.  For a scalar input, modes of bitwise-equal eigenvalue respond
+    alike from rest (``z_j = B_j zeta``, ``dzeta/dt = lam zeta + u``), so they merge exactly
+    into one mode of input 1 whose readout is ``sum_j weight_j C_j B_j`` (identical cells
+    give N equal electrical eigenvalues).  ``readout(C)`` maps a readout over all modes
+    to one over ``lam``.
+    """
+
+    lam: np.ndarray
+    B: np.ndarray
+    keep: np.ndarray      # kept mode of each column of C[:, keep]
+    scale: np.ndarray     # factor of each kept column (pair weight, times B_j when merged)
+    order: np.ndarray | None   # kept columns sorted by merged mode, or None (no merging)
+    starts: np.ndarray | None  # first sorted column of each merged mode
+
+    @classmethod
+    def of(cls, system: "ModalSystem") -> "_MergedModes":
+        keep, weight = system._pairs()
+        lam = system.lam[keep]
+        real = np.abs(lam.imag) <= 1e-12 * (np.abs(lam) + 1e-300)
+        first = np.argsort(~real, kind="stable")                 # real modes first
+        keep, weight, real = keep[first], weight[first], real[first]
+        lam, B = system.lam[keep], system.B[keep]
+        lam = np.where(real, lam.real, lam)
+        B = np.where(real[:, None], B.real, B)
+        if B.shape[1] != 1:
+            return cls(lam, B, keep, weight.astype(complex), None, None)
+        # np.unique sorts complex numbers by real part first: exactly real ones stay first
+        # only if they are all left of the complex ones, so merge real and complex apart
+        groups = [np.unique(lam[real], return_inverse=True), np.unique(lam[~real], return_inverse=True)]
+        lam_u = np.r_[groups[0][0], groups[1][0]]
+        if lam_u.size == lam.size:
+            return cls(lam, B, keep, weight.astype(complex), None, None)
+        inv = np.r_[groups[0][1].ravel(), groups[1][1].ravel() + groups[0][0].size]
+        order = np.argsort(inv, kind="stable")
+        starts = np.r_[0, np.cumsum(np.bincount(inv))[:-1]]
+        return cls(lam_u, np.ones((lam_u.size, 1), dtype=complex), keep, weight * B[:, 0], order, starts)
+
+    def readout(self, C: np.ndarray) -> np.ndarray:
+        """Weighted readout (n_out x modes) over ``lam`` for a readout ``C`` over all modes."""
+        Cw = C[:, self.keep] * self.scale
+        return Cw if self.order is None else np.add.reduceat(Cw[:, self.order], self.starts, axis=1)
 
 
 @dataclass(frozen=True)
@@ -118,36 +387,57 @@ class ModalSystem:
         real = np.abs(lam.imag) <= 1e-12 * scale
         upper = np.flatnonzero(lam.imag > 1e-12 * scale)
         lower = np.flatnonzero(lam.imag < -1e-12 * scale)
-        keep, weight = list(np.flatnonzero(real)), [1.0] * int(real.sum())
         ok = upper.size == lower.size
         if ok and upper.size:
             d = np.abs(lam[upper][:, None] - np.conj(lam[lower])[None, :])
             match = lower[np.argmin(d, axis=1)]
             ok = (np.unique(match).size == match.size
-                  and np.allclose(lam[match], np.conj(lam[upper]), rtol=1e-9, atol=0)
-                  and np.allclose(B[match], np.conj(B[upper]), rtol=1e-7, atol=1e-300 + 1e-12 * np.abs(B).max()))
+                  and _allclose(lam[match], np.conj(lam[upper]), rtol=1e-9, atol=0)
+                  and _allclose(B[match], np.conj(B[upper]), rtol=1e-7, atol=1e-300 + 1e-12 * np.abs(B).max()))
         if ok:
-            keep += list(upper)
-            weight += [2.0] * upper.size
+            real[upper] = True          # kept: the real modes and the upper mode of each pair
+            keep = np.flatnonzero(real)
+            weight = np.where(lam.imag[keep] > 1e-12 * scale[keep], 2.0, 1.0)
         else:  # no clean pairing: keep every mode
-            keep, weight = list(range(lam.size)), [1.0] * lam.size
-        order = np.argsort(keep, kind="stable")
-        self._pair_cache = (np.asarray(keep)[order], np.asarray(weight)[order])
+            keep, weight = np.arange(lam.size), np.ones(lam.size)
+        self._pair_cache = (keep, weight)
         return self._pair_cache
 
-    def simulate(self, t: np.ndarray, u: np.ndarray, C: np.ndarray, chunk: int = 96) -> np.ndarray:
+    def _segment_modes(self) -> "_MergedModes":
+        """The kept modes (:meth:`_pairs`) as the segment evaluation uses them (cached)."""
+        if getattr(self, "_merged_cache", None) is None:
+            self._merged_cache = _MergedModes.of(self)
+        return self._merged_cache
+
+    def simulate(self, t: np.ndarray, u: np.ndarray, C: np.ndarray, chunk: int = 96,
+                 method: str = "auto", knots: np.ndarray | None = None) -> np.ndarray:
         """Outputs ``Re(C w(t))`` (n_out x n_t) from rest, for input samples ``u`` (m x n_t).
 
         ``u`` is linear between the samples (first-order hold); the result is exact for such
         input.  ``t[0]`` is the start; the state there is zero.  ``C`` must be the readout of a
         real output (as :meth:`readout` gives), so that conjugate modes can be paired.
+        ``method``: "segments" (closed form per linear segment of the input), "recursive"
+        (recursion over every grid step) or "auto" (segments when the input has at least
+        SEGMENT_MIN_POINTS grid points per linear segment); see the module docstring.
+        ``knots``: :func:`linear_knots` of ``(t, u)`` when already known (one drive, many systems).
         """
         t = np.asarray(t, dtype=float)
         u = np.atleast_2d(np.asarray(u, dtype=float))
+        if method not in ("auto", "segments", "recursive"):
+            raise ValueError(f"method = {method!r}: use 'auto', 'segments' or 'recursive'")
+        if t.size < 2 or self.lam.size == 0:
+            return np.zeros((C.shape[0], t.size))
+        if method != "recursive":
+            knots = linear_knots(t, u) if knots is None else knots
+            if method == "segments" or SEGMENT_MIN_POINTS * (knots.size - 1) <= t.size:
+                modes = self._segment_modes()
+                return _segment_response(modes.lam, modes.B, modes.readout(C), t, u, knots)
+        return self._simulate_recursive(t, u, C, chunk)
+
+    def _simulate_recursive(self, t: np.ndarray, u: np.ndarray, C: np.ndarray, chunk: int) -> np.ndarray:
+        """:meth:`simulate` by the exact step over every grid interval (lfilter on runs)."""
         n_t = t.size
         out = np.zeros((C.shape[0], n_t))
-        if n_t < 2 or self.lam.size == 0:
-            return out
         h = np.diff(t)
         # classes of equal step (relative 1e-9) and runs of consecutive equal classes
         key = np.round(h / h.max() * 1e9).astype(np.int64)

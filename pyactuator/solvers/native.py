@@ -11,11 +11,14 @@ piecewise-linear drives (first-order hold on a grid that contains every breakpoi
 the waveform).
 
 Build one :class:`NativeSolver` per discretisation (eigendecompositions happen once) and
-call :meth:`NativeSolver.solve` for as many drives and time grids as needed.
+call :meth:`NativeSolver.solve` for as many drives and time grids as needed.  The drive on
+its grid (:func:`drive_on_grid`) is kept for the next solvers: a fit builds a new solver
+per evaluation, always with the same drive and output times.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass
 from functools import cached_property
@@ -29,7 +32,7 @@ from pyactuator.model.actuator import (
     beam_slope_operator,
 )
 from pyactuator.model.waveforms import Waveform
-from pyactuator.solvers.modal import Block, ModalSystem, diagonalise_cascade
+from pyactuator.solvers.modal import Block, ModalSystem, diagonalise_cascade, linear_knots
 from pyactuator.solvers.solution import Solution
 from pyactuator.solvers.threads import single_blas_thread
 
@@ -73,20 +76,76 @@ def merged_grid(t_out: np.ndarray, breakpoints: np.ndarray) -> tuple[np.ndarray,
     if t_out[0] < 0:
         raise ParameterError(f"time grid starts at {t_out[0]!r} s; it must start at >= 0 (the rest state is at t = 0)")
     bp = np.asarray(breakpoints, dtype=float)
-    bp = np.unique(bp[(bp > 0) & (bp < t_out[-1])])
+    bp = bp[(bp > 0) & (bp < t_out[-1])]
+    if bp.size > 1 and not np.all(np.diff(bp) > 0):
+        bp = np.unique(bp)
     # drop breakpoints closer than 1e-9 of the span to an output time (or to each other)
     tol = 1e-9 * t_out[-1]
-    j = np.clip(np.searchsorted(t_out, bp), 1, t_out.size - 1)
-    near = np.minimum(np.abs(bp - t_out[j - 1]), np.abs(t_out[j] - bp))
-    bp = bp[near > tol]
+    pos = np.searchsorted(t_out, bp)                 # outputs before each breakpoint
+    j = np.clip(pos, 1, t_out.size - 1)
+    far = np.minimum(np.abs(bp - t_out[j - 1]), np.abs(t_out[j] - bp)) > tol
+    bp, pos = bp[far], pos[far]
     if bp.size:
-        bp = bp[np.r_[True, np.diff(bp) > tol]]
+        apart = np.r_[True, np.diff(bp) > tol]
+        bp, pos = bp[apart], pos[apart]
     start = [] if t_out[0] == 0.0 else [0.0]
     if not bp.size:
         grid = np.r_[start, t_out] if start else t_out
         return grid, np.arange(len(start), grid.size)
-    grid = np.sort(np.concatenate([start, t_out, bp]))
-    return grid, np.searchsorted(grid, t_out)
+    # insert the breakpoints (none equals an output time) before the outputs that follow them
+    grid = np.insert(t_out, pos, bp)
+    if start:
+        grid = np.r_[0.0, grid]
+    before = np.cumsum(np.bincount(pos, minlength=t_out.size)[:t_out.size])   # breakpoints before output k
+    return grid, np.arange(t_out.size) + before + len(start)
+
+
+@dataclass(frozen=True)
+class _Drive:
+    """A drive on the solver's grid: output times ``t_s`` [s] and waveform breakpoints
+    (:func:`merged_grid`), the index of each output in ``grid``, the voltage ``V`` [V] there
+    and the knots where it stops being linear (:func:`pyactuator.solvers.modal.linear_knots`)."""
+
+    wave: Waveform
+    t_s: np.ndarray
+    grid: np.ndarray
+    idx: np.ndarray
+    V: np.ndarray
+    knots: np.ndarray
+
+
+#: The last few drives sampled: a fit or a diagnosis calls ``response`` hundreds of times
+#: with one drive and one output grid, each time with a new solver.
+_RECENT_DRIVES: list[_Drive] = []
+_RECENT_DRIVES_KEPT = 4
+
+
+def drive_on_grid(wave: Waveform, t_s: np.ndarray) -> _Drive:
+    """The drive ``wave`` on the grid of the outputs ``t_s`` [s], reused when the same
+    waveform object (waveforms are immutable) and equal output times were seen recently."""
+    t_s = np.asarray(t_s, dtype=float)
+    for d in _RECENT_DRIVES:
+        if d.wave is wave and d.t_s.shape == t_s.shape and np.array_equal(d.t_s, t_s):
+            return d
+    t_s = t_s.copy()                    # (the grid may be this array itself)
+    grid, idx = merged_grid(t_s, wave.breakpoints(float(np.max(t_s))))
+    V = np.array(wave(grid), dtype=float)
+    drive = _Drive(wave, t_s, grid, idx, V, linear_knots(grid, V))
+    for a in (t_s, grid, idx, V, drive.knots):
+        a.flags.writeable = False
+    _RECENT_DRIVES.insert(0, drive)
+    del _RECENT_DRIVES[_RECENT_DRIVES_KEPT:]
+    return drive
+
+
+#: Below this many cells the dense matrices are small enough that BLAS runs them on one
+#: thread anyway, and entering threadpoolctl's limit (~80 us) would cost more than the build.
+BLAS_LIMIT_MIN_CELLS = 32
+
+
+def _blas_limit(disc: Discretisation):
+    """:func:`single_blas_thread` for discretisations of at least BLAS_LIMIT_MIN_CELLS cells."""
+    return single_blas_thread() if disc.cells >= BLAS_LIMIT_MIN_CELLS else contextlib.nullcontext()
 
 
 @dataclass
@@ -112,7 +171,7 @@ class NativeSolver:
                 + " need pyactuator.solvers.nonlinear.NonlinearSolver (Simulation picks it automatically)")
         self.disc = disc
         t0 = time.perf_counter()
-        with single_blas_thread():
+        with _blas_limit(disc):
             self._build()
         self.setup_time_s = time.perf_counter() - t0
 
@@ -158,13 +217,14 @@ class NativeSolver:
 
         This is the fast path used by fits: only the requested outputs are computed.
         """
-        grid, idx = merged_grid(t_s, wave.breakpoints(float(np.max(t_s))))
-        V = wave(grid)
+        drive = drive_on_grid(wave, t_s)
         inner, finish = deflection_readout_plan(self.disc, outputs)
         C, D, slices = self.output_matrix(inner)
-        Y = self.system.simulate(grid, V[None, :], C)[:, idx] + D[:, None] * V[idx][None, :]
+        V_out = drive.V.take(drive.idx)
+        Y = self.system.simulate(drive.grid, drive.V[None, :], C, knots=drive.knots).take(drive.idx, axis=1)
+        Y += D[:, None] * V_out
         out = finish({n: Y[s] for n, s in zip(inner, slices)})
-        out["voltage_V"] = V[idx]
+        out["voltage_V"] = V_out
         return out
 
     def solve(self, wave: Waveform, t_s: np.ndarray, fields: bool | str = "auto") -> Solution:
