@@ -104,7 +104,21 @@ class SampledDrive:
         return _pwl(*_insert_steps(t, v, self.steps, instants), self.source)
 
 
+def _without_collinear(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same piecewise-linear function without interior points on the line through their
+    neighbours (to 1e-12 of max |v|): a flat level keeps its two ends, so solvers that work
+    segment by segment see a few corners instead of every sample."""
+    if t.size <= 2:
+        return t, v
+    dt1, dt2 = t[1:-1] - t[:-2], t[2:] - t[1:-1]
+    line = v[:-2] + (v[2:] - v[:-2]) * dt1 / (dt1 + dt2)
+    span = float(np.max(np.abs(v)))
+    keep = np.r_[True, np.abs(v[1:-1] - line) > 1e-12 * span, True]
+    return t[keep], v[keep]
+
+
 def _pwl(t: np.ndarray, v: np.ndarray, source: str) -> PiecewiseLinear:
+    t, v = _without_collinear(np.asarray(t, dtype=float), np.asarray(v, dtype=float))
     try:
         return PiecewiseLinear(t, v)
     except Exception as exc:  # ParameterError from the waveform checks
