@@ -183,7 +183,8 @@ def _instrument_table(path) -> dict:
             import difflib
 
             close = difflib.get_close_matches(key, INSTRUMENT_KEYS, n=1)
-            raise ParameterError(f"{path}: [instrument] {key}: unknown key{' (did you mean ' + close[0] + '?)' if close else ''}; "
+            raise ParameterError(f"{path}: [instrument] {key}: unknown key"
+                                 f"{' (did you mean ' + close[0] + '?)' if close else ''}; "
                                  f"allowed: {', '.join(INSTRUMENT_KEYS)}")
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise ParameterError(f"{path}: [instrument] {key} = {value!r}: expected a number (SI units)")

@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from pyactuator.errors import MeasurementError, ParameterError
+from pyactuator.inference.fit.problem import interpolate_nodes
 from pyactuator.io.measurement import Measurement
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import ActuatorParameters
@@ -135,14 +136,6 @@ def _as_list(measurements) -> list[Measurement]:
     return meas
 
 
-def _interp_nodes(v_nodes: np.ndarray, x_m: float, length_m: float) -> np.ndarray:
-    n = v_nodes.shape[0] - 1
-    xs = np.linspace(0.0, length_m, n + 1)
-    j = max(min(int(np.searchsorted(xs, x_m, side="right")) - 1, n - 1), 0)
-    w = (x_m - xs[j]) / (xs[j + 1] - xs[j])
-    return (1 - w) * v_nodes[j] + w * v_nodes[j + 1]
-
-
 def model_outputs(measurements, model, cells: int = 10, layout: str = "centred",
                   solver=None, drive_hold: str | None = None) -> list[dict[str, np.ndarray]]:
     """The model's output on every measured channel of every file, ``[{channel: (T,) array}]``.
@@ -180,7 +173,7 @@ def model_outputs(measurements, model, cells: int = 10, layout: str = "centred",
         o = {}
         for c in chans:
             if c.startswith("displacement_m@"):
-                o[c] = _interp_nodes(r["v_m"], float(c.split("@", 1)[1]), L)
+                o[c] = interpolate_nodes(r["v_m"], float(c.split("@", 1)[1]), L)
             else:
                 o[c] = np.asarray(r[c][0], dtype=float)
         if "current_A" not in o:
@@ -414,7 +407,8 @@ class Comparison:
         lines += ["  instrument: " + inst.describe() for inst in self.instrument]
         regs = self.regions
         if not regs:
-            lines.append(f"  the residual stays within the noise band (+/-{self.band_sigma:g} sigma, smoothed) everywhere")
+            lines.append(f"  the residual stays within the noise band (+/-{self.band_sigma:g} sigma, smoothed) "
+                         "everywhere")
         else:
             by_phase: dict[str, int] = {}
             for r in regs:
@@ -423,7 +417,8 @@ class Comparison:
                          "samples by phase: " + ", ".join(f"{k} {v}" for k, v in by_phase.items()))
             for r in sorted(regs, key=lambda r: -r.z)[:12]:
                 _, _, rs, ru = _scales(r.channel)
-                where = f"[{Path(self.files[r.file_index].source).name or f'file {r.file_index}'}] " if len(self.files) > 1 else ""
+                where = (f"[{Path(self.files[r.file_index].source).name or f'file {r.file_index}'}] "
+                         if len(self.files) > 1 else "")
                 lines.append(f"    {where}{r.describe(rs, ru)}")
             if len(regs) > 12:
                 lines.append(f"    ... {len(regs) - 12} more")

@@ -430,7 +430,8 @@ def _read_table(path: str | Path, quantities: dict, required: Sequence[str]) -> 
             cell = cell.strip()
             if cell == "" or cell.lower() == "nan":
                 if not c.missing_ok:
-                    raise _fail(where, n, f"column {c.header!r}: missing value ({'empty cell' if cell == '' else 'NaN'}); "
+                    raise _fail(where, n, f"column {c.header!r}: missing value "
+                                          f"({'empty cell' if cell == '' else 'NaN'}); "
                                           f"{c.quantity} must be present on every line")
                 values[j].append(math.nan)
                 continue
@@ -468,7 +469,8 @@ def _check_increasing(table: _Table, name: str) -> None:
         col = next(c.header for c in table.columns if c.si_name == name)
         kind = "duplicated time" if d[k - 1] == 0 else "time goes backwards"
         raise _fail(table.path, int(table.lines[k]),
-                    f"column {col!r}: {kind}: {float(t[k])!r} s follows {float(t[k - 1])!r} s on line {int(table.lines[k - 1])}; "
+                    f"column {col!r}: {kind}: {float(t[k])!r} s follows {float(t[k - 1])!r} s "
+                    f"on line {int(table.lines[k - 1])}; "
                     "time must be strictly increasing")
 
 

@@ -52,12 +52,14 @@ def comparison_plot(cmp, axes=None, title: str | None = None):
             ax.set_ylabel(f"{channel_label(c)} [{unit}]", fontsize=8)
             ax.grid(True, alpha=0.3)
             cc = f.channels[c]
-            half = cc.band_halfwidth if math.isfinite(cc.band_halfwidth) else cmp.band_sigma * cc.noise_sigma / math.sqrt(f.window)
+            half = (cc.band_halfwidth if math.isfinite(cc.band_halfwidth)
+                    else cmp.band_sigma * cc.noise_sigma / math.sqrt(f.window))
             band = half * rs
             axr.axhspan(-band, band, color="#c9e7c9", lw=0, zorder=0,
                         label=f"noise band +/-{cmp.band_sigma:g} sigma (smoothed over {f.window} samples)")
             axr.plot(t, f.residual[c] * rs, ".", ms=1.0, color="#9ab8d8", zorder=1)
-            axr.plot(t, f.smoothed[c] * rs, "-", lw=0.9, color="C0", zorder=2, label="residual (model - data), smoothed")
+            axr.plot(t, f.smoothed[c] * rs, "-", lw=0.9, color="C0", zorder=2,
+                     label="residual (model - data), smoothed")
             finite = f.smoothed[c][np.isfinite(f.smoothed[c])]
             lim = max(4 * band, 1.3 * float(np.max(np.abs(finite))) * rs if finite.size else 4 * band)
             axr.set_ylim(-lim, lim)

@@ -21,7 +21,8 @@ __all__ = ["write_report", "render_report"]
 _CSS = """
 body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1180px;
        color: #222; line-height: 1.45; padding: 0 1em; }
-h1 { font-size: 1.5em; margin-bottom: 0.2em; } h2 { font-size: 1.2em; margin-top: 1.6em; border-bottom: 1px solid #ddd; }
+h1 { font-size: 1.5em; margin-bottom: 0.2em; } \
+h2 { font-size: 1.2em; margin-top: 1.6em; border-bottom: 1px solid #ddd; }
 .meta { color: #666; font-size: 0.9em; }
 .verdict { padding: 0.8em 1em; border-radius: 6px; margin: 1em 0; font-size: 1.05em; }
 .ok { background: #e8f5e9; border: 1px solid #a5d6a7; } .bad { background: #fff3e0; border: 1px solid #ffcc80; }
@@ -148,7 +149,8 @@ def _section_ranking(d, chosen: str, srcs: list[str]) -> list[str]:
                      f"<td class='num'>{_num(c.delta_bic, 5)}</td><td>{'yes' if c.significant else 'no'}</td>"
                      f"<td class='num'>{_nrmse(c.nrmse)}</td><td>{effp}</td>"
                      f"<td class='num'>{_num(c.contribution_sigma, 3)} &sigma;</td>"
-                     f"<td class='small'>{_e('; '.join([c.status] + [n for n in c.notes if not n.startswith('fit ')]))}</td>"
+                     f"<td class='small'>"
+                     f"{_e('; '.join([c.status] + [n for n in c.notes if not n.startswith('fit ')]))}</td>"
                      f"<td class='small'>{_e(c.signature)}</td></tr>")
     parts.append("</table>")
     return parts
@@ -179,7 +181,9 @@ def _section_steps(d, chosen: str, srcs: list[str]) -> list[str]:
                  "<th>reduced chi<sup>2</sup></th></tr>")
     prev = None
     for s in d.steps:
-        parts.append(f"<tr><td class='num'>{s.index}</td><td>{_e(' + '.join(['baseline'] + [e for e in s.effects if e not in d.model.effect_names]))}</td>"
+        parts.append(f"<tr><td class='num'>{s.index}</td>"
+                     f"<td>{_e(' + '.join(['baseline'] + [e for e in s.effects if e not in d.model.effect_names]))}"
+                     "</td>"
                      f"<td class='num'>{_nrmse(s.nrmse)}</td><td class='num'>{_num(s.bic, 7)}</td>"
                      f"<td class='num'>{_num(s.bic - prev, 5) if prev is not None else '&ndash;'}</td>"
                      f"<td class='num'>{_num(s.fit.chi2_reduced, 4)}</td></tr>")
@@ -187,7 +191,8 @@ def _section_steps(d, chosen: str, srcs: list[str]) -> list[str]:
     last = d.steps[-1]
     if last.candidates:
         best = last.candidates[0]
-        parts.append(f"<tr><td class='num'>{last.index + 1}</td><td colspan='5' class='small'>no candidate is significant "
+        parts.append(f"<tr><td class='num'>{last.index + 1}</td><td colspan='5' class='small'>"
+                     "no candidate is significant "
                      f"on top of this model (best: {_e(best.effect)}, delta BIC {_num(best.delta_bic, 4)}): the search "
                      "stops</td></tr>")
     parts.append("</table>")

@@ -692,8 +692,9 @@ class NonlinearSolver:
             seg_v = drive.segment(a, b)
             for lo, hi, max_step in pieces:
                 te = np.r_[t_s[(t_s > lo) & (t_s < hi)], hi]
-                res = solve_ivp(lambda t, y: self.rhs(t, y, seg_v(t)), (lo, hi), x, method=self.integrator,
-                                t_eval=te, rtol=self.rtol, atol=atol, jac=lambda t, y: self.jacobian(t, y, seg_v(t)),
+                res = solve_ivp(lambda t, y, seg_v=seg_v: self.rhs(t, y, seg_v(t)), (lo, hi), x,
+                                method=self.integrator, t_eval=te, rtol=self.rtol, atol=atol,
+                                jac=lambda t, y, seg_v=seg_v: self.jacobian(t, y, seg_v(t)),
                                 max_step=max_step, first_step=min(dt_out, hi - lo) * 1e-3)
                 _check(res, lo, hi)
                 times.append(te)
@@ -871,7 +872,8 @@ def _hold_points(knots: np.ndarray, hold_step_s: float, min_points: int = 32) ->
     span = knots[-1] - knots[0]
     h = min(hold_step_s, span / min_points) if span > 0 else hold_step_s
     d = np.diff(knots)
-    k = np.maximum(1, np.ceil(d / h * (1 - 1e-9)).astype(int))   # output steps that rounding made longer than h by < 1e-9: one part
+    # output steps that rounding made longer than h by < 1e-9: one part
+    k = np.maximum(1, np.ceil(d / h * (1 - 1e-9)).astype(int))
     start = np.repeat(knots[:-1], k)
     frac = (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k) + 1) / np.repeat(k, k)
     return start + frac * np.repeat(d, k)

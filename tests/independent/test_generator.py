@@ -18,7 +18,7 @@ from scipy.optimize import brentq
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-import generator as g
+import generator as g  # noqa: E402 -- tests/independent is not a package: sys.path must be set up first
 
 RECORDS = HERE / "records"
 V = 1.5

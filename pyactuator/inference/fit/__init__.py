@@ -145,7 +145,8 @@ def _noise_of(meas: Measurement, drive, y: np.ndarray, given, channel: str, mode
 
 
 def _files(meas: list[Measurement], model: ActuatorModel, channels, weights_list, noise_list,
-           drive_hold: str | None, instrument: Instrument, notes: list[str], noise_mode: str = "white") -> list[FileData]:
+           drive_hold: str | None, instrument: Instrument, notes: list[str],
+           noise_mode: str = "white") -> list[FileData]:
     """The fixed per-file data of the problem (channels, masks, noise, drive, delay slot)."""
     files = []
     length = model.params.geometry.length_m
@@ -260,7 +261,8 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
     notes: list[str] = []
     files = _files(meas, model, channels, _as_weights(weights, len(meas)), noise_list, drive_hold, instrument, notes,
                    noise if isinstance(noise, str) else "given")
-    problem = FitProblem(files, model, fps, instrument, cells, layout, {} if model.is_linear else (solver_options or {}))
+    problem = FitProblem(files, model, fps, instrument, cells, layout,
+                         {} if model.is_linear else (solver_options or {}))
     if problem.n_residuals <= problem.size + problem.n_offsets:
         raise FitError(f"{problem.n_residuals} data samples for {problem.size + problem.n_offsets} fitted "
                        "parameters: not enough to fit")
@@ -304,7 +306,8 @@ def _status_warnings(status: str, message: str, max_nfev: int) -> list[str]:
 
 
 def _coordinate_names(problem: FitProblem) -> list[str]:
-    return [p.name for p in problem.free] + [f"drive_delay_s[{f.source or k}]" for k, f in enumerate(problem.delay_files)]
+    return [p.name for p in problem.free] + [f"drive_delay_s[{f.source or k}]"
+                                             for k, f in enumerate(problem.delay_files)]
 
 
 def _uncertainties(problem: FitProblem, run: Optimisation, status: str, chi2_red: float) -> Uncertainties | None:
@@ -318,7 +321,8 @@ def _uncertainties(problem: FitProblem, run: Optimisation, status: str, chi2_red
     phys = problem.physics_values(xb)
     values = phys + [float(xb[i]) * f.drive.dt_s for i, f in zip(range(problem.n_physics, problem.size),
                                                                  problem.delay_files)]
-    scales = [abs(p.dvalue_dx(float(xb[i]))) for i, p in enumerate(problem.free)] + [f.drive.dt_s for f in problem.delay_files]
+    scales = ([abs(p.dvalue_dx(float(xb[i]))) for i, p in enumerate(problem.free)]
+              + [f.drive.dt_s for f in problem.delay_files])
     unc = fit_uncertainties(J, chi2_red, _coordinate_names(problem), values, scales)
     unc.sigma_x = unc.sigma_x * np.asarray(scales)       # now in SI units of each coordinate
     return unc

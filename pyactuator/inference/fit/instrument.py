@@ -109,7 +109,8 @@ class InstrumentFit:
         out: dict = {"drive_hold": self.drive_hold}
         for c, v in self.offsets.items():
             key = "current_offset_A" if c == "current_A" else (
-                "displacement_offset_m" if c == "tip_displacement_m" else f"displacement_offset_m{c[len('displacement_m'):]}")
+                "displacement_offset_m" if c == "tip_displacement_m"
+                else f"displacement_offset_m{c[len('displacement_m'):]}")
             out[key] = v
             out[key + "_uncertainty"] = self.offset_uncertainties.get(c, math.nan)
         out["drive_delay_s"] = self.drive_delay_s

@@ -83,7 +83,8 @@ def resolve_free(model: ActuatorModel, free: Sequence[str], bounds: Mapping | No
                 import difflib
 
                 close = difflib.get_close_matches(name, list(flat), n=1)
-                raise ParameterError(f"free parameter {name!r}: unknown{' (did you mean ' + close[0] + '?)' if close else ''}; "
+                raise ParameterError(f"free parameter {name!r}: unknown"
+                                     f"{' (did you mean ' + close[0] + '?)' if close else ''}; "
                                      f"allowed: {', '.join(flat)}, or EFFECT.PARAM of an effect in the model")
             value = flat[name]
             effect, key = None, name

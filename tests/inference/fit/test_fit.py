@@ -114,7 +114,8 @@ def test_alpha_scales_every_displacement_exactly():
     w = PiecewiseLinear(t, SquareWave(1.5, 0.2)(t))
     names = ["current_A", "tip_displacement_m", "v_m"]
     base = NativeSolver(ActuatorModel(PAPER).discretise(10)).response(w, t, names)
-    more = NativeSolver(ActuatorModel(PAPER.replace(strain_to_charge_m3_C=1.37 * 4.56e-10)).discretise(10)).response(w, t, names)
+    more = NativeSolver(ActuatorModel(PAPER.replace(strain_to_charge_m3_C=1.37 * 4.56e-10)).discretise(10)).response(
+        w, t, names)
     assert np.allclose(more["tip_displacement_m"], 1.37 * base["tip_displacement_m"], rtol=1e-10, atol=1e-18)
     assert np.allclose(more["v_m"], 1.37 * base["v_m"], rtol=1e-10, atol=1e-18)
     assert np.array_equal(more["current_A"], base["current_A"])
@@ -187,7 +188,8 @@ def test_interrupt_returns_the_best_point(data):
 
 
 def test_interrupt_inside_the_model_evaluation(data, monkeypatch):
-    start_cost = fit_model(data, START, FREE, max_nfev=1, noise="white").cost   # the metric of the interrupted first pass
+    # the metric of the interrupted first pass
+    start_cost = fit_model(data, START, FREE, max_nfev=1, noise="white").cost
     calls = {"n": 0}
     original = NativeSolver.response
 
@@ -208,7 +210,8 @@ def test_max_nfev_returns_the_best_point(data):
     assert res.status == "max_nfev" and not res.success
     assert any("not converged" in w for w in res.warnings)
     assert all(math.isfinite(u) for u in res.uncertainties.values())     # at the best point
-    start_cost = fit_model(data, START, FREE, max_nfev=1, noise="white").cost   # the metric of the interrupted first pass
+    # the metric of the interrupted first pass
+    start_cost = fit_model(data, START, FREE, max_nfev=1, noise="white").cost
     assert res.cost < start_cost
 
 
