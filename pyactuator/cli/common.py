@@ -10,7 +10,7 @@ import numpy as np
 from pyactuator.errors import ParameterError
 
 __all__ = ["add_model_args", "model_from_args", "add_wave_args", "wave_from_args", "positive_int",
-           "positive_float", "params_from_args"]
+           "positive_float", "params_from_args", "active_effects", "write_params"]
 
 from pyactuator.model.actuator import COUPLINGS  # noqa: E402
 from pyactuator.model.circuit import LAYOUTS  # noqa: E402
@@ -66,7 +66,8 @@ def add_model_args(p: argparse.ArgumentParser, effects: bool = True, cells_defau
     g.add_argument("--preset", metavar="NAME", help="built-in parameter set: " + ", ".join(preset_names()))
     g.add_argument("--params", metavar="FILE", help="parameter TOML file (docs/formats.md)")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
-                   help="override one parameter, e.g. --set sheet_resistance_ohm_sq=20 (repeatable)")
+                   help="override one parameter, e.g. --set sheet_resistance_ohm_sq=20 or an effect's, "
+                   "--set leakage.leakage_resistance_ohm=4000 (repeatable; wins over the file)")
     p.add_argument("--cells", type=positive_int, default=cells_default,
                    help=f"finite-difference cells N (default {cells_default})")
     p.add_argument("--layout", choices=LAYOUTS, default="centred",
@@ -75,33 +76,137 @@ def add_model_args(p: argparse.ArgumentParser, effects: bool = True, cells_defau
                    help="coupling reading: mesh-independent free curvature (default) or literal eq. 2.13")
     if effects:
         p.add_argument("--add", metavar="EFFECT", action="append", default=[],
-                       help="add a physical effect (repeatable); see `pyactuator effects`")
+                       help="add a physical effect (repeatable; its defaults or --set values); see "
+                       "`pyactuator effects`. Every [effects.NAME] table of the parameter file is active too")
+        p.add_argument("--drop", metavar="EFFECT", action="append", default=[],
+                       help="remove an effect that the parameter file makes active (repeatable)")
 
 
 def params_from_args(args):
-    """The parameter set chosen by --preset/--params with the --set overrides applied."""
-    from pyactuator.model.parameters import load_parameters, preset
+    """The parameter set chosen by --preset/--params with the --set overrides applied.
+
+    ``--set KEY=VALUE`` sets a flat key (and the same key of an effect table that carries it,
+    so the option wins over the file); ``--set EFFECT.KEY=VALUE`` an effect parameter.
+    """
+    return _params_and_tables(args)[0]
+
+
+def _params_and_tables(args):
+    """(parameters with --set applied, names of the effect tables of the file or preset)."""
+    from pyactuator.model.parameters import effect_parameter_names, load_parameters, preset
 
     if not (args.preset or args.params):
         raise ParameterError("give the sample: --preset NAME or --params FILE")
     params = preset(args.preset) if args.preset else load_parameters(args.params)
-    overrides = {}
+    tables = list(params.effects)
+    flat: dict[str, float] = {}
+    effect_values: dict[str, dict[str, float]] = {}
     for item in args.set:
         if "=" not in item:
-            raise ParameterError(f"--set {item!r}: expected KEY=VALUE")
+            raise ParameterError(f"--set {item!r}: expected KEY=VALUE or EFFECT.KEY=VALUE")
         key, _, value = item.partition("=")
+        key = key.strip()
         try:
-            overrides[key.strip()] = float(value)
+            v = float(value)
         except ValueError:
             raise ParameterError(f"--set {item!r}: {value!r} is not a number") from None
-    return params.replace(**overrides) if overrides else params
+        if "." in key:
+            eff, _, k = key.partition(".")
+            allowed = effect_parameter_names(eff, f"--set {item!r}: ")
+            if k not in allowed:
+                import difflib
+
+                close = difflib.get_close_matches(k, allowed, n=1)
+                raise ParameterError(f"--set {item!r}: effect {eff} has no parameter {k!r}"
+                                     f"{' (did you mean ' + close[0] + '?)' if close else ''}; "
+                                     f"allowed: {', '.join(allowed)}")
+            effect_values.setdefault(eff, {})[k] = v
+        else:
+            flat[key] = v
+    if flat:
+        params = params.replace(**flat)
+        for eff, vals in params.effects.items():      # the option wins over an effect table's copy
+            same = {k: flat[k] for k in vals if k in flat}
+            if same:
+                params = params.with_effect_parameters(eff, **same)
+    for eff, vals in effect_values.items():
+        params = params.with_effect_parameters(eff, **vals)
+    return params, tables
+
+
+def active_effects(args, tables: list[str], params) -> list[str]:
+    """Names of the active effects: every ``[effects.NAME]`` table of the parameter set, plus
+    ``--add``, minus ``--drop``; ``--set EFFECT.KEY`` of an inactive effect is an error."""
+    from pyactuator.model.effects import get_effect
+
+    added = list(getattr(args, "add", []) or [])
+    dropped = list(getattr(args, "drop", []) or [])
+    for name in added + dropped:
+        get_effect(name)                                  # unknown names list what exists
+    names = [n for n in tables if n not in dropped]
+    names += [n for n in added if n not in names and n not in dropped]
+    both = sorted(set(added) & set(dropped))
+    if both:
+        raise ParameterError(f"effect(s) {', '.join(both)} given to both --add and --drop")
+    for name in dropped:
+        if name not in tables and not _base_set(params, get_effect(name)):
+            raise ParameterError(f"--drop {name}: the effect is not active (active: "
+                                 f"{', '.join(names) or 'none'})")
+    for item in getattr(args, "set", []) or []:
+        key = item.partition("=")[0].strip()
+        if "." in key:
+            eff = key.partition(".")[0]
+            if eff not in names:
+                raise ParameterError(f"--set {item!r}: effect {eff} is not active; add it with --add {eff}"
+                                     + (" (it is dropped by --drop)" if eff in dropped else ""))
+    return names
+
+
+def _base_set(params, effect) -> bool:
+    from pyactuator.model.parameters import OPTIONAL_KEYS
+
+    flat = params.flat()
+    return any(flat.get(k, OPTIONAL_KEYS.get(k)) != OPTIONAL_KEYS.get(k) for k in effect.base_keys)
+
+
+def _without(params, names: list[str]):
+    """``params`` without the tables of the effects ``names`` and with their base keys off."""
+    import dataclasses
+
+    from pyactuator.model.effects import get_effect
+    from pyactuator.model.parameters import OPTIONAL_KEYS
+
+    if not names:
+        return params
+    off = {k: OPTIONAL_KEYS[k] for n in names for k in get_effect(n).base_keys if k in OPTIONAL_KEYS}
+    params = params.replace(**off) if off else params
+    return dataclasses.replace(params, effects={k: v for k, v in params.effects.items() if k not in names})
 
 
 def model_from_args(args):
-    """ActuatorModel from the model options."""
+    """ActuatorModel from the model options: the parameter set, its effect tables + --add - --drop."""
     from pyactuator.model.actuator import ActuatorModel
 
-    return ActuatorModel(params_from_args(args), tuple(getattr(args, "add", []) or ()), args.coupling)
+    params, tables = _params_and_tables(args)
+    names = active_effects(args, tables, params)
+    params = _without(params, list(getattr(args, "drop", []) or []))
+    return ActuatorModel(params, tuple(names), args.coupling)
+
+
+def write_params(model, path, args=None):
+    """Write ``model`` as a parameter TOML file: its active effects as ``[effects.NAME]`` tables at
+    their values (one value per quantity) and the ``[instrument]`` table the command used."""
+    from pathlib import Path
+
+    params = model.params.with_active_effects(model.effects)
+    text = params.to_toml()
+    inst = dict(_instrument_table(getattr(args, "params", None))) if args is not None else {}
+    if args is not None and getattr(args, "sensor_time", None) is not None:
+        inst["sensor_time_s"] = float(args.sensor_time)
+    if inst:
+        text += "[instrument]\n" + "".join(f"{k} = {v!r}\n" for k, v in inst.items())
+    Path(path).write_text(text, encoding="utf-8")
+    return Path(path)
 
 
 def add_wave_args(p: argparse.ArgumentParser) -> None:

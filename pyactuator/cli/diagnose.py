@@ -14,6 +14,7 @@ from pyactuator.cli.common import (
     instrument_from_args,
     model_from_args,
     positive_int,
+    write_params,
 )
 
 
@@ -39,6 +40,9 @@ def register(sub) -> None:
                    help="add up to K effects stepwise, refitting after each (default 1)")
     p.add_argument("--max-nfev", type=positive_int, default=300, metavar="N",
                    help="model-evaluation budget of each linear fit (default 300; a fifth for non-linear fits)")
+    p.add_argument("--out", metavar="FITTED.toml",
+                   help="write the chosen model (fitted baseline + chosen effects at their fitted values, as "
+                   "[effects.NAME] tables) for --params of compare, simulate, fit, ...")
     p.add_argument("--json", metavar="FILE", help="write the diagnosis as JSON (docs/formats.md)")
     p.add_argument("--report", metavar="FILE.html", help="write a self-contained HTML report")
     p.add_argument("--plot-steps", metavar="FILE.png", help="plot the error and BIC at each step")
@@ -81,6 +85,9 @@ def run_diagnose(args: argparse.Namespace) -> int:
                    layout=args.layout, max_nfev=args.max_nfev, drive_hold=args.drive_hold,
                    instrument=instrument_from_args(args))
     print(res.summary())
+    if args.out:
+        write_params(res.chosen.model, args.out, args)
+        print(f"wrote {args.out} (model: {', '.join(res.chosen.model.effect_names) or 'no effects'})")
     if args.json:
         Path(args.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n", encoding="utf-8")
         print(f"wrote {args.json}")
@@ -95,4 +102,24 @@ def run_diagnose(args: argparse.Namespace) -> int:
 
         write_report(res, args.report)
         print(f"wrote {args.report}")
+    print(_next_commands(args))
     return 0
+
+
+def _next_commands(args: argparse.Namespace) -> str:
+    """The commands to run next: compare the chosen model, from the file --out wrote."""
+    import shlex
+
+    data = " ".join(shlex.quote(f) for f in args.files)
+    model_opts = f" --cells {args.cells}" if args.cells != 10 else ""
+    if args.layout != "centred":
+        model_opts += f" --layout {args.layout}"
+    if args.coupling != "curvature":
+        model_opts += f" --coupling {args.coupling}"
+    if args.out:
+        return ("next: see the chosen model against the data (its effects are in the file, no --add needed):\n"
+                f"  pyactuator compare {data} --params {shlex.quote(args.out)}{model_opts} --plot compare.png")
+    again = " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["diagnose"] else "diagnose ..."
+    return ("next: write the chosen model with --out, then compare it with the data:\n"
+            f"  pyactuator {again} --out fitted.toml\n"
+            f"  pyactuator compare {data} --params fitted.toml{model_opts} --plot compare.png")

@@ -14,6 +14,7 @@ from pyactuator.cli.common import (
     instrument_from_args,
     model_from_args,
     positive_int,
+    write_params,
 )
 from pyactuator.errors import ParameterError
 
@@ -42,7 +43,9 @@ def register(sub) -> None:
                    "displacement_m@X)")
     p.add_argument("--max-nfev", type=positive_int, default=500, metavar="N",
                    help="budget of model evaluations (default 500)")
-    p.add_argument("--out", metavar="FITTED.toml", help="write the fitted parameter set (for simulate --params)")
+    p.add_argument("--out", metavar="FITTED.toml",
+                   help="write the fitted model: parameters and active effects as [effects.NAME] tables "
+                   "(for --params of simulate, compare, ...)")
     p.add_argument("--json", metavar="FILE", help="write the fit result as JSON")
     p.add_argument("--plot", metavar="FILE.png", help="plot model against measurement with residuals")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
@@ -108,7 +111,7 @@ def run_fit(args: argparse.Namespace) -> int:
             progress.close()
     print(res.summary())
     if args.out:
-        res.save_params(args.out)
+        write_params(res.model, args.out, args)
         print(f"wrote {args.out}")
     if args.json:
         Path(args.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n", encoding="utf-8")

@@ -36,6 +36,7 @@ __all__ = [
     "save_parameters",
     "preset",
     "preset_names",
+    "effect_parameter_names",
 ]
 
 # Rules: (kind) "pos" > 0 finite, "nonneg" >= 0 finite, "pos_or_inf" > 0 (inf allowed).
@@ -232,6 +233,24 @@ class ActuatorParameters:
         effects.setdefault(effect, {}).update({k: float(v) for k, v in values.items()})
         return dataclasses.replace(self, effects=effects)
 
+    def with_active_effects(self, effects) -> "ActuatorParameters":
+        """The parameter set to write to a file for a model with ``effects`` active.
+
+        ``effects`` are :class:`pyactuator.model.effects.Effect` objects (or names).  Each gets
+        an ``[effects.NAME]`` table with all its values (:meth:`Effect.values`: table, base
+        key, default), a base key it owns is set to its "off" value (so a file never holds
+        two values for one quantity), and tables of effects that are not active are left out
+        (in a file, a table makes its effect active).  Reading the result back and activating
+        its tables gives the same model.
+        """
+        from pyactuator.model.effects import resolve_effects
+
+        active = resolve_effects(list(effects))
+        tables = {e.name: dict(e.values(self)) for e in active}
+        off = {k: OPTIONAL_KEYS[k] for e in active for k in e.base_keys if k in OPTIONAL_KEYS}
+        out = self.replace(**off) if off else self
+        return dataclasses.replace(out, effects=tables)
+
     def scaled_to(
         self, length_m: float, width_m: float, thickness_m: float | None = None,
         *, scale_resistance: bool = True, name: str | None = None,
@@ -267,9 +286,13 @@ class ActuatorParameters:
     def to_toml(self) -> str:
         """TOML text of docs/formats.md; reading it back gives an equal object."""
         lines = [f"name = {_toml_str(self.name)}"]
+        # one value per quantity: a base key that an effect table carries is written at its
+        # "off" value (the table is what the model uses when the effect is active)
+        in_tables = {k for vals in self.effects.values() for k in vals if k in OPTIONAL_KEYS}
         for sec in _SECTIONS:
             lines.append(f"[{sec}]")
             for key, v in dataclasses.asdict(getattr(self, sec)).items():
+                v = OPTIONAL_KEYS[key] if key in in_tables else v
                 lines.append(f"{key} = {_toml_float(v)}")
         for eff, vals in self.effects.items():
             lines.append(f"[effects.{eff}]")
@@ -321,11 +344,22 @@ class ActuatorParameters:
         for eff, vals in effects_in.items():
             if not isinstance(vals, Mapping):
                 raise ParameterError(f"{where}[effects.{eff}] must be a table")
+            allowed = effect_parameter_names(eff, f"{where}[effects.{eff}]: ")
             effects[eff] = {}
             for k, v in vals.items():
+                if k not in allowed:
+                    raise ParameterError(_unknown_key_message(k, allowed, f"{where}[effects.{eff}] "))
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(float(v)):
                     raise ParameterError(f"{where}[effects.{eff}] {k} = {v!r}: must be a number")
                 effects[eff][k] = float(v)
+                base = built.get(_section_of(k) or "", None)
+                if base is not None and k in OPTIONAL_KEYS:
+                    bv = getattr(base, k)
+                    if bv != OPTIONAL_KEYS[k] and bv != float(v):
+                        raise ParameterError(
+                            f"{where}two values for {k}: [{_section_of(k)}] {k} = {_toml_float(bv)} and "
+                            f"[effects.{eff}] {k} = {_toml_float(float(v))}; keep one (the table makes the "
+                            f"effect active; leave [{_section_of(k)}] {k} out or at {_toml_float(OPTIONAL_KEYS[k])})")
         return cls(name=name, effects=effects, **built)
 
     @classmethod
@@ -343,6 +377,20 @@ def _section_of(key: str) -> str | None:
         if key in {f.name for f in fields(cls)}:
             return sec
     return None
+
+
+def effect_parameter_names(effect: str, where: str = "") -> list[str]:
+    """Parameter names of the registered effect ``effect``; an unknown name is a ParameterError
+    with "did you mean" and the registered names."""
+    from pyactuator.model.effects import registry
+
+    reg = registry()
+    if effect not in reg:
+        close = difflib.get_close_matches(effect, list(reg), n=1)
+        hint = f" (did you mean {close[0]}?)" if close else ""
+        raise ParameterError(f"{where}unknown effect {effect!r}{hint}; allowed: {', '.join(sorted(reg))} "
+                             "(see `pyactuator effects`)")
+    return [p.name for p in reg[effect].parameters]
 
 
 def _unknown_key_message(key: str, allowed: list[str], where: str) -> str:

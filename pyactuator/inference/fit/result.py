@@ -84,8 +84,10 @@ class FitResult:
         return self.status == "converged"
 
     def save_params(self, path: str | Path) -> Path:
-        """Write the fitted parameters as TOML (readable by ``pyactuator simulate --params``)."""
-        return save_parameters(self.params, path)
+        """Write the fitted model as parameter TOML (readable by ``--params``): the fitted
+        parameters, and every active effect as an ``[effects.NAME]`` table at its fitted values
+        (a table makes its effect active when read; one value per quantity)."""
+        return save_parameters(self.params.with_active_effects(self.model.effects), path)
 
     def to_dict(self) -> dict:
         """JSON-ready summary (inf / NaN written as null)."""
