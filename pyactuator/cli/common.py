@@ -93,11 +93,13 @@ def params_from_args(args):
 
 def _params_and_tables(args):
     """(parameters with --set applied, names of the effect tables of the file or preset)."""
-    from pyactuator.model.parameters import effect_parameter_names, load_parameters, preset
+    from pyactuator.model.effects import check_effect_tables, effect_parameter_names
+    from pyactuator.model.parameters import load_parameters, preset
 
     if not (args.preset or args.params):
         raise ParameterError("give the sample: --preset NAME or --params FILE")
     params = preset(args.preset) if args.preset else load_parameters(args.params)
+    check_effect_tables(params, f"{args.params}: " if args.params else "")
     tables = list(params.effects)
     flat: dict[str, float] = {}
     effect_values: dict[str, dict[str, float]] = {}

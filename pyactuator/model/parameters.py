@@ -36,7 +36,6 @@ __all__ = [
     "save_parameters",
     "preset",
     "preset_names",
-    "effect_parameter_names",
 ]
 
 # Rules: (kind) "pos" > 0 finite, "nonneg" >= 0 finite, "pos_or_inf" > 0 (inf allowed).
@@ -236,16 +235,14 @@ class ActuatorParameters:
     def with_active_effects(self, effects) -> "ActuatorParameters":
         """The parameter set to write to a file for a model with ``effects`` active.
 
-        ``effects`` are :class:`pyactuator.model.effects.Effect` objects (or names).  Each gets
+        ``effects`` are :class:`pyactuator.model.effects.Effect` objects.  Each gets
         an ``[effects.NAME]`` table with all its values (:meth:`Effect.values`: table, base
         key, default), a base key it owns is set to its "off" value (so a file never holds
         two values for one quantity), and tables of effects that are not active are left out
         (in a file, a table makes its effect active).  Reading the result back and activating
         its tables gives the same model.
         """
-        from pyactuator.model.effects import resolve_effects
-
-        active = resolve_effects(list(effects))
+        active = list(effects)
         tables = {e.name: dict(e.values(self)) for e in active}
         off = {k: OPTIONAL_KEYS[k] for e in active for k in e.base_keys if k in OPTIONAL_KEYS}
         out = self.replace(**off) if off else self
@@ -344,11 +341,10 @@ class ActuatorParameters:
         for eff, vals in effects_in.items():
             if not isinstance(vals, Mapping):
                 raise ParameterError(f"{where}[effects.{eff}] must be a table")
-            allowed = effect_parameter_names(eff, f"{where}[effects.{eff}]: ")
             effects[eff] = {}
             for k, v in vals.items():
-                if k not in allowed:
-                    raise ParameterError(_unknown_key_message(k, allowed, f"{where}[effects.{eff}] "))
+                # names and keys are checked against the effect registry by
+                # pyactuator.model.effects.check_effect_tables (the effects import this module)
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(float(v)):
                     raise ParameterError(f"{where}[effects.{eff}] {k} = {v!r}: must be a number")
                 effects[eff][k] = float(v)
@@ -377,20 +373,6 @@ def _section_of(key: str) -> str | None:
         if key in {f.name for f in fields(cls)}:
             return sec
     return None
-
-
-def effect_parameter_names(effect: str, where: str = "") -> list[str]:
-    """Parameter names of the registered effect ``effect``; an unknown name is a ParameterError
-    with "did you mean" and the registered names."""
-    from pyactuator.model.effects import registry
-
-    reg = registry()
-    if effect not in reg:
-        close = difflib.get_close_matches(effect, list(reg), n=1)
-        hint = f" (did you mean {close[0]}?)" if close else ""
-        raise ParameterError(f"{where}unknown effect {effect!r}{hint}; allowed: {', '.join(sorted(reg))} "
-                             "(see `pyactuator effects`)")
-    return [p.name for p in reg[effect].parameters]
 
 
 def _unknown_key_message(key: str, allowed: list[str], where: str) -> str:

@@ -64,6 +64,8 @@ from pyactuator.model.effects.base import (
                                           ENTRY_POINT_GROUP,
                                           Effect,
                                           EffectParameter,
+                                          check_effect_tables,
+                                          effect_parameter_names,
                                           get_effect,
                                           register,
                                           registry,
@@ -71,5 +73,5 @@ from pyactuator.model.effects.base import (
                                           unregister,
 )
 
-__all__ = ["Effect", "EffectParameter", "register", "unregister", "registry", "get_effect",
-           "resolve_effects", "ENTRY_POINT_GROUP"]
+__all__ = ["Effect", "EffectParameter", "check_effect_tables", "effect_parameter_names", "register", "unregister",
+           "registry", "get_effect", "resolve_effects", "ENTRY_POINT_GROUP"]

@@ -286,3 +286,31 @@ def _check_compatible(effects: list[Effect]) -> None:
         clash = [n for n in e.incompatible_with if n in active and n != e.name]
         if clash:
             raise ParameterError(f"effect {e.name!r} cannot be combined with {', '.join(map(repr, clash))}")
+
+
+def effect_parameter_names(effect: str, where: str = "") -> list[str]:
+    """Parameter names of the registered effect ``effect``; an unknown name is a ParameterError
+    with "did you mean" and the registered names."""
+    import difflib
+
+    reg = registry()
+    if effect not in reg:
+        close = difflib.get_close_matches(effect, list(reg), n=1)
+        hint = f" (did you mean {close[0]}?)" if close else ""
+        raise ParameterError(f"{where}unknown effect {effect!r}{hint}; allowed: {', '.join(sorted(reg))} "
+                             "(see `pyactuator effects`)")
+    return [p.name for p in reg[effect].parameters]
+
+
+def check_effect_tables(params, where: str = "") -> None:
+    """Every ``[effects.NAME]`` table of ``params`` names a registered effect and only its
+    parameters; else a ParameterError naming ``where`` (e.g. the file) with "did you mean"."""
+    import difflib
+
+    for eff, vals in params.effects.items():
+        allowed = effect_parameter_names(eff, f"{where}[effects.{eff}]: ")
+        for key in vals:
+            if key not in allowed:
+                close = difflib.get_close_matches(key, allowed, n=1)
+                hint = f" (did you mean {close[0]}?)" if close else ""
+                raise ParameterError(f"{where}[effects.{eff}] unknown key {key!r}{hint}; allowed: {', '.join(allowed)}")
