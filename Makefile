@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 OUT    := demo-output
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: demo test lint ngspice venv bench netlists clean
+.PHONY: demo test test-all lint ngspice venv bench netlists clean
 
 ngspice:
 	@if command -v ngspice >/dev/null 2>&1 && ldconfig -p | grep -q 'libngspice.so.0'; then \
@@ -33,6 +33,9 @@ demo: ngspice $(STAMP)
 	@echo "demo written to $(OUT)/"
 
 test: ngspice $(STAMP)
+	$(PY) -m pytest -q -m "not slow"
+
+test-all: ngspice $(STAMP)
 	$(PY) -m pytest -q
 
 lint: $(STAMP)

@@ -116,6 +116,7 @@ def _dicts(features):
 
 
 # ---------------------------------------------------------------------------- same as before the move
+@pytest.mark.slow
 def test_features_are_those_of_the_function_before_the_move(fitted):
     old = _old_function()
     if old is None:
