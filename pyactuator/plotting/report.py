@@ -95,10 +95,10 @@ def _section_verdict(d, chosen: str, srcs: list[str]) -> list[str]:
                 + (f" <span class='small'>(looks like: {_e(sig)})</span>" if sig else ""))
     else:
         what = "No candidate effect is significant: the data give no evidence for any of them."
-    b, c_ = d.baseline, d.chosen
-    err = "; ".join(f"{_e(k)} NRMSE {_num(b.nrmse[k], 3)} &rarr; {_num(c_.nrmse.get(k, math.nan), 3)}"
-                    for k in b.nrmse) if c_ is not b else "; ".join(f"{_e(k)} NRMSE {_num(v, 3)}"
-                                                                  for k, v in b.nrmse.items())
+    path = d.error_path()
+    err = "NRMSE " + "; ".join(
+        f"{_e(ch)}: " + " &rarr; ".join(f"{_e(stage)} {_num(path[stage].get(ch, math.nan), 3)}" for stage in path)
+        for ch in path["baseline"])
     resid = ("the residual of <b>" + _e(chosen) + "</b> is consistent with the measurement noise"
              if d.residual_explained else
              "the residual of <b>" + _e(chosen) + "</b> still has structure beyond the noise: "
@@ -119,6 +119,10 @@ def _section_comparison_plots(d, chosen: str, srcs: list[str]) -> list[str]:
         parts.append(f"<img alt='baseline comparison' src='data:image/png;base64,"
                      f"{_png(comparison_plot(cmp_b, title='baseline (' + ', '.join(d.free) + ') vs data'))}'>")
         parts.append(f"<pre class='small'>{_e(cmp_b.summary())}</pre>")
+        if not d.residual_explained and not cmp_b.regions and d.chosen is d.baseline:
+            parts.append("<p class='small'>No single stretch leaves the noise band, yet the whole-record tests "
+                         "below find structure: it is spread over the record (below the noise of any one "
+                         "stretch).</p>")
         if d.chosen is not d.baseline:
             cmp_c = d.comparison("chosen")
             parts.append(f"<p>Chosen model: {_e(chosen)}.</p>")

@@ -417,11 +417,13 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
                              list(channels) if channels is not None else None, drive_hold,
                              instrument if instrument is not None else Instrument())
     free = baseline_free(meas, model)
+    start_model = model
     engine.report(stage="baseline", free=list(free))
     if model.effects:
         model = _free_model_effects(engine, model, free, notes)
     base = engine.fit(model, free, label="baseline")
     engine.remember(base)
+    nominal = engine.at(start_model)                # the start parameters, nuisances fitted
     if base.status != "converged":
         notes.append(f"the baseline fit ended with status {base.status!r}: {base.message}")
     step_list, first_round, added, chosen = _stepwise(engine, base, model, free, names, steps)
@@ -437,4 +439,4 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
                      added_effects=added, residual_test=verdict.channels,
                      baseline_residual_test=base_verdict.channels, features=feats, steps=step_list,
                      noise=engine.noise, measurements=meas, nfev=engine.nfev,
-                     elapsed_s=time.perf_counter() - t_start, notes=notes, layout=layout)
+                     elapsed_s=time.perf_counter() - t_start, notes=notes, layout=layout, nominal=nominal)

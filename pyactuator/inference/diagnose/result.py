@@ -146,6 +146,15 @@ class Diagnosis:
     elapsed_s: float = 0.0
     notes: list[str] = field(default_factory=list)
     layout: str = "centred"
+    #: The starting model with only the instrument nuisances fitted (its error before any fit).
+    nominal: Any = field(default=None, repr=False)
+
+    def error_path(self) -> dict[str, dict[str, float]]:
+        """NRMSE per channel of the nominal model, the baseline fit, the chosen model and pure noise."""
+        out = {"baseline": dict(self.baseline.nrmse), "chosen": dict(self.chosen.nrmse), "noise": self.noise_nrmse()}
+        if self.nominal is not None:
+            out = {"nominal": dict(self.nominal.nrmse), **out}
+        return out
 
     # ------------------------------------------------------------------ output
     def to_dict(self) -> dict:
@@ -157,6 +166,7 @@ class Diagnosis:
             steps.append(s.to_dict(prev))
             prev = s.bic
         return _jsonable({
+            "nrmse_path": self.error_path(),
             "baseline": {"fitted": dict(b.values), "nrmse": dict(b.nrmse), "bic": float(b.bic),
                          "uncertainty": dict(b.uncertainties), "chi2_reduced": b.chi2_reduced,
                          "status": b.status, "effects": self.model.effect_names},
@@ -195,6 +205,9 @@ class Diagnosis:
                  f"{self.elapsed_s:.3g} s",
                  "  baseline: free " + ", ".join(self.free) + "; NRMSE " + _fmt_nrmse(b.nrmse)
                  + f"; reduced chi^2 {b.chi2_reduced:.4g}; BIC {b.bic:.6g}"]
+        lines.append("  NRMSE " + "; ".join(
+            f"{ch}: " + " -> ".join(f"{stage} {path[stage].get(ch, math.nan):.3g}" for stage in path)
+            for path in [self.error_path()] for ch in path["baseline"]))
         lines.append(f"  {'candidate':24s} {'delta BIC':>12s} {'signif.':>8s}  {'NRMSE':30s} effect parameters")
         for c in self.candidates:
             eff = "; ".join(f"{k.split('.', 1)[1]} = {_fmt_u(v, c.uncertainties.get(k, math.nan))}"

@@ -37,6 +37,10 @@ def test_two_effects_found_stepwise_and_nothing_more():
     d = run("leakage+strain_lag", 0, steps=3)
     assert sorted(d.added_effects) == ["leakage", "strain_lag"]
     assert d.residual_explained
+    path = d.error_path()                               # nominal -> baseline -> chosen -> noise
+    assert list(path) == ["nominal", "baseline", "chosen", "noise"]
+    for ch, floor in path["noise"].items():             # the chosen model's error is the noise's
+        assert path["chosen"][ch] == pytest.approx(floor, rel=0.05), (ch, path)
     assert len(d.steps) == 3                            # baseline, +first, +second: no third round
 
 
