@@ -78,18 +78,15 @@ class Simulation:
 
 
 def output_grid_with_breakpoints(wave: Waveform, t_s: np.ndarray) -> np.ndarray:
-    """``t_s`` [s] with the breakpoints of a piecewise-linear ``wave`` inside it added, so
-    that the voltage sampled on the result, read linearly, is exactly the drive (a sine
-    has no breakpoints: it is sampled as it is).  Breakpoints within 1e-9 of the span of
-    an output time are not added."""
+    """``t_s`` [s] with the breakpoints of a piecewise-linear ``wave`` inside it added
+    (:func:`pyactuator.solvers.native.merged_grid`: breakpoints within 1e-9 of the span of an
+    output time are not added), so that the voltage sampled on the result, read linearly, is
+    exactly the drive (a sine has no breakpoints: it is sampled as it is)."""
     from pyactuator.model.waveforms import SineWave
+    from pyactuator.solvers.native import merged_grid
 
     t = np.asarray(t_s, dtype=float)
     if isinstance(wave, SineWave) or t.size < 2:
         return t
-    bp = np.asarray(wave.breakpoints(float(t[-1])), dtype=float)
-    bp = bp[(bp > t[0]) & (bp < t[-1])]
-    tol = 1e-9 * float(t[-1] - t[0])
-    j = np.clip(np.searchsorted(t, bp), 1, t.size - 1)
-    near = np.minimum(np.abs(bp - t[j - 1]), np.abs(t[j] - bp))
-    return np.union1d(t, bp[near > tol])
+    grid = merged_grid(t, wave.breakpoints(float(t[-1])))[0]
+    return grid[grid >= t[0]]                   # merged_grid adds t = 0 to a grid starting later

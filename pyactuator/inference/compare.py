@@ -34,8 +34,8 @@ Definitions (per channel, per file and pooled over the files):
   one, else from the model's; ``plateau``: the rest of each half period.
 
 Model outputs: :func:`model_outputs` (the native exact solver; the non-linear solver for a
-model with non-linear effects, routed by :class:`pyactuator.simulation.Simulation`, driven
-by :func:`simplified_drive`, the same piecewise-linear drive with collinear samples removed).
+model with non-linear effects), driven by each file's drive as applied
+(:meth:`~pyactuator.io.measurement.Measurement.sampled_drive`).
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ import numpy as np
 
 from pyactuator.errors import MeasurementError, ParameterError
 from pyactuator.inference.fit.problem import interpolate_nodes
+from pyactuator.inference.noise import robust_white_noise
 from pyactuator.io.measurement import Measurement
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import ActuatorParameters
@@ -77,43 +78,15 @@ def channel_label(name: str) -> str:
 
 # ===================================================================== model outputs
 def simplified_drive(t_s: np.ndarray, voltage_V: np.ndarray):
-    """The piecewise-linear drive through (t_s, voltage_V) with collinear samples removed.
-
-    An interior sample is dropped when it lies on the straight line through its two
-    neighbours (to 1e-12 of max |V|), so the function is the same, up to rounding, as
-    ``PiecewiseLinear(t_s, voltage_V)``; a sampled square wave keeps only the samples around
-    its switches.  Solvers that restart at every breakpoint (the non-linear integrator) run
-    much faster on it (measured: 0.9 s instead of 3.0 s for 30 s at 100 Hz).
-    """
+    """The piecewise-linear drive through (t_s, voltage_V) with collinear samples removed
+    (:func:`pyactuator.io.drive.without_collinear`: the same function up to rounding, a
+    sampled square wave keeps only the samples around its switches; solvers that restart at
+    every breakpoint run much faster on it)."""
+    from pyactuator.io.drive import without_collinear
     from pyactuator.model.waveforms import PiecewiseLinear
 
-    t = np.asarray(t_s, dtype=float).ravel()
-    v = np.asarray(voltage_V, dtype=float).ravel()
-    if t.size <= 2:
-        return PiecewiseLinear(t, v)
-    dt1 = t[1:-1] - t[:-2]
-    dt2 = t[2:] - t[1:-1]
-    line = v[:-2] + (v[2:] - v[:-2]) * dt1 / (dt1 + dt2)
-    span = float(np.max(np.abs(v)))
-    tol = 1e-12 * span if span > 0 else 0.0
-    keep = np.r_[True, np.abs(v[1:-1] - line) > tol, True]
-    return PiecewiseLinear(t[keep], v[keep])
-
-
-class _SimplifiedDriveMeasurement(Measurement):
-    """A Measurement whose :meth:`drive` is :func:`simplified_drive` (same function, fewer breakpoints)."""
-
-    def drive(self):
-        super().drive()      # the same checks (voltage present, t >= 0)
-        return simplified_drive(self.t_s, self.voltage_V)
-
-
-def with_simplified_drive(meas: Measurement) -> Measurement:
-    """A view of ``meas`` (same arrays) whose ``drive()`` is :func:`simplified_drive`."""
-    if isinstance(meas, _SimplifiedDriveMeasurement):
-        return meas
-    return _SimplifiedDriveMeasurement(meas.t_s, meas.voltage_V, meas.current_A, meas.tip_displacement_m,
-                                       dict(meas.displacements_m), meas.meta, meas.conversions, meas.source)
+    t, v = without_collinear(np.asarray(t_s, dtype=float).ravel(), np.asarray(voltage_V, dtype=float).ravel())
+    return PiecewiseLinear(t, v)
 
 
 def _as_model(model) -> ActuatorModel:
@@ -566,7 +539,7 @@ def compare(measurements, model, cells: int = 10, *, layout: str = "centred", ba
             yy = np.asarray(y, dtype=float)
             mo = np.asarray(o[c], dtype=float)
             r = np.where(np.isfinite(yy), mo - yy, np.nan)
-            chan_noise = noise[j][c] if noise is not None and c in noise[j] else _white(yy)
+            chan_noise = noise[j][c] if noise is not None and c in noise[j] else robust_white_noise(yy)
             sig = chan_noise.sigma
             sm = _moving_average(r, w)
             data[c], mod[c], res[c], smo[c] = yy, mo, r, sm
@@ -593,14 +566,6 @@ def compare(measurements, model, cells: int = 10, *, layout: str = "centred", ba
         cc.regions = list(pl["regions"])
         channels[c] = cc
     return Comparison(model, int(cells), float(band_sigma), files, channels, fitted_instrument)
-
-
-def _white(y: np.ndarray):
-    """White noise of the robust second-difference sigma of ``y``."""
-    from pyactuator.inference.identify import noise_sigma
-    from pyactuator.inference.noise import white_noise
-
-    return white_noise(noise_sigma(y), "second differences")
 
 
 def _add_model_current(meas, model, cells, layout, outs, drive_hold) -> None:

@@ -15,10 +15,9 @@ sigma), so a least-squares fit of the whitened residual is the generalised least
 fit under this noise, chi^2 = |L r|^2, and -2 ln L = chi^2 + n ln(2 pi sigma_w^2) up to
 the first p samples (:meth:`ARNoise.log_det`).
 
-:func:`residual_verdict` decides whether a whitened residual is noise: per channel a
-variance test (chi^2 / n against its chi-square spread) and a Ljung-Box test over
-:data:`LJUNG_BOX_LAGS` lags (Ljung & Box, Biometrika 65 (1978) 297), with the family-wise
-false-alarm rate held at :data:`VERDICT_ALPHA` over all channels and tests (Bonferroni).
+:func:`ljung_box` is the whiteness statistic (Ljung & Box, Biometrika 65 (1978) 297) that
+:mod:`pyactuator.inference.diagnose.verdict` uses, with the family-wise false-alarm rate
+:data:`VERDICT_ALPHA`.
 """
 
 from __future__ import annotations
@@ -29,8 +28,8 @@ from functools import cached_property
 
 import numpy as np
 
-__all__ = ["ARNoise", "fit_ar", "estimate_noise", "ljung_box", "residual_verdict", "ChannelVerdict", "MAX_ORDER",
-           "LJUNG_BOX_LAGS", "VERDICT_ALPHA", "white_noise"]
+__all__ = ["ARNoise", "fit_ar", "robust_white_noise", "estimate_noise", "ljung_box", "MAX_ORDER", "LJUNG_BOX_LAGS",
+           "VERDICT_ALPHA", "white_noise", "chi2_dist"]
 
 #: Largest autoregressive order tried.
 MAX_ORDER = 8
@@ -139,6 +138,18 @@ class ARNoise:
                 "sigma_marginal": self.sigma, "samples": self.n, "source": self.source}
 
 
+def robust_white_noise(y: np.ndarray) -> ARNoise:
+    """White noise of the robust second-difference sigma of ``y``
+    (:func:`pyactuator.inference.identify.noise_sigma`), floored at 1e-9 of the range so
+    that noise-free (simulated) data stay usable."""
+    from pyactuator.inference.identify import noise_sigma
+
+    s = noise_sigma(y)
+    span = float(np.nanmax(y) - np.nanmin(y))
+    floor = 1e-9 * span if span > 0 else 1e-30
+    return white_noise(max(s, floor) if math.isfinite(s) else max(floor, 1e-30), "second differences")
+
+
 def white_noise(sigma: float, source: str = "given") -> ARNoise:
     """White noise of standard deviation ``sigma`` (an AR(0) model)."""
     return ARNoise((), float(sigma), 0, source)
@@ -200,49 +211,6 @@ def ljung_box(z: np.ndarray, lags: int = LJUNG_BOX_LAGS) -> float:
     rho = np.array([float(z[k:] @ z[:-k]) / d for k in range(1, lags + 1)])
     return float(n * (n + 2) * np.sum(rho**2 / (n - np.arange(1, lags + 1))))
 
-
-@dataclass
-class ChannelVerdict:
-    """The noise tests of one channel's whitened residual (pooled over files)."""
-
-    channel: str
-    n: int
-    chi2_per_n: float
-    variance_p: float
-    ljung_box_q: float
-    whiteness_p: float
-    consistent: bool
-
-    def to_dict(self) -> dict:
-        """JSON-ready form."""
-        return dict(self.__dict__)
-
-
-def residual_verdict(whitened: dict[str, list[np.ndarray]], dof_used: int = 0,
-                     alpha: float = VERDICT_ALPHA, lags: int = LJUNG_BOX_LAGS) -> list[ChannelVerdict]:
-    """Is each channel's whitened residual (a list of per-file arrays) consistent with white
-    unit-variance noise?  Two tests per channel (variance: chi^2 of n - share of
-    ``dof_used`` degrees of freedom; whiteness: Ljung-Box, summed over files, chi-square with
-    ``lags`` degrees of freedom per file), each at alpha / (number of tests) (Bonferroni)."""
-
-    tests = 2 * max(len(whitened), 1)
-    level = alpha / tests
-    n_all = sum(int(np.isfinite(np.concatenate(v)).sum()) for v in whitened.values()) or 1
-    out = []
-    for channel, parts in whitened.items():
-        z = [p[np.isfinite(p)] for p in parts]
-        n = sum(p.size for p in z)
-        dof = max(n - dof_used * n / n_all, 1.0)
-        chi2 = float(sum(p @ p for p in z))
-        p_var = float(min(chi2_dist.sf(chi2, dof), chi2_dist.cdf(chi2, dof)) * 2.0)
-        q = float(sum(ljung_box(p, lags) for p in z if p.size > lags + 1))
-        k = lags * sum(1 for p in z if p.size > lags + 1)
-        p_white = float(chi2_dist.sf(q, k)) if k else 1.0
-        # a residual *smaller* than the noise is no missing structure: only too large fails
-        too_large = chi2 > dof and p_var < level
-        out.append(ChannelVerdict(channel, n, chi2 / max(n, 1), p_var, q, p_white,
-                                  bool(not too_large and p_white >= level)))
-    return out
 
 
 #: Time constants [s] of the smooth basis that describes a response between two switches.

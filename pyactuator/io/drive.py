@@ -37,7 +37,7 @@ import numpy as np
 from pyactuator.errors import MeasurementError
 from pyactuator.model.waveforms import PiecewiseLinear
 
-__all__ = ["DRIVE_HOLDS", "SampledDrive", "reconstruct_drive", "voltage_noise_V", "STEP_RAMP_S"]
+__all__ = ["DRIVE_HOLDS", "SampledDrive", "reconstruct_drive", "voltage_noise_V", "without_collinear", "STEP_RAMP_S"]
 
 #: Allowed readings of a voltage column (CSV metadata ``# drive_hold = ...``).
 DRIVE_HOLDS = ("auto", "zoh", "linear")
@@ -104,7 +104,7 @@ class SampledDrive:
         return _pwl(*_insert_steps(t, v, self.steps, instants), self.source)
 
 
-def _without_collinear(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def without_collinear(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The same piecewise-linear function without interior points on the line through their
     neighbours (to 1e-12 of max |v|): a flat level keeps its two ends, so solvers that work
     segment by segment see a few corners instead of every sample."""
@@ -118,7 +118,7 @@ def _without_collinear(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def _pwl(t: np.ndarray, v: np.ndarray, source: str) -> PiecewiseLinear:
-    t, v = _without_collinear(np.asarray(t, dtype=float), np.asarray(v, dtype=float))
+    t, v = without_collinear(np.asarray(t, dtype=float), np.asarray(v, dtype=float))
     try:
         return PiecewiseLinear(t, v)
     except Exception as exc:  # ParameterError from the waveform checks

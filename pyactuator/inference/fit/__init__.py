@@ -98,7 +98,7 @@ from pyactuator.inference.fit.uncertainty import (
     bound_flags,
     fit_uncertainties,
 )
-from pyactuator.inference.noise import ARNoise, estimate_noise, fit_ar, white_noise
+from pyactuator.inference.noise import ARNoise, estimate_noise, fit_ar, robust_white_noise, white_noise
 from pyactuator.io.measurement import Measurement
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import ActuatorParameters
@@ -112,16 +112,11 @@ NOISE_MODES = ("auto", "white")
 
 def _white_noise_of(y: np.ndarray, given: float | None, channel: str) -> ARNoise:
     """White noise of the given sigma, or of the robust estimate floored at 1e-9 of the range."""
-    from pyactuator.inference.identify import noise_sigma
-
     if given is not None:
         if not (float(given) > 0 and math.isfinite(float(given))):
             raise ParameterError(f"weights[{channel!r}] = {given!r}: must be a finite noise sigma > 0")
         return white_noise(float(given), "given")
-    s = noise_sigma(y)
-    span = float(np.nanmax(y) - np.nanmin(y))
-    floor = 1e-9 * span if span > 0 else 1e-30
-    return white_noise(max(s, floor) if math.isfinite(s) else max(floor, 1e-30), "second differences")
+    return robust_white_noise(y)
 
 
 def _noise_of(meas: Measurement, drive, y: np.ndarray, given, channel: str, mode: str,
