@@ -297,3 +297,27 @@ def _instrument_table(path) -> dict:
             raise ParameterError(f"{path}: [instrument] {key} = {value!r}: expected a number (SI units)")
         out[key] = float(value)
     return out
+
+
+#: Figure formats the ``--plot`` options accept (matplotlib's raster and vector back-ends).
+PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff", ".webp")
+
+
+def check_outputs(args, names: tuple[str, ...] = ("out", "json", "plot", "report", "plot_steps", "fields")) -> None:
+    """Refuse, before any work, an output path whose folder does not exist or is not writable,
+    or a ``--plot`` / ``--plot-steps`` file of an unsupported format (exit 2, naming the path)."""
+    import os
+    from pathlib import Path
+
+    for name in names:
+        value = getattr(args, name, None)
+        if not value:
+            continue
+        option = "--" + name.replace("_", "-")
+        folder = Path(value).resolve().parent
+        if not folder.is_dir():
+            raise ParameterError(f"{option} {value}: the folder {folder} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise ParameterError(f"{option} {value}: the folder {folder} is not writable")
+        if name in ("plot", "plot_steps") and Path(value).suffix.lower() not in PLOT_SUFFIXES:
+            raise ParameterError(f"{option} {value}: unsupported figure format; allowed: {', '.join(PLOT_SUFFIXES)}")

@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 from pyactuator.cli.common import (
     add_instrument_args,
     add_model_args,
+    check_outputs,
     instrument_from_args,
     model_from_args,
     positive_float,
 )
+from pyactuator.io.jsonout import write_json
 
 
 def register(sub) -> None:
@@ -37,6 +37,7 @@ def register(sub) -> None:
 
 def run_compare(args: argparse.Namespace) -> int:
     """Compare and print the summary; exit 0."""
+    check_outputs(args)
     from pyactuator.inference.compare import compare
     from pyactuator.io.measurement import read_measurement
 
@@ -46,7 +47,7 @@ def run_compare(args: argparse.Namespace) -> int:
                   drive_hold=args.drive_hold, instrument=instrument_from_args(args))
     print(cmp.summary())
     if args.json:
-        Path(args.json).write_text(json.dumps(cmp.to_dict(), indent=2) + "\n", encoding="utf-8")
+        write_json(args.json, cmp.to_dict())
         print(f"wrote {args.json}")
     if args.plot:
         from pyactuator.plotting import save_figure

@@ -3,19 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
 from pyactuator.cli.common import (
     add_instrument_args,
     add_model_args,
+    check_outputs,
     instrument_from_args,
     model_from_args,
     positive_int,
     write_params,
 )
+from pyactuator.io.jsonout import write_json
 
 
 def register(sub) -> None:
@@ -73,6 +73,7 @@ class _Progress:
 
 def run_diagnose(args: argparse.Namespace) -> int:
     """Diagnose; print the summary; write JSON / HTML / plot when asked."""
+    check_outputs(args)
     from pyactuator.inference.diagnose import diagnose
     from pyactuator.io.measurement import read_measurement
 
@@ -89,7 +90,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
         write_params(res.chosen.model, args.out, args)
         print(f"wrote {args.out} (model: {', '.join(res.chosen.model.effect_names) or 'no effects'})")
     if args.json:
-        Path(args.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n", encoding="utf-8")
+        write_json(args.json, res.to_dict())
         print(f"wrote {args.json}")
     if args.plot_steps:
         from pyactuator.plotting import save_figure

@@ -3,20 +3,20 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
 from pyactuator.cli.common import (
     add_instrument_args,
     add_model_args,
+    check_outputs,
     instrument_from_args,
     model_from_args,
     positive_int,
     write_params,
 )
 from pyactuator.errors import ParameterError
+from pyactuator.io.jsonout import write_json
 
 
 def register(sub) -> None:
@@ -94,6 +94,7 @@ class _Progress:
 
 def run_fit(args: argparse.Namespace) -> int:
     """Fit the model to the files; exit 0 converged, 1 not converged, 130 interrupted."""
+    check_outputs(args)
     from pyactuator.inference.fit import fit_model
     from pyactuator.io.measurement import read_measurement
 
@@ -114,7 +115,7 @@ def run_fit(args: argparse.Namespace) -> int:
         write_params(res.model, args.out, args)
         print(f"wrote {args.out}")
     if args.json:
-        Path(args.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n", encoding="utf-8")
+        write_json(args.json, res.to_dict())
         print(f"wrote {args.json}")
     if args.plot:
         from pyactuator.plotting import save_figure

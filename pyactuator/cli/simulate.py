@@ -9,6 +9,7 @@ from pathlib import Path
 from pyactuator.cli.common import (
     add_model_args,
     add_wave_args,
+    check_outputs,
     model_from_args,
     wave_from_args,
 )
@@ -63,6 +64,7 @@ def register(sub) -> None:
 
 def run_simulate(args: argparse.Namespace) -> int:
     """Run ``pyactuator simulate``: simulate and write the result CSV (and plot); returns the exit code."""
+    check_outputs(args)
     from pyactuator.simulation import Simulation, output_grid_with_breakpoints
 
     model = model_from_args(args)

@@ -55,3 +55,16 @@ def test_instrument_table_typo_is_an_error_naming_the_file(tmp_path, capsys):
     assert main(["compare", str(out), "--params", str(params)]) == 2
     err = capsys.readouterr().err
     assert str(params) in err and "did you mean sensor_time_s" in err and "Traceback" not in err
+
+
+def test_bad_output_paths_are_refused_before_any_work(tmp_path, capsys):
+    data = tmp_path / "sim.csv"
+    assert main(["simulate", *PRESET, "--duration", "2", "--out", str(data)]) == 0
+    kept = tmp_path / "d.json"
+    kept.write_text("previous result\n")
+    for extra in (["--out", str(tmp_path / "missing" / "F.toml")], ["--plot-steps", str(tmp_path / "s.jpgx")]):
+        capsys.readouterr()
+        code = main(["diagnose", str(data), *PRESET, "--effects", "leakage", "--quiet", "--json", str(kept), *extra])
+        err = capsys.readouterr().err
+        assert code == 2 and extra[1] in err and "Traceback" not in err
+        assert kept.read_text() == "previous result\n"          # nothing was written
