@@ -45,8 +45,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 1 failure, 2 usage / input error)."""
+    from pyactuator.atomic import Terminated, raise_on_sigterm
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    raise_on_sigterm()
     try:
         code = args.func(args)
     except (ParameterError, MeasurementError) as exc:
@@ -58,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"pyactuator {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"pyactuator {args.command}: terminated (SIGTERM); no output file was replaced", file=sys.stderr)
+        return 143
     except BrokenPipeError:  # output piped into e.g. `head`, which closed early
         import os
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pyactuator.atomic import write_text_atomic
 from pyactuator.cli.common import add_model_args, model_from_args
 
 DRAW_SUFFIXES = (".png", ".pdf", ".svg")
@@ -83,7 +84,7 @@ def run_bondgraph(args: argparse.Namespace) -> int:
         else:
             bg = full
     if suffix == ".dot":
-        out.write_text(bg.to_dot(), encoding="utf-8")
+        write_text_atomic(out, bg.to_dot())
     else:
         from pyactuator.plotting import save_figure
         from pyactuator.plotting.bondgraph import bond_graph_plot

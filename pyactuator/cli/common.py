@@ -198,7 +198,7 @@ def model_from_args(args):
 def write_params(model, path, args=None):
     """Write ``model`` as a parameter TOML file: its active effects as ``[effects.NAME]`` tables at
     their values (one value per quantity) and the ``[instrument]`` table the command used."""
-    from pathlib import Path
+    from pyactuator.atomic import write_text_atomic
 
     params = model.params.with_active_effects(model.effects)
     text = params.to_toml()
@@ -207,8 +207,7 @@ def write_params(model, path, args=None):
         inst["sensor_time_s"] = float(args.sensor_time)
     if inst:
         text += "[instrument]\n" + "".join(f"{k} = {v!r}\n" for k, v in inst.items())
-    Path(path).write_text(text, encoding="utf-8")
-    return Path(path)
+    return write_text_atomic(path, text)
 
 
 def add_wave_args(p: argparse.ArgumentParser) -> None:

@@ -1,6 +1,7 @@
 """CSV output: the signal file of docs/formats.md (``# key = value`` metadata, one header row,
-the columns), written by solutions (:meth:`pyactuator.solvers.solution.Solution.to_csv`) and
-measurements (:meth:`pyactuator.io.measurement.Measurement.to_csv`)."""
+the columns), written atomically (:mod:`pyactuator.atomic`) by solutions
+(:meth:`pyactuator.solvers.solution.Solution.to_csv`) and measurements
+(:meth:`pyactuator.io.measurement.Measurement.to_csv`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from pyactuator.atomic import atomic_path
 
 __all__ = ["write_signal_csv"]
 
@@ -17,7 +20,7 @@ def write_signal_csv(path: str | Path, columns: dict[str, np.ndarray], meta: dic
     p = Path(path)
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
-    with p.open("w", encoding="utf-8") as fh:
+    with atomic_path(p) as tmp, tmp.open("w", encoding="utf-8") as fh:
         for k, v in meta.items():
             fh.write(f"# {k} = {v}\n")
         fh.write(",".join(names) + "\n")

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from pyactuator.atomic import write_text_atomic
 
 __all__ = ["json_number", "jsonable", "write_json"]
 
@@ -55,12 +55,4 @@ def write_json(path: str | Path, obj: Any, indent: int | None = 2) -> Path:
     """Write ``jsonable(obj)`` as strict JSON (and a final newline) to ``path``, atomically; returns the path."""
     p = Path(path)
     text = json.dumps(jsonable(obj), indent=indent, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
+    return write_text_atomic(p, text)

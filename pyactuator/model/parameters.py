@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from pyactuator.atomic import write_text_atomic
 from pyactuator.errors import ParameterError
 
 __all__ = [
@@ -410,10 +411,8 @@ def load_parameters(path: str | Path) -> ActuatorParameters:
 
 
 def save_parameters(params: ActuatorParameters, path: str | Path) -> Path:
-    """Write ``params`` as TOML to ``path`` (lossless: floats are written with repr)."""
-    p = Path(path)
-    p.write_text(params.to_toml(), encoding="utf-8")
-    return p
+    """Write ``params`` as TOML to ``path``, atomically (lossless: floats are written with repr)."""
+    return write_text_atomic(path, params.to_toml())
 
 
 # --------------------------------------------------------------------- presets

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from pyactuator.atomic import atomic_path
+
 __all__ = ["pyplot", "save_figure"]
 
 
@@ -23,8 +25,11 @@ def pyplot():
 
 
 def save_figure(fig, path: str | Path) -> Path:
-    """Save ``fig`` to ``path`` (150 dpi, tight) and close it."""
+    """Save ``fig`` to ``path`` atomically (150 dpi, tight; format from the suffix) and close it."""
     p = Path(path)
-    fig.savefig(p, dpi=150, bbox_inches="tight")
-    pyplot().close(fig)
+    try:
+        with atomic_path(p) as tmp:
+            fig.savefig(tmp, dpi=150, bbox_inches="tight", format=p.suffix.lstrip(".").lower() or None)
+    finally:
+        pyplot().close(fig)
     return p

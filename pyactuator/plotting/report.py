@@ -16,6 +16,8 @@ import io
 import math
 from pathlib import Path
 
+from pyactuator.atomic import write_text_atomic
+
 __all__ = ["write_report", "render_report"]
 
 _CSS = """
@@ -275,5 +277,5 @@ def write_report(diagnosis, path: str | Path, title: str | None = None) -> Path:
     p = Path(path)
     if p.parent and not p.parent.exists():
         p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(render_report(diagnosis, title), encoding="utf-8")
+    write_text_atomic(p, render_report(diagnosis, title))
     return p

@@ -36,6 +36,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from pyactuator.atomic import atomic_path
 from pyactuator.errors import ParameterError
 from pyactuator.io.csvout import write_signal_csv
 from pyactuator.io.jsonout import jsonable
@@ -184,14 +185,15 @@ class Solution:
         return write_signal_csv(path, cols, self.meta)
 
     def save(self, path: str | Path) -> Path:
-        """Lossless ``.npz`` with every array and the metadata."""
+        """Lossless ``.npz`` with every array and the metadata, written atomically."""
         p = Path(path)
         arrays = {k: getattr(self, k) for k in ("t_s", "voltage_V", "current_A", "tip_displacement_m",
                                                   "x_cells_m", "x_nodes_m")}
         arrays.update({k: getattr(self, k) for k in _FIELDS if getattr(self, k) is not None})
         header = {"solver": self.solver, "meta": self.meta, "info": _scalar_info(self.info),
                   "bending_stiffness_N_m2": self.bending_stiffness_N_m2}
-        np.savez_compressed(p, __header__=np.array(json.dumps(header)), **arrays)
+        with atomic_path(p) as tmp:
+            np.savez_compressed(tmp, __header__=np.array(json.dumps(header)), **arrays)
         return p
 
     @classmethod

@@ -38,7 +38,7 @@ def test_write_json_keeps_the_old_file_when_writing_fails(tmp_path, monkeypatch)
     def fail(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr("pyactuator.io.jsonout.os.replace", fail)  # fails after the temporary file is written
+    monkeypatch.setattr("pyactuator.atomic.os.replace", fail)  # fails after the temporary file is written
     with pytest.raises(OSError):
         write_json(p, {"new": 2})
     assert p.read_text() == '{"ok": 1}\n' and [q.name for q in tmp_path.iterdir()] == ["r.json"]
