@@ -1,0 +1,187 @@
+"""The batch engine: run many independent tasks in-process or on Dask's distributed scheduler.
+
+One function applied to many items (design points of a sweep, samples of a batch fit), with
+the same results whatever runs them:
+
+* ``workers=1``: in-process, one item after the other, no Dask (nothing to start);
+* ``workers=K`` (default: one per core, :func:`os.cpu_count`): a
+  :class:`dask.distributed.LocalCluster` of K single-threaded worker *processes* (no GIL
+  contention; the Dask nanny sets ``OMP_NUM_THREADS=1`` etc. in each worker, and every item
+  runs under :func:`pyactuator.solvers.threads.single_blas_thread`, in-process too);
+* ``scheduler="tcp://HOST:PORT"``: a client of a running cluster (``dask scheduler`` and
+  ``dask worker`` processes on a laptop, an HPC allocation or Kubernetes), unchanged.
+
+Items are sent in *chunks* (:func:`chunk_size`: about four chunks per worker, at most
+:data:`MAX_CHUNK` items), so that Dask's per-task overhead (about 1 ms: serialisation,
+scheduling) is small against a 10-100 ms simulation and the work is still balanced.  A
+failing item does not stop the run: :func:`run_batch` returns a :class:`Failure` (the item's
+reason, ``"ExceptionType: message"``) in its place.  Results come back in the order of the
+items, whatever order the chunks finish in.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+from pyactuator.errors import ParameterError, SimulationError
+
+__all__ = ["Failure", "EngineInfo", "run_batch", "chunk_size", "default_workers", "MAX_CHUNK"]
+
+#: Largest chunk of items sent as one Dask task.
+MAX_CHUNK = 32
+#: Chunks per worker aimed at (load balance against per-task overhead).
+CHUNKS_PER_WORKER = 4
+#: Seconds to wait for a scheduler to answer and for a first worker to join it.
+CONNECT_TIMEOUT_S = 30.0
+
+
+@dataclass(frozen=True)
+class Failure:
+    """An item that raised: ``reason`` is ``"ExceptionType: message"``."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
+class EngineInfo:
+    """Which engine ran a batch: ``kind`` "in-process" or "dask.distributed", the scheduler
+    ``address`` (None in-process), the number of ``workers`` and the ``chunk`` size used."""
+
+    kind: str
+    address: str | None
+    workers: int
+    chunk: int
+
+    def describe(self) -> str:
+        """The ``# engine = ...`` text: ``in-process`` or ``dask.distributed tcp://... (K workers)``."""
+        if self.kind == "in-process":
+            return "in-process"
+        return f"dask.distributed {self.address} ({self.workers} worker{'s' if self.workers != 1 else ''})"
+
+
+def default_workers() -> int:
+    """One worker per core (at least 1)."""
+    return max(1, os.cpu_count() or 1)
+
+
+def chunk_size(n_items: int, workers: int) -> int:
+    """Items per task: about :data:`CHUNKS_PER_WORKER` tasks per worker, between 1 and :data:`MAX_CHUNK`."""
+    if n_items <= 0:
+        return 1
+    return max(1, min(MAX_CHUNK, math.ceil(n_items / (CHUNKS_PER_WORKER * max(1, workers)))))
+
+
+def run_chunk(func: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
+    """``[func(item) ...]`` with one BLAS thread; an item that raises gives a :class:`Failure`."""
+    from pyactuator.solvers.threads import single_blas_thread
+
+    out = []
+    with single_blas_thread():
+        for item in items:
+            try:
+                out.append(func(item))
+            except Exception as exc:        # a failing point is reported in its row, not raised
+                out.append(Failure(f"{type(exc).__name__}: {exc}"))
+    return out
+
+
+def _check_engine(workers: int | None, scheduler: str | None) -> int:
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ParameterError(f"workers = {workers!r}: must be an integer >= 1 (1 = in-process, no Dask)")
+    if scheduler is not None:
+        if workers is not None:
+            raise ParameterError("give workers (a local engine) or scheduler (an existing cluster), not both")
+        if not isinstance(scheduler, str) or "://" not in scheduler:
+            raise ParameterError(f"scheduler = {scheduler!r}: expected an address like tcp://HOST:PORT")
+    return default_workers() if workers is None else workers
+
+
+def run_batch(func: Callable[[Any], Any], items: Sequence[Any], workers: int | None = None,
+              scheduler: str | None = None, chunk: int | None = None,
+              progress: Callable[[int, int], Any] | None = None) -> tuple[list[Any], EngineInfo]:
+    """Apply ``func`` to every item; returns (results in item order, :class:`EngineInfo`).
+
+    ``func`` must be picklable (a module-level function, or a :func:`functools.partial` of
+    one) when Dask runs it.  ``workers`` (default one per core; 1 = in-process) or
+    ``scheduler`` (``tcp://HOST:PORT`` of a running cluster); ``chunk`` items per task
+    (default :func:`chunk_size`); ``progress(done, total)`` is called as items finish.
+    A result is a :class:`Failure` when ``func`` raised for that item.
+    """
+    items = list(items)
+    n_workers = _check_engine(workers, scheduler)
+    if scheduler is None and n_workers == 1:
+        return _run_in_process(func, items, chunk, progress)
+    return _run_dask(func, items, n_workers, scheduler, chunk, progress)
+
+
+def _run_in_process(func, items, chunk, progress) -> tuple[list[Any], EngineInfo]:
+    size = chunk or chunk_size(len(items), 1)
+    out: list[Any] = []
+    for start in range(0, len(items), size):
+        out += run_chunk(func, items[start:start + size])
+        if progress is not None:
+            progress(len(out), len(items))
+    return out, EngineInfo("in-process", None, 1, size)
+
+
+def _run_dask(func, items, n_workers, scheduler, chunk, progress) -> tuple[list[Any], EngineInfo]:
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    try:
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR)
+            client = Client(cluster, set_as_default=False)
+        else:
+            client = _connect(scheduler)
+        with client:
+            workers = len(client.nthreads())
+            size = chunk or chunk_size(len(items), workers)
+            results = _map_chunks(client, func, items, size, progress)
+            return results, EngineInfo("dask.distributed", str(client.scheduler.address), workers, size)
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def _connect(address: str):
+    """A client of the scheduler at ``address`` with at least one worker."""
+    from distributed import Client
+
+    try:
+        client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise SimulationError(f"scheduler {address}: cannot connect ({exc})") from None
+    try:
+        client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+    except TimeoutError:
+        client.close()
+        raise SimulationError(f"scheduler {address}: no worker joined within {CONNECT_TIMEOUT_S:g} s") from None
+    return client
+
+
+def _map_chunks(client, func, items, size, progress) -> list[Any]:
+    from distributed import as_completed
+
+    starts = list(range(0, len(items), size))
+    futures = {client.submit(run_chunk, func, items[s:s + size], pure=False): s for s in starts}
+    out: list[Any] = [None] * len(items)
+    done = 0
+    for fut in as_completed(list(futures), loop=client.loop):
+        start = futures[fut]
+        n = min(size, len(items) - start)
+        try:
+            chunk_results = fut.result()
+        except Exception as exc:            # the task itself failed (e.g. its worker died)
+            chunk_results = [Failure(f"{type(exc).__name__}: {exc}")] * n
+        out[start:start + len(chunk_results)] = chunk_results
+        done += len(chunk_results)
+        if progress is not None:
+            progress(done, len(items))
+    return out
