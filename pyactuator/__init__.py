@@ -39,10 +39,29 @@ from pyactuator.solvers.solution import Solution
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str):
+    """``pa.sweep``, ``pa.fit_each`` and ``pa.diagnose_each`` (:mod:`pyactuator.batch`), imported on
+    first use (PEP 562), so that ``import pyactuator`` stays light (Dask only when an engine starts)."""
+    if name == "sweep":
+        from pyactuator.batch.sweep import sweep
+
+        return sweep
+    if name == "fit_each":
+        from pyactuator.batch.each import fit_each
+
+        return fit_each
+    if name == "diagnose_each":
+        from pyactuator.batch.each import diagnose_each
+
+        return diagnose_each
+    raise AttributeError(f"module 'pyactuator' has no attribute {name!r}")
+
+
 __all__ = [
     "ActuatorModel", "ActuatorParameters", "Coupling", "Discretisation", "Electrochemical",
     "FitError", "Geometry", "MeasurementError", "Mechanical", "NgspiceNotFoundError",
     "ParameterError", "PiecewiseLinear", "PyActuatorError", "Simulation", "SimulationError",
-    "SineWave", "Solution", "SquareWave", "StepWave", "load_parameters", "preset",
-    "preset_names", "save_parameters",
+    "SineWave", "Solution", "SquareWave", "StepWave", "diagnose_each", "fit_each", "load_parameters", "preset",
+    "preset_names", "save_parameters", "sweep",
 ]

@@ -264,18 +264,10 @@ def _text(s: str) -> str:
 
 
 def _write_atomic(path: Path, text: str) -> Path:
-    import os
-    import tempfile
+    """Write ``text`` atomically (:func:`pyactuator.atomic.write_text_atomic`)."""
+    from pyactuator.atomic import write_text_atomic
 
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.resolve().parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_text_atomic(path, text)
 
 
 def read_sweep_csv(path: str | Path) -> SweepTable:

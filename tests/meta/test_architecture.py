@@ -17,9 +17,10 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[2] / "pyactuator"
 
 # Rooms from the bottom up: a module may import its own room and the rooms below it.
-# ``__init__`` is the facade pyactuator/__init__.py (parameters, waveforms, Simulation, Solution).
-ROOMS = ["errors", "atomic", "model", "io", "spice", "solvers", "simulation", "__init__",
-         "analysis", "inference", "plotting", "cli", "__main__"]
+# ``__init__`` is the facade pyactuator/__init__.py (parameters, waveforms, Simulation, Solution, and
+# sweep / fit_each of batch, imported lazily): no room below it imports the facade.
+ROOMS = ["errors", "atomic", "model", "io", "spice", "solvers", "simulation",
+         "analysis", "inference", "batch", "__init__", "plotting", "cli", "__main__"]
 MAX_TOP_LEVEL_MODULES = 8
 
 
