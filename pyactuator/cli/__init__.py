@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
         energy,
         fit,
         identify,
+        impedance,
         simulate,
         validate,
     )
@@ -38,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"pyactuator {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for mod in (simulate, validate, identify, fit, effects, energy, bondgraph, compare, diagnose):
+    for mod in (simulate, validate, identify, fit, effects, energy, bondgraph, compare, diagnose, impedance):
         mod.register(sub)
     return parser
 

@@ -77,6 +77,18 @@ class FrequencyResponse:
             object.__setattr__(self, name, a)
 
     @property
+    def meta(self) -> dict:
+        """What made the response, as the ``# key = value`` metadata of the CSV files
+        (``parameters``, ``cells``, ``layout``, ``coupling``, ``effects``, ``solver``, ``sensor_time_s``)."""
+        i = self.info
+        meta = {"parameters": i.get("model", ""), "cells": self.cells, "layout": i.get("layout", ""),
+                "coupling": i.get("coupling", ""), "effects": ",".join(i.get("effects", ())) or "none",
+                "solver": self.solver}
+        if i.get("sensor_time_s"):
+            meta["sensor_time_s"] = repr(float(i["sensor_time_s"]))
+        return meta
+
+    @property
     def omega_rad_s(self) -> np.ndarray:
         """Angular frequency 2 pi f [rad/s]."""
         return 2.0 * np.pi * self.frequency_Hz
@@ -114,11 +126,13 @@ def log_frequencies(fmin_Hz: float, fmax_Hz: float, points: int) -> np.ndarray:
     for name, v in (("fmin_Hz", fmin_Hz), ("fmax_Hz", fmax_Hz)):
         if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v > 0):
             raise ParameterError(f"{name} = {v!r}: must be a finite frequency > 0 Hz")
-    if not fmax_Hz >= fmin_Hz or (points > 1 and fmax_Hz == fmin_Hz):
-        raise ParameterError(f"fmax_Hz = {fmax_Hz!r} must be above fmin_Hz = {fmin_Hz!r}"
-                             + (" (or points = 1)" if points > 1 else ""))
     if points == 1:
+        if fmax_Hz != fmin_Hz:
+            raise ParameterError(f"points = 1 needs fmax_Hz = fmin_Hz (got {fmin_Hz!r} and {fmax_Hz!r}); "
+                                 "give points >= 2 for a sweep")
         return np.array([float(fmin_Hz)])
+    if not fmax_Hz > fmin_Hz:
+        raise ParameterError(f"fmax_Hz = {fmax_Hz!r} must be above fmin_Hz = {fmin_Hz!r}")
     f = np.logspace(math.log10(fmin_Hz), math.log10(fmax_Hz), int(points))
     f[0], f[-1] = fmin_Hz, fmax_Hz
     return f
@@ -230,7 +244,8 @@ def frequency_response(model, frequency_Hz, cells: int = 10, layout: str = "cent
         tip = tip / (1.0 + 2j * np.pi * f * sensor_time_s)
     info = {"model": disc.params.name, "effects": list(disc.model.effect_names), "layout": disc.circuit.layout,
             "coupling": disc.model.coupling, "sensor_time_s": float(sensor_time_s),
-            "solve_time_s": time.perf_counter() - t0, **info}
+            "solve_time_s": time.perf_counter() - t0,
+            "mode_frequencies_Hz": [float(x) for x in disc.beam.natural_frequencies_Hz(3)], **info}
     return FrequencyResponse(f, z, tip, disc.cells, solver if solver == "native" else f"ngspice-{backend}", info)
 
 
