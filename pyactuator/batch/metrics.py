@@ -189,7 +189,7 @@ def point_metrics(disc, wave: Waveform, duration_s: float, step_s: float, metric
         out.update(_efficiencies(sol, wave))
     else:
         r = solver.response(wave, t, ["current_A", "tip_displacement_m"])
-        v, i, x = r["voltage_V"], r["current_A"], r["tip_displacement_m"]
+        v, i, x = (np.ravel(r[k]) for k in ("voltage_V", "current_A", "tip_displacement_m"))
     values = {
         "tip_amplitude_m": lambda: tip_amplitude_m(t, x, wave),
         "peak_current_A": lambda: float(np.max(np.abs(i))),
