@@ -39,6 +39,7 @@ import numpy as np
 
 from pyactuator.errors import ParameterError
 from pyactuator.model.actuator import ActuatorModel, Discretisation, beam_displacement_operator
+from pyactuator.model.circuit import GROUND
 from pyactuator.model.parameters import ActuatorParameters
 
 __all__ = ["FrequencyResponse", "frequency_response", "log_frequencies", "charge_to_tip",
@@ -207,11 +208,28 @@ def _native(disc: Discretisation, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
     w = 2.0 * np.pi * f
     X = g[None, :] / (1j * w[:, None] + mu[None, :])            # (F, ns) modal electrical coordinates
     R, D = disc.electrical_readouts()["current_A"]
-    current = X @ (R[0] @ phi) + D[0]
+    r = R[0] @ phi
+    # I = D + r X = I_dc - j omega r diag(1 / mu) X: the DC part apart, so that the capacitive
+    # current at low frequency is not the round-off of D + r X (which cancel at DC)
+    dc = D[0] + r @ (g / mu) if has_dc_path(disc.circuit) else 0.0
+    current = dc - 1j * w * (X @ (r / mu))
     W, a, lag = _charge_map(disc)
     T = W @ (disc.charge_map @ phi)                                # (modes, ns)
     tip = np.einsum("fm,fm->f", _mode_factor(disc, w, lag) * a[None, :], X @ T.T)
-    return 1.0 / current, tip
+    return _inverse(current), tip
+
+
+def has_dc_path(ckt) -> bool:
+    """True when a resistor joins a node to ground (leakage): the circuit conducts at DC."""
+    return any(GROUND in (r.n1, r.n2) for r in ckt.resistors)
+
+
+def _inverse(current: np.ndarray) -> np.ndarray:
+    """1 / I, with Z = inf (real) where the current is exactly 0 (no DC path)."""
+    z = np.full(current.shape, complex(np.inf, 0.0))
+    nz = current != 0
+    z[nz] = 1.0 / current[nz]
+    return z
 
 
 def frequency_response(model, frequency_Hz, cells: int = 10, layout: str = "centred", solver: str = "native",
@@ -234,7 +252,7 @@ def frequency_response(model, frequency_Hz, cells: int = 10, layout: str = "cent
     disc = model if isinstance(model, Discretisation) else _as_model(model).discretise(cells, layout)
     check_linear(disc)
     t0 = time.perf_counter()
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):
         if solver == "native":
             z, tip = _native(disc, f)
             info = {}

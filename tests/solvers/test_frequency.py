@@ -1,0 +1,223 @@
+"""Frequency response (solvers.frequency): against closed forms, the dense state equations and time domain.
+
+Measured when written (N = cells, relative errors, max over 1 mHz .. 1 kHz):
+
+* clamp Z vs the finite RC transmission line, centred layout: 1.1e-3, 2.8e-4, 6.9e-5, 1.7e-5, 4.3e-6
+  at N = 10, 20, 40, 80, 160, observed order 2.000 (sheet only, with contact resistance, with
+  leakage and R_e,t alike); forward layout 3.1e-2 .. 1.8e-3, order 1.01;
+* a sample without sheet resistance (every cell in parallel) matches its lumped closed form to 3e-14 at any N,
+  ion diffusion's extra branch and strain lag's factor to 5e-16;
+* modal solution vs a dense solve of (j omega I - A) x = B on the state equations: 2e-11 (Z), 2e-9 (tip);
+* tip / V at 0 Hz vs the static cantilever alpha C L / (w h^2): 2e-14 (with leakage: its divider, 2e-14);
+  every linear effect at once vs the end of a 600 s native step: 1e-15;
+* |tip / V| peak (damping / 100) vs the discrete first mode: 1.7e-5; Richardson-extrapolated in N
+  (N = 40, 80) vs the Euler-Bernoulli closed form: 3e-5.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq, minimize_scalar
+
+from pyactuator import StepWave
+from pyactuator.errors import ParameterError
+from pyactuator.model.actuator import ActuatorModel, beam_displacement_operator
+from pyactuator.solvers.frequency import FrequencyResponse, frequency_response, log_frequencies
+from pyactuator.solvers.native import NativeSolver
+
+F = np.logspace(-3, 3, 25)
+LINEAR_EFFECTS = ("leakage", "surface_resistance", "contact_resistance", "ion_diffusion", "strain_lag")
+
+
+def shunt_impedance(p, w):
+    """Impedance of the whole sample's shunt, 2 R_e,t + (R_cc || (R_EHM + 1 / (j w C))) [ohm] (eq. 2.1)."""
+    e = p.electrochemical
+    r_ehm = e.through_resistance_ohm - e.electrode_through_resistance_ohm
+    branch = r_ehm + 1.0 / (1j * w * e.capacitance_F)
+    return e.electrode_through_resistance_ohm + 1.0 / (1.0 / branch + 1.0 / e.leakage_resistance_ohm)
+
+
+def transmission_line(p, f_Hz):
+    """Clamp impedance of the continuous line, derived here from the telegrapher equations.
+
+    dV/dx = -z I, dI/dx = -y V on 0 < x < L with I(L) = 0 (open far end) give
+    V = A cosh(g (L - x)), I = (A / Z0) sinh(g (L - x)), Z0 = sqrt(z / y), g = sqrt(z y), so
+    V(0) / I(0) = Z0 coth(g L); z = 2 R_sq / w (both electrodes) and y = 1 / (L Z_shunt)
+    (the shunt of the whole sample spread over the length); the contact resistance is in series.
+    """
+    g = p.geometry
+    w = 2 * np.pi * np.asarray(f_Hz)
+    z = 2 * p.electrochemical.sheet_resistance_ohm_sq / g.width_m
+    y = 1.0 / (g.length_m * shunt_impedance(p, w))
+    return np.sqrt(z / y) / np.tanh(g.length_m * np.sqrt(z * y)) + p.electrochemical.contact_resistance_ohm
+
+
+def observed_order(ns, errs):
+    return -np.polyfit(np.log(ns), np.log(errs), 1)[0]
+
+
+CASES = {
+    "sheet": dict(sheet_resistance_ohm_sq=50.0),
+    "sheet+contact": dict(sheet_resistance_ohm_sq=50.0, contact_resistance_ohm=100.0),
+    "sheet+leakage+R_et": dict(sheet_resistance_ohm_sq=50.0, leakage_resistance_ohm=3000.0,
+                               electrode_through_resistance_ohm=100.0),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("layout,order,last", [("centred", 2.0, 2e-4), ("forward", 1.0, 4e-2)])
+def test_impedance_converges_to_the_transmission_line(paper, case, layout, order, last):
+    p = paper.replace(**CASES[case])
+    exact = transmission_line(p, F)
+    ns = [10, 20, 40, 80]
+    errs = [np.max(np.abs(frequency_response(p, F, n, layout).impedance_ohm / exact - 1)) for n in ns]
+    got = observed_order(ns, errs)
+    print(f"{case} {layout}: errors {['%.3e' % e for e in errs]} at N = {ns}, observed order {got:.4f}")
+    assert abs(got - order) < 0.05
+    assert errs[-1] < last
+
+
+def test_sample_without_sheet_resistance_is_its_lumped_circuit_at_any_n(paper):
+    """No series resistance along the electrodes: the N cells are in parallel, Z is exact at every N."""
+    p = paper.replace(leakage_resistance_ohm=3000.0, electrode_through_resistance_ohm=100.0,
+                      contact_resistance_ohm=30.0)
+    exact = p.electrochemical.contact_resistance_ohm + shunt_impedance(p, 2 * np.pi * F)
+    for n in (1, 3, 10):
+        err = np.max(np.abs(frequency_response(p, F, n).impedance_ohm / exact - 1))
+        assert err < 3e-13, (n, err)
+
+
+def test_ion_diffusion_and_strain_lag_closed_forms(paper):
+    """Lumped sample with ion diffusion: a second R_d + C_d branch in parallel; strain lag: the tip
+    times 1 / (1 + j omega tau), the current unchanged."""
+    w = 2 * np.pi * F
+    base = frequency_response(paper, F, 4)
+    diff = ActuatorModel(paper, ["ion_diffusion"])
+    C_d = 0.5 * paper.electrochemical.capacitance_F
+    R_d = 10.0 / C_d                                        # the effect's defaults: C / 2, tau_d = 10 s
+    Z = 1.0 / (1.0 / base.impedance_ohm + 1.0 / (R_d + 1.0 / (1j * w * C_d)))
+    assert np.max(np.abs(frequency_response(diff, F, 4).impedance_ohm / Z - 1)) < 1e-14
+    lag = frequency_response(ActuatorModel(paper, ["strain_lag"]), F, 4)
+    assert np.max(np.abs(lag.impedance_ohm / base.impedance_ohm - 1)) < 1e-14
+    expected = base.tip_per_volt_m_V / (1 + 1j * w * 0.5)              # the effect's default tau = 0.5 s
+    assert np.max(np.abs(lag.tip_per_volt_m_V - expected)) < 1e-14 * np.max(np.abs(expected))
+
+
+@pytest.mark.parametrize("effects", [LINEAR_EFFECTS, ("timoshenko", "contact_resistance")])
+def test_modal_solution_equals_a_dense_solve_of_the_state_equations(paper, effects):
+    disc = ActuatorModel(paper, effects).discretise(6)
+    resp = frequency_response(disc, F)
+    A, B, _ = disc.state_space()
+    R, D = disc.electrical_readouts()["current_A"]
+    lay = disc.state_layout
+    tip_row = beam_displacement_operator(disc.beam)[-1]
+    z, tip = [], []
+    for f in F:
+        x = np.linalg.solve(2j * np.pi * f * np.eye(B.size) - A, B)
+        z.append(1.0 / (R[0] @ x[lay.electrical] + D[0]))
+        tip.append(tip_row @ x[lay.displacements])
+    z, tip = np.array(z), np.array(tip)
+    assert np.max(np.abs(resp.impedance_ohm / z - 1)) < 2e-10
+    assert np.max(np.abs(resp.tip_per_volt_m_V - tip)) < 2e-8 * np.max(np.abs(tip))
+
+
+def test_low_frequency_limit_is_the_static_cantilever(paper):
+    """tip / V -> alpha C L / (w h^2): every capacitor at V, uniform free curvature 2 alpha C V / (w h^2 L)
+    (coupling eqs. 2.13-2.14, curvature reading), tip kappa L^2 / 2 of the static cantilever."""
+    g = paper.geometry
+    static = paper.coupling.strain_to_charge_m3_C * paper.electrochemical.capacitance_F * g.length_m \
+        / (g.width_m * g.thickness_m**2)
+    resp = frequency_response(paper.replace(sheet_resistance_ohm_sq=20.0), [0.0, 1e-6], 10)
+    assert resp.tip_per_volt_m_V[0] == pytest.approx(static, rel=2e-13)
+    assert abs(resp.tip_per_volt_m_V[1] / static - 1) < 1e-4
+    assert np.isinf(resp.impedance_ohm[0])                      # no DC path without leakage
+    # leakage: the capacitor charges to the divider R_cc / (2 R_e,t + R_cc + R_contact)
+    p = paper.replace(leakage_resistance_ohm=3000.0, electrode_through_resistance_ohm=100.0,
+                      contact_resistance_ohm=50.0)
+    r = frequency_response(p, [0.0], 10)
+    assert r.tip_per_volt_m_V[0].real == pytest.approx(static * 3000.0 / 3150.0, rel=3e-13)
+    assert r.impedance_ohm[0].real == pytest.approx(3150.0, rel=3e-13)
+
+
+def test_low_frequency_limit_equals_a_long_time_domain_step(paper):
+    """Every linear effect at once: tip / V at 0 Hz equals the end of a 600 s native step of 1 V."""
+    model = ActuatorModel(paper, LINEAR_EFFECTS)
+    resp = frequency_response(model, [0.0], 12)
+    t = np.linspace(0.0, 600.0, 601)                            # 60 tau_d of ion diffusion (10 s)
+    out = NativeSolver(model.discretise(12)).response(StepWave(1.0), t, ["tip_displacement_m", "current_A"])
+    tip_end = out["tip_displacement_m"][0, -1]
+    assert abs(resp.tip_per_volt_m_V[0].imag) == 0.0
+    assert resp.tip_per_volt_m_V[0].real == pytest.approx(tip_end, rel=1e-13)
+    assert 1.0 / resp.impedance_ohm[0].real == pytest.approx(out["current_A"][0, -1], rel=1e-13)
+
+
+def euler_bernoulli_first_mode_Hz(g, m):
+    """1.8751^2 / (2 pi L^2) sqrt(E I / (rho A)), with beta_1 L the first root of 1 + cos cosh = 0."""
+    beta_l = brentq(lambda b: 1 + math.cos(b) * math.cosh(b), 1.5, 2.5, xtol=1e-14)
+    EI = m.young_modulus_Pa * g.width_m * g.thickness_m**3 / 12
+    rho_a = m.density_kg_m3 * g.width_m * g.thickness_m
+    return beta_l**2 / (2 * math.pi * g.length_m**2) * math.sqrt(EI / rho_a)
+
+
+def tip_peak_Hz(p, cells):
+    """Frequency of the largest |tip / V| between 10 and 500 Hz (grid, then a 1-D maximisation)."""
+    disc = ActuatorModel(p).discretise(cells)
+    f = np.logspace(1, 2.7, 120)
+    k = int(np.argmax(frequency_response(disc, f).tip_magnitude_m_V))
+    res = minimize_scalar(lambda lf: -frequency_response(disc, [10**lf]).tip_magnitude_m_V[0],
+                          bracket=(math.log10(f[k - 1]), math.log10(f[k]), math.log10(f[k + 1])), tol=1e-10)
+    return 10**res.x
+
+
+def test_tip_resonance_is_the_first_beam_mode(paper):
+    """With the damping cut 100-fold (Q ~ 140), |tip / V| peaks at the first mode: the discrete
+    beam's at each N, the Euler-Bernoulli closed form once the O(dx^2) error is extrapolated out."""
+    p = paper.replace(damping_N_s_m2=paper.mechanical.damping_N_s_m2 / 100)
+    peaks = {}
+    for n in (40, 80):
+        peaks[n] = tip_peak_Hz(p, n)
+        f_beam = frequency_response(p, [1.0], n).info["mode_frequencies_Hz"][0]
+        assert abs(peaks[n] / f_beam - 1) < 2e-4, (n, peaks[n], f_beam)
+    richardson = (4 * peaks[80] - peaks[40]) / 3
+    f1 = euler_bernoulli_first_mode_Hz(p.geometry, p.mechanical)
+    print(f"peaks {peaks}, extrapolated {richardson:.6f} Hz, closed form {f1:.6f} Hz")
+    assert abs(richardson / f1 - 1) < 3e-4
+    assert 129 < f1 < 131                                    # "near 130 Hz for the paper's sample"
+
+
+def test_nonlinear_effects_are_refused_by_name(paper):
+    for name in ("nonlinear_capacitance", "large_deflection"):
+        with pytest.raises(ParameterError, match=name):
+            frequency_response(ActuatorModel(paper, [name]), F)
+
+
+def test_inputs_are_checked(paper):
+    with pytest.raises(ParameterError, match="solver"):
+        frequency_response(paper, F, solver="spectre")
+    with pytest.raises(ParameterError, match="frequency"):
+        frequency_response(paper, [1.0, -2.0])
+    with pytest.raises(ParameterError, match="frequency"):
+        frequency_response(paper, [np.nan])
+    with pytest.raises(ParameterError, match="fmax"):
+        log_frequencies(10.0, 1.0, 5)
+    with pytest.raises(ParameterError, match="points"):
+        log_frequencies(1.0, 10.0, 0)
+    f = log_frequencies(1e-3, 1e3, 61)
+    assert f[0] == 1e-3 and f[-1] == 1e3 and np.allclose(np.diff(np.log10(f)), 0.1)
+    with pytest.raises(ParameterError, match="one length"):
+        FrequencyResponse(np.ones(3), np.ones(2), np.ones(3))
+
+
+def test_response_object(paper):
+    r = frequency_response(ActuatorModel(paper, ["leakage"]), F, 5, sensor_time_s=1e-3)
+    assert r.cells == 5 and r.solver == "native"
+    assert r.meta["effects"] == "leakage" and r.meta["sensor_time_s"] == "0.001"
+    assert np.allclose(r.admittance_S * r.impedance_ohm, 1.0)
+    assert np.all(r.impedance_phase_deg <= 0) and np.all(r.impedance_phase_deg > -90)
+    no_sensor = frequency_response(ActuatorModel(paper, ["leakage"]), F, 5)
+    assert np.allclose(r.tip_per_volt_m_V * (1 + 2j * np.pi * F * 1e-3), no_sensor.tip_per_volt_m_V, rtol=1e-13)
+    with pytest.raises(ValueError):
+        r.frequency_Hz[0] = 2.0                              # read-only arrays
