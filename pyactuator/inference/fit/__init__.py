@@ -63,6 +63,11 @@ How it works (each choice is documented where it is made):
   the estimated (fixed) noise: -2 ln L = chi^2 + ln det(2 pi Sigma) (AR noise), k counting
   the physics, the delays and the offsets.  Differences of
   BIC between models fitted to the same data are what matter.
+* Impedance records (:class:`~pyactuator.io.impedance.ImpedanceRecord`, in ``measurements``
+  beside the time records): their complex residuals, real and imaginary parts weighted by a
+  proportional noise model (``impedance_noise``, or estimated from a first fit's residual),
+  join the same least-squares problem (:mod:`pyactuator.inference.fit.impedance`); results in
+  ``FitResult.impedance`` and ``nrmse["impedance"]`` / ``nrmse["tip_per_volt"]``.
 * Stopping: ``status`` is "converged", "max_nfev" (the budget of model evaluations ran
   out), "interrupted" (KeyboardInterrupt in the objective or the progress callback:
   Ctrl-C) or "failed"; the best point found is always returned, never garbage.
@@ -77,6 +82,13 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from pyactuator.errors import FitError, ParameterError
+from pyactuator.inference.fit.impedance import (
+    IMPEDANCE_CHANNELS,
+    check_linear_model,
+    impedance_data,
+    impedance_fits,
+    reestimated_noise,
+)
 from pyactuator.inference.fit.instrument import Instrument, InstrumentFit
 from pyactuator.inference.fit.optimise import Optimisation
 from pyactuator.inference.fit.parameters import (
@@ -99,6 +111,7 @@ from pyactuator.inference.fit.uncertainty import (
     fit_uncertainties,
 )
 from pyactuator.inference.noise import ARNoise, estimate_noise, fit_ar, robust_white_noise, white_noise
+from pyactuator.io.impedance import ImpedanceRecord
 from pyactuator.io.measurement import Measurement
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import ActuatorParameters
@@ -220,12 +233,14 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
               layout: str = "centred", diff_step: float = 1e-6, ftol: float = 1e-10,
               xtol: float = 1e-10, solver_options: Mapping[str, Any] | None = None,
               noise: str | Sequence[Mapping[str, ARNoise]] = "auto", drive_hold: str | None = None,
-              instrument: Instrument | None = None) -> FitResult:
+              instrument: Instrument | None = None,
+              impedance_noise: float | Mapping[str, float] | None = None) -> FitResult:
     """Fit ``free`` parameters of ``model`` to ``measurements`` jointly (see the module docstring).
 
     Parameters
     ----------
-    measurements : one :class:`Measurement` or a list, fitted jointly.
+    measurements : one :class:`Measurement` or a list, fitted jointly; impedance spectra
+        (:class:`~pyactuator.io.impedance.ImpedanceRecord`) may be among them.
     model : the :class:`ActuatorModel` (or parameters) whose values start the fit.
     free : names of the fitted parameters (flat keys or ``effect.param``), list or "a,b".
     cells : finite-difference cells N.
@@ -242,22 +257,32 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
         list (one per file) of ``{channel: ARNoise}``.
     drive_hold : overrides every file's ``drive_hold`` ("auto", "zoh", "linear").
     instrument : the nuisances to fit (default :class:`Instrument`: offsets and drive delay).
+    impedance_noise : relative sigma eps of the impedance records' proportional noise (each of
+        Re and Im of point k has eps |data_k|), one number or ``{channel: eps}``; None: estimated
+        from a first fit's residual.  ``weights``, ``noise`` and ``drive_hold`` concern the time
+        records (in their order).
     """
     t_start = time.perf_counter()
-    meas = [measurements] if isinstance(measurements, Measurement) else list(measurements)
-    if not meas:
+    given = [measurements] if isinstance(measurements, (Measurement, ImpedanceRecord)) else list(measurements)
+    if not given:
         raise ParameterError("fit_model: no measurement given")
+    meas = [m for m in given if not isinstance(m, ImpedanceRecord)]
+    spectra = [m for m in given if isinstance(m, ImpedanceRecord)]
     if isinstance(model, ActuatorParameters):
         model = ActuatorModel(model)
+    if spectra:
+        check_linear_model(model)
+    time_channels = None if channels is None else [c for c in channels if c not in IMPEDANCE_CHANNELS]
     noise_list = _check_noise(noise, len(meas))
     instrument = Instrument() if instrument is None else instrument
     fps = resolve_free(model, free.split(",") if isinstance(free, str) else list(free),
                        bounds, start)
     notes: list[str] = []
-    files = _files(meas, model, channels, _as_weights(weights, len(meas)), noise_list, drive_hold, instrument, notes,
-                   noise if isinstance(noise, str) else "given")
+    files = _files(meas, model, time_channels, _as_weights(weights, len(meas)), noise_list, drive_hold, instrument,
+                   notes, noise if isinstance(noise, str) else "given")
+    zdata = impedance_data(spectra, channels, impedance_noise, notes)
     problem = FitProblem(files, model, fps, instrument, cells, layout,
-                         {} if model.is_linear else (solver_options or {}))
+                         {} if model.is_linear else (solver_options or {}), zdata)
     if problem.n_residuals <= problem.size + problem.n_offsets:
         raise FitError(f"{problem.n_residuals} data samples for {problem.size + problem.n_offsets} fitted "
                        "parameters: not enough to fit")
@@ -266,16 +291,18 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
     if run.best is None:
         raise FitError("the model cannot be evaluated at the start parameters "
                        + ", ".join(f"{p.name} = {p.start:g}" for p in fps))
-    provisional = any(f.noise[c].source == "second differences" for f in files for c in f.channels)
-    if noise == "auto" and provisional and status != "interrupted":
-        problem = FitProblem(_with_noise(files, residual_noise(problem, run.best, notes=notes)), model, fps, instrument,
-                             cells,
-                             layout, problem.solver_options)
+    provisional = noise == "auto" and any(f.noise[c].source == "second differences" for f in files for c in f.channels)
+    z_provisional = any(n.source == "provisional" for d in zdata for n in d.noise.values())
+    if (provisional or z_provisional) and status != "interrupted":
+        new_files = _with_noise(files, residual_noise(problem, run.best, notes=notes)) if provisional else files
+        new_z = (reestimated_noise(zdata, run.best.spectra, problem.n_residuals, problem.size + problem.n_offsets)
+                 if z_provisional else zdata)
+        problem = FitProblem(new_files, model, fps, instrument, cells, layout, problem.solver_options, new_z)
         first_nfev, first_njev = run.nfev, run.njev
         run, status, message = _run(problem, run.best.x, opts, progress, t_start)
         run.nfev += first_nfev
         run.njev += first_njev
-    return _result(problem, run, status, message, notes, meas, t_start)
+    return _result(problem, run, status, message, notes, meas, t_start, spectra)
 
 
 def _check_noise(noise, count: int):
@@ -365,11 +392,30 @@ def _goodness(problem: FitProblem, ev: Evaluation):
         y = np.concatenate([p[1] for p in parts])
         span = float(y.max() - y.min())
         nrmse[channel_label(c)] = float(np.sqrt(np.mean(d**2)) / span) if span > 0 else math.inf
+    for d in problem.impedance:
+        log_det += sum(d.noise[c].log_det() for c in d.channels)
+    nrmse.update(_impedance_nrmse(problem, ev))
     return residuals, model_outs, whitened, nrmse, log_det
 
 
+def _impedance_nrmse(problem: FitProblem, ev: Evaluation) -> dict[str, float]:
+    """RMS |model - data| / range of |data|, pooled over the impedance records, per channel."""
+    pooled: dict[str, list] = {}
+    for d, s in zip(problem.impedance, ev.spectra):
+        for c in d.channels:
+            mk = d.masks[c]
+            pooled.setdefault(c, []).append((s[c][mk] - d.data[c][mk], np.abs(d.data[c][mk])))
+    out = {}
+    for c, parts in pooled.items():
+        r = np.concatenate([p[0] for p in parts])
+        mag = np.concatenate([p[1] for p in parts])
+        span = float(mag.max() - mag.min())
+        out[channel_label(c)] = float(np.sqrt(np.mean(np.abs(r) ** 2)) / span) if span > 0 else math.inf
+    return out
+
+
 def _result(problem: FitProblem, run: Optimisation, status: str, message: str, notes: list[str],
-            meas: list[Measurement], t_start: float) -> FitResult:
+            meas: list[Measurement], t_start: float, spectra: Sequence[ImpedanceRecord] = ()) -> FitResult:
     best = run.best
     n_res = problem.n_residuals
     k_total = problem.size + problem.n_offsets
@@ -411,4 +457,5 @@ def _result(problem: FitProblem, run: Optimisation, status: str, message: str, n
         residuals=residuals, model_outputs=model_outs, elapsed_s=time.perf_counter() - t_start,
         cells=problem.cells, layout=problem.layout, condition_number=cond, measurements=meas,
         instrument=_instrument(problem, best, unc, chi2_red), noise=[dict(f.noise) for f in problem.files],
-        whitened_residuals=whitened, n_fitted=k_total)
+        whitened_residuals=whitened, n_fitted=k_total, impedance_records=list(spectra),
+        impedance=impedance_fits(problem.impedance, best.spectra))

@@ -8,7 +8,8 @@ coordinates are ``x = [physics..., drive delays...]``: one delay per file whose 
 steps at unknown instants.  :meth:`FitProblem.evaluate` returns the whitened residual
 with the offsets profiled out; :meth:`FitProblem.jacobian` its forward-difference
 Jacobian (the strain-to-charge column is exact: every displacement of a linear model is
-proportional to alpha).
+proportional to alpha).  Impedance records (:mod:`pyactuator.inference.fit.impedance`) add
+their whitened complex residuals after the time records' (``impedance=``).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from pyactuator.errors import MeasurementError, ParameterError, SimulationError
+from pyactuator.inference.fit.impedance import ImpedanceData, impedance_alpha_column, impedance_residual, model_spectra
 from pyactuator.inference.fit.instrument import Instrument, first_order_lag
 from pyactuator.inference.fit.parameters import FreeParameter, apply_values
 from pyactuator.inference.noise import ARNoise
@@ -73,6 +75,7 @@ class Evaluation:
     outputs: list[dict[str, np.ndarray]]        # model (sensor lag applied, no offsets)
     offsets: list[dict[str, float]]
     residual: np.ndarray                        # whitened, offsets profiled
+    spectra: list[dict[str, np.ndarray]] = field(default_factory=list)   # impedance records' model (complex)
 
     @property
     def cost(self) -> float:
@@ -84,8 +87,10 @@ class FitProblem:
     """Fixed data + noise + instrument + free parameters; evaluates residuals at x."""
 
     def __init__(self, files: list[FileData], model: ActuatorModel, free: list[FreeParameter],
-                 instrument: Instrument, cells: int, layout: str, solver_options: Mapping[str, Any]):
+                 instrument: Instrument, cells: int, layout: str, solver_options: Mapping[str, Any],
+                 impedance: Sequence[ImpedanceData] = ()):
         self.files = files
+        self.impedance = list(impedance)
         self.model = model
         self.free = free
         self.instrument = instrument
@@ -95,7 +100,8 @@ class FitProblem:
         self.n_physics = len(free)
         self.delay_files = [f for f in files if f.fits_delay]
         self.delay_slot = {id(f): self.n_physics + i for i, f in enumerate(self.delay_files)}
-        self.n_residuals = sum(int(f.masks[c].sum()) for f in files for c in f.channels)
+        self.n_residuals = (sum(int(f.masks[c].sum()) for f in files for c in f.channels)
+                            + sum(d.n_residuals for d in self.impedance))
         self.alpha_index = (next((i for i, p in enumerate(free) if p.name == _ALPHA and p.log), None)
                             if model.is_linear else None)
         self.failed_evaluations = 0
@@ -154,14 +160,25 @@ class FitProblem:
     # ------------------------------------------------------------------ model
     def simulate(self, x: np.ndarray) -> list[dict[str, np.ndarray]] | None:
         """Model outputs on every file's samples (sensor lag applied), None if it cannot run."""
+        sim = self.simulate_all(x)
+        return None if sim is None else sim[0]
+
+    def simulate_all(self, x: np.ndarray) -> tuple[list[dict[str, np.ndarray]], list[dict[str, np.ndarray]]] | None:
+        """(time records' outputs, impedance records' complex model values) at x, None if it cannot run."""
         from pyactuator.solvers import make_solver
 
         try:
             params = apply_values(self.model.params, self.free, self.physics_values(x))
-            solver = make_solver(self.model.with_params(params), self.cells, self.layout,
-                                 options=self.solver_options)
-            return [self._file_outputs(solver, f, d, params.geometry.length_m)
-                    for f, d in zip(self.files, self.delays(x))]
+            model = self.model.with_params(params)
+            outs, disc = [], model
+            if self.files:
+                solver = make_solver(model, self.cells, self.layout, options=self.solver_options)
+                outs = [self._file_outputs(solver, f, d, params.geometry.length_m)
+                        for f, d in zip(self.files, self.delays(x))]
+                disc = solver.disc
+            spectra = (model_spectra(disc, self.impedance, self.cells, self.layout, self.instrument.sensor_time_s)
+                       if self.impedance else [])
+            return outs, spectra
         except _SIMULATION_ERRORS:
             self.failed_evaluations += 1
             return None
@@ -180,8 +197,10 @@ class FitProblem:
         return out
 
     # ------------------------------------------------------------------ residuals
-    def residual(self, outputs: list[dict[str, np.ndarray]]) -> tuple[np.ndarray, list[dict[str, float]]] | None:
-        """(whitened residual with offsets profiled, offsets per file) or None if not finite."""
+    def residual(self, outputs: list[dict[str, np.ndarray]],
+                 spectra: Sequence[dict[str, np.ndarray]] = ()) -> tuple[np.ndarray, list[dict[str, float]]] | None:
+        """(whitened residual with offsets profiled, offsets per file) or None if not finite;
+        the impedance records' part (``spectra``) follows the time records'."""
         parts, offsets = [], []
         for f, o in zip(self.files, outputs):
             off = {}
@@ -189,6 +208,8 @@ class FitProblem:
                 w, off[c] = self._channel_residual(f, c, o[c])
                 parts.append(w)
             offsets.append(off)
+        if self.impedance:
+            parts.append(impedance_residual(self.impedance, spectra))
         r = np.concatenate(parts) if parts else np.zeros(0)
         return (r, offsets) if np.all(np.isfinite(r)) else None
 
@@ -205,7 +226,7 @@ class FitProblem:
     def project_offsets(self, column: list[dict[str, np.ndarray]]) -> np.ndarray:
         """A Jacobian column given as raw per-channel model derivatives, whitened and with
         the profiled offsets' directions removed (what d residual / d parameter is)."""
-        parts = []
+        parts = [np.zeros(0)]
         for f, o in zip(self.files, column):
             for c in f.channels:
                 w = f.noise[c].whiten(o[c][f.masks[c]])
@@ -218,20 +239,23 @@ class FitProblem:
     def evaluate(self, x: np.ndarray) -> Evaluation | None:
         """The model, offsets and residual at x; None where the model cannot be evaluated."""
         x = np.asarray(x, dtype=float)
-        outs = self.simulate(x)
-        if outs is None:
+        sim = self.simulate_all(x)
+        if sim is None:
             return None
-        res = self.residual(outs)
+        res = self.residual(*sim)
         if res is None:
             self.failed_evaluations += 1
             return None
-        return Evaluation(x.copy(), outs, res[1], res[0])
+        return Evaluation(x.copy(), sim[0], res[1], res[0], sim[1])
 
     def alpha_column(self, ev: Evaluation) -> np.ndarray:
         """d residual / d ln(alpha): the displacements scale with alpha, the current does not."""
         column = [{c: (np.zeros_like(o[c]) if c == "current_A" else o[c]) for c in f.channels}
                   for f, o in zip(self.files, ev.outputs)]
-        return self.project_offsets(column)
+        time_part = self.project_offsets(column)
+        if not self.impedance:
+            return time_part
+        return np.concatenate([time_part, impedance_alpha_column(self.impedance, ev.spectra)])
 
     # ------------------------------------------------------------------ set-up
     @staticmethod
@@ -266,4 +290,5 @@ def check_positions(meas: Measurement, channels: Sequence[str], length_m: float,
         if c.startswith("displacement_m@"):
             x = float(c.split("@", 1)[1])
             if not 0 <= x <= length_m * (1 + 1e-9):
-                raise MeasurementError(f"{where}: column {c} is at x = {x!r} m, outside the beam [0, {length_m!r}] m")
+                raise MeasurementError(f"{where}: column {c} is at x = {x:.6g} m, outside the beam "
+                                       f"[0, {float(length_m):.6g}] m (the sample length)")

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pyactuator.inference.fit.impedance import ImpedanceFit
 from pyactuator.inference.fit.instrument import InstrumentFit
 from pyactuator.inference.noise import ARNoise
 from pyactuator.io.measurement import Measurement
@@ -18,13 +19,16 @@ __all__ = ["FitResult", "channel_label"]
 
 
 def channel_label(name: str) -> str:
-    """The short channel name used in ``nrmse`` ("current", "tip_displacement", "displacement@X")."""
+    """The short channel name used in ``nrmse`` ("current", "tip_displacement", "displacement@X",
+    "impedance", "tip_per_volt")."""
     if name == "current_A":
         return "current"
     if name == "tip_displacement_m":
         return "tip_displacement"
     if name.startswith("displacement_m@"):
         return "displacement@" + name.split("@", 1)[1]
+    if name in ("impedance_ohm", "tip_per_volt_m_V"):            # impedance records' complex channels
+        return {"impedance_ohm": "impedance", "tip_per_volt_m_V": "tip_per_volt"}[name]
     return name
 
 
@@ -72,6 +76,10 @@ class FitResult:
     whitened_residuals: list[dict[str, np.ndarray]] = field(default_factory=list, repr=False)
     #: Number of fitted parameters in the BIC: physics + delays + offsets.
     n_fitted: int = 0
+    #: Impedance records fitted (beside the time records in ``measurements``).
+    impedance_records: list = field(default_factory=list, repr=False)
+    #: The model against each impedance record (complex model, residuals, NRMSE, noise).
+    impedance: list[ImpedanceFit] = field(default_factory=list, repr=False)
 
     @property
     def params(self) -> ActuatorParameters:
@@ -121,12 +129,14 @@ class FitResult:
             "effects": self.model.effect_names,
             "coupling": self.model.coupling,
             "measurements": [m.source or f"measurement {k}" for k, m in enumerate(self.measurements)],
+            "impedance": {(z.source or f"impedance record {k}"): z.to_dict() for k, z in enumerate(self.impedance)},
             "parameters": self.params.flat(),
         })
 
     def summary(self) -> str:
         """Human-readable report: values, uncertainties, correlations, fit quality, warnings."""
-        lines = [f"fit of {len(self.measurements)} measurement(s), {self.n_residuals} residuals, model "
+        spectra = f" and {len(self.impedance)} impedance record(s)" if self.impedance else ""
+        lines = [f"fit of {len(self.measurements)} measurement(s){spectra}, {self.n_residuals} residuals, model "
                  f"{self.cells} cells ({', '.join(self.model.effect_names) or 'no effects'}): {self.status} "
                  f"after {self.nfev} model evaluations, {self.elapsed_s:.3g} s",
                  f"  {'parameter':34s} {'start':>12s} {'fitted':>14s} {'uncertainty':>12s}"]
@@ -146,6 +156,8 @@ class FitResult:
         for k, d in enumerate(self.noise):
             lines.append(f"  noise ({self.measurements[k].source or f'measurement {k}'}): " + "; ".join(
                 f"{channel_label(c)} {n.to_dict()['model']} sigma {n.sigma:.3g}" for c, n in d.items()))
+        for z in self.impedance:
+            lines.append("  impedance " + z.describe())
         if self.message:
             lines.append(f"  optimiser: {self.message}")
         lines += [f"  warning: {w}" for w in self.warnings]
