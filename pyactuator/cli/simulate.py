@@ -54,6 +54,16 @@ def register(sub) -> None:
     n.add_argument("--out", "-o", metavar="FILE.cir", help="netlist file to write")
     n.add_argument("--refresh-paper", metavar="DIR",
                    help="instead, (re)write the paper samples' netlists (N = 10) into DIR")
+    n.add_argument("--dialect", choices=("ngspice", "spice3"), default="ngspice",
+                   help="deck dialect: ngspice (default: .control block, wrdata) or spice3 (plain .tran and "
+                   ".print, no .control); see docs/netlist.md")
+    n.add_argument("--subckt", metavar="NAME",
+                   help="instead, write the library element `.subckt NAME clamp ret tip` (V(tip) = tip "
+                   "displacement, 1 V = 1 um; standard R, C, L, E, G elements) to --out FILE.lib")
+    n.add_argument("--modes", metavar="K", type=int,
+                   help="with --subckt: keep the lowest K beam modes dynamically (default: those below 10x the first)")
+    n.add_argument("--mode-cutoff", metavar="HZ", type=float,
+                   help="with --subckt: keep the beam modes below HZ dynamically")
     n.set_defaults(func=run_netlist)
 
     pr = sub.add_parser("presets", help="list the built-in parameter sets",
@@ -111,17 +121,29 @@ def run_netlist(args: argparse.Namespace) -> int:
             (out / name).write_text(paper_netlist(name), encoding="utf-8")
             print(f"wrote {out / name}")
         return 0
-    if not args.out:
-        from pyactuator.errors import ParameterError
+    from pyactuator.errors import ParameterError
+    from pyactuator.spice.netlist import write_netlist
 
+    if not args.out:
         raise ParameterError("--out FILE.cir is required (or --refresh-paper DIR)")
+    if not args.subckt and (args.modes is not None or args.mode_cutoff is not None):
+        raise ParameterError("--modes / --mode-cutoff apply to the library element only (give --subckt NAME)")
+    check_outputs(args, names=("out",))
     model = model_from_args(args)
-    wave, t_s = wave_from_args(args)
     disc = model.discretise(args.cells, args.layout)
     out = Path(args.out)
-    text = standalone_netlist(disc.circuit, wave, float(t_s[-1]), float(t_s[1] - t_s[0]), out.stem + ".out.txt")
-    out.write_text(text, encoding="utf-8")
-    print(f"wrote {out} ({args.cells} cells); run: ngspice -b {out}  -> {out.stem}.out.txt")
+    if args.subckt:
+        from pyactuator.spice.library import library_text
+
+        write_netlist(out, library_text(disc, args.subckt, modes=args.modes, cutoff_Hz=args.mode_cutoff))
+        print(f"wrote {out}: .subckt {args.subckt} clamp ret tip ({args.cells} cells; V(tip) in um)")
+        return 0
+    wave, t_s = wave_from_args(args)
+    text = standalone_netlist(disc.circuit, wave, float(t_s[-1]), float(t_s[1] - t_s[0]), out.stem + ".out.txt",
+                              dialect=args.dialect)
+    write_netlist(out, text)
+    where = f"-> {out.stem}.out.txt" if args.dialect == "ngspice" else "(prints the table)"
+    print(f"wrote {out} ({args.cells} cells, {args.dialect}); run: ngspice -b {out}  {where}")
     return 0
 
 
