@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from pyactuator.atomic import write_text_atomic
-from pyactuator.cli.common import add_model_args, model_from_args
+from pyactuator.cli.common import add_model_args, check_outputs, model_from_args
 
 DRAW_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -46,10 +46,9 @@ def run_bondgraph(args: argparse.Namespace) -> int:
     )
     from pyactuator.errors import ParameterError
 
+    check_outputs(args, ("out",), suffixes={"out": (".dot", *DRAW_SUFFIXES)})
     out = Path(args.out)
     suffix = out.suffix.lower()
-    if suffix != ".dot" and suffix not in DRAW_SUFFIXES:
-        raise ParameterError(f"--out {args.out!r}: suffix must be .dot or one of {', '.join(DRAW_SUFFIXES)}")
     if args.word:
         bg = word_bond_graph()
     else:

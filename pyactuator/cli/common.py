@@ -185,9 +185,45 @@ def _without(params, names: list[str]):
     return dataclasses.replace(params, effects={k: v for k, v in params.effects.items() if k not in names})
 
 
+def estimate_memory_bytes(cells: int, samples: int = 0) -> int:
+    """Conservative peak memory [bytes] of a simulation with ``cells`` cells and ``samples`` output
+    times: the dense state matrices (state size n = N voltages + 2 (N + 1) beam degrees of freedom;
+    four n x n float64 arrays: system, modes, their inverse, work) plus the field outputs
+    (samples x (n + 10) float64)."""
+    n = int(cells) + 2 * (max(int(cells), 2) + 1)
+    return 8 * (4 * n * n + int(samples) * (n + 10))
+
+
+def available_memory_bytes() -> int:
+    """Physical memory available now [bytes] (Linux ``sysconf``; 8 GiB when it cannot be read)."""
+    import os
+
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return 8 << 30
+
+
+def check_memory(cells: int, samples: int = 0, option: str = "--cells") -> None:
+    """Refuse, before allocating, a run whose estimate exceeds 80 % of the available memory."""
+    need, have = estimate_memory_bytes(cells, samples), int(0.8 * available_memory_bytes())
+    if need > have:
+        largest = next(n for n in (20000, 10000, 5000, 3000, 2000, 1000, 500, 200, 100, 50, 20, 10, 5, 2, 1)
+                       if estimate_memory_bytes(n, samples) <= have)
+        raise ParameterError(f"{option} {cells}: the simulation would need about {need / 2**30:.3g} GiB "
+                             f"({samples} output samples), more than the {have / 2**30:.3g} GiB this machine "
+                             f"can give (80 % of the memory available); use {option} {largest} or fewer "
+                             "(the model converges as 1/N^2: docs/model.md)")
+
+
 def model_from_args(args):
-    """ActuatorModel from the model options: the parameter set, its effect tables + --add - --drop."""
+    """ActuatorModel from the model options: the parameter set, its effect tables + --add - --drop.
+
+    Refuses (exit 2) a cell count whose state matrices would not fit in memory (:func:`check_memory`)."""
     from pyactuator.model.actuator import ActuatorModel
+
+    if getattr(args, "cells", None):
+        check_memory(args.cells)
 
     params, tables = _params_and_tables(args)
     names = active_effects(args, tables, params)
@@ -208,6 +244,17 @@ def write_params(model, path, args=None):
     if inst:
         text += "[instrument]\n" + "".join(f"{k} = {v!r}\n" for k, v in inst.items())
     return write_text_atomic(path, text)
+
+
+def read_records(paths, require_voltage: bool = True) -> list:
+    """Read measurement CSV files and print, for each, what was read: samples, rate, the channels
+    used, unit conversions, ignored columns and absent channels (``Measurement.describe``)."""
+    from pyactuator.io.measurement import read_measurement
+
+    records = [read_measurement(p, require_voltage=require_voltage) for p in paths]
+    for m in records:
+        print(m.describe())
+    return records
 
 
 def add_wave_args(p: argparse.ArgumentParser) -> None:
@@ -236,11 +283,35 @@ def wave_from_args(args):
         wave = PiecewiseLinear(meas.t_s, meas.voltage_V)
         if args.duration is None and args.step is None:
             return wave, meas.t_s
+        if args.duration is not None and args.duration > meas.t_s[-1] * (1 + 1e-9):
+            raise ParameterError(f"--drive {args.drive} ends at t = {float(meas.t_s[-1]):.6g} s but --duration is "
+                                 f"{args.duration:.6g} s: its last value ({float(meas.voltage_V[-1]):.4g} V) would be "
+                                 f"held for {args.duration - float(meas.t_s[-1]):.6g} s; give --duration <= "
+                                 f"{float(meas.t_s[-1]):.6g} or a longer drive")
         duration = args.duration or float(meas.t_s[-1])
         step = args.step or float(np.median(np.diff(meas.t_s)))
+        _check_samples(duration, step)
         return wave, time_grid(duration, step)
+    for option, value in (("--amplitude", args.amplitude), ("--offset", args.offset)):
+        if abs(value) > MAX_DRIVE_V:
+            raise ParameterError(f"{option} {value:g}: beyond the plausible drive +/-{MAX_DRIVE_V:g} V")
+    duration, step = args.duration or 20.0, args.step or 1e-3
+    _check_samples(duration, step)
     wave = make_waveform(args.wave, args.amplitude, args.frequency, args.offset, args.rise_time)
-    return wave, time_grid(args.duration or 20.0, args.step or 1e-3)
+    return wave, time_grid(duration, step)
+
+
+#: Largest drive voltage accepted from the command line [V] (the trilayers work at 0.5-3 V).
+MAX_DRIVE_V = 1e3
+#: Most output samples one run may ask for (50 million: 2 GB of CSV text per channel set).
+MAX_SAMPLES = 50_000_000
+
+
+def _check_samples(duration_s: float, step_s: float) -> None:
+    n = duration_s / step_s + 1
+    if n > MAX_SAMPLES:
+        raise ParameterError(f"--duration {duration_s:g} / --step {step_s:g} gives {n:.3g} output samples; at most "
+                             f"{MAX_SAMPLES:.3g} are allowed: use a longer --step or a shorter --duration")
 
 
 def add_instrument_args(p: argparse.ArgumentParser) -> None:
@@ -302,21 +373,68 @@ def _instrument_table(path) -> dict:
 PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff", ".webp")
 
 
-def check_outputs(args, names: tuple[str, ...] = ("out", "json", "plot", "report", "plot_steps", "fields")) -> None:
-    """Refuse, before any work, an output path whose folder does not exist or is not writable,
-    or a ``--plot`` / ``--plot-steps`` file of an unsupported format (exit 2, naming the path)."""
-    import os
+# the file formats each output option writes (suffix, case-insensitive); an option not listed takes any name
+OUTPUT_SUFFIXES = {
+    "plot": PLOT_SUFFIXES,
+    "plot_steps": PLOT_SUFFIXES,
+    "fields": (".npz",),
+    "report": (".html", ".htm"),
+    "json": (".json",),
+}
+
+
+def check_outputs(args, names: tuple[str, ...] = ("out", "json", "plot", "report", "plot_steps", "fields"),
+                  suffixes: dict[str, tuple[str, ...]] | None = None, folders: tuple[str, ...] = ()) -> None:
+    """Refuse, before any work, an output path that cannot be written (exit 2, naming the path).
+
+    Every output's folder must exist and be writable (no command creates missing folders, except
+    an option in ``folders``, which names a directory that is created inside an existing one);
+    the suffix must be one the option writes (:data:`OUTPUT_SUFFIXES`, updated by ``suffixes``,
+    e.g. ``{"out": (".toml",)}``); an output may not be an input or another output of the command.
+    """
     from pathlib import Path
 
+    allowed = {**OUTPUT_SUFFIXES, **(suffixes or {})}
+    seen: dict[Path, str] = {}
     for name in names:
         value = getattr(args, name, None)
         if not value:
             continue
         option = "--" + name.replace("_", "-")
-        folder = Path(value).resolve().parent
-        if not folder.is_dir():
-            raise ParameterError(f"{option} {value}: the folder {folder} does not exist")
-        if not os.access(folder, os.W_OK):
-            raise ParameterError(f"{option} {value}: the folder {folder} is not writable")
-        if name in ("plot", "plot_steps") and Path(value).suffix.lower() not in PLOT_SUFFIXES:
-            raise ParameterError(f"{option} {value}: unsupported figure format; allowed: {', '.join(PLOT_SUFFIXES)}")
+        path = Path(value).resolve()
+        if name in folders:
+            _check_writable_folder(option, value, path.parent)
+            if path.exists() and not path.is_dir():
+                raise ParameterError(f"{option} {value}: exists and is not a folder")
+            continue
+        _check_writable_folder(option, value, path.parent)
+        if path.is_dir():
+            raise ParameterError(f"{option} {value}: is a folder; give a file name")
+        ok = allowed.get(name)
+        if ok and path.suffix.lower() not in ok:
+            raise ParameterError(f"{option} {value}: unsupported file type {path.suffix or '(none)'!r}; "
+                                 f"allowed: {', '.join(ok)} (docs/formats.md)")
+        if path in seen:
+            raise ParameterError(f"{option} {value}: the same file as {seen[path]}")
+        seen[path] = option
+    _check_not_an_input(args, seen)
+
+
+def _check_writable_folder(option: str, value: str, folder) -> None:
+    import os
+
+    if not folder.is_dir():
+        raise ParameterError(f"{option} {value}: the folder {folder} does not exist (create it first)")
+    if not os.access(folder, os.W_OK):
+        raise ParameterError(f"{option} {value}: the folder {folder} is not writable")
+
+
+def _check_not_an_input(args, outputs: dict) -> None:
+    """An output that would overwrite one of the command's input files is refused."""
+    from pathlib import Path
+
+    inputs = [getattr(args, k, None) for k in ("params", "drive", "file")]
+    inputs += list(getattr(args, "files", None) or []) + list(getattr(args, "data", None) or [])
+    for item in inputs:
+        if isinstance(item, str) and Path(item).resolve() in outputs:
+            raise ParameterError(f"{outputs[Path(item).resolve()]} {item}: would overwrite an input file")

@@ -11,6 +11,7 @@ from pyactuator.cli.common import (
     instrument_from_args,
     model_from_args,
     positive_float,
+    read_records,
 )
 from pyactuator.io.jsonout import write_json
 
@@ -39,10 +40,8 @@ def run_compare(args: argparse.Namespace) -> int:
     """Compare and print the summary; exit 0."""
     check_outputs(args)
     from pyactuator.inference.compare import compare
-    from pyactuator.io.measurement import read_measurement
-
     model = model_from_args(args)
-    meas = [read_measurement(f) for f in args.files]
+    meas = read_records(args.files)
     cmp = compare(meas, model, args.cells, layout=args.layout, band_sigma=args.band_sigma,
                   drive_hold=args.drive_hold, instrument=instrument_from_args(args))
     print(cmp.summary())

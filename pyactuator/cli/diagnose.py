@@ -13,6 +13,7 @@ from pyactuator.cli.common import (
     instrument_from_args,
     model_from_args,
     positive_int,
+    read_records,
     write_params,
 )
 from pyactuator.io.jsonout import write_json
@@ -47,6 +48,9 @@ def register(sub) -> None:
     p.add_argument("--report", metavar="FILE.html", help="write a self-contained HTML report")
     p.add_argument("--plot-steps", metavar="FILE.png", help="plot the error and BIC at each step")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    from pyactuator.cli.sweep import add_each_args
+
+    add_each_args(p)                    # --each, --group-by, --table, --workers | --scheduler
     p.set_defaults(func=run_diagnose)
 
 
@@ -73,13 +77,19 @@ class _Progress:
 
 def run_diagnose(args: argparse.Namespace) -> int:
     """Diagnose; print the summary; write JSON / HTML / plot when asked."""
-    check_outputs(args)
+    check_outputs(args, suffixes={"out": (".toml",)})
     from pyactuator.inference.diagnose import diagnose
-    from pyactuator.io.measurement import read_measurement
-
     model = model_from_args(args)
-    meas = [read_measurement(f) for f in args.files]
+    meas = read_records(args.files)
     effects = args.effects.strip()
+    from pyactuator.cli.sweep import check_each_args, run_diagnose_each
+
+    check_each_args(args)
+    if args.each:                       # one diagnosis per sample, on the batch engine
+        return run_diagnose_each(args, model, meas, effects=effects if effects == "all" else
+                                 [e.strip() for e in effects.split(",") if e.strip()], cells=args.cells,
+                                 steps=args.steps, layout=args.layout, max_nfev=args.max_nfev,
+                                 drive_hold=args.drive_hold, instrument=instrument_from_args(args))
     res = diagnose(meas, model, effects=effects if effects == "all" else [e.strip() for e in effects.split(",")
                                                                            if e.strip()],
                    cells=args.cells, steps=args.steps, progress=None if args.quiet else _Progress(),

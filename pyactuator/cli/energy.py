@@ -9,6 +9,7 @@ from pyactuator.analysis.energy import INTEGRATIONS
 from pyactuator.cli.common import (
     add_model_args,
     add_wave_args,
+    check_outputs,
     model_from_args,
     wave_from_args,
 )
@@ -52,6 +53,7 @@ def run_energy(args: argparse.Namespace) -> int:
     from pyactuator.errors import ParameterError
     from pyactuator.solvers import make_solver
 
+    check_outputs(args, ("json", "plot"), folders=("plot",))
     model = model_from_args(args)
     wave, t_out = wave_from_args(args)
     if args.port == "tf" and args.solver == "ngspice":

@@ -13,6 +13,7 @@ from pyactuator.cli.common import (
     instrument_from_args,
     model_from_args,
     positive_int,
+    read_records,
     write_params,
 )
 from pyactuator.errors import ParameterError
@@ -49,6 +50,9 @@ def register(sub) -> None:
     p.add_argument("--json", metavar="FILE", help="write the fit result as JSON")
     p.add_argument("--plot", metavar="FILE.png", help="plot model against measurement with residuals")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
+    from pyactuator.cli.sweep import add_each_args
+
+    add_each_args(p)                    # --each, --group-by, --table, --workers | --scheduler
     p.set_defaults(func=run_fit)
 
 
@@ -94,14 +98,19 @@ class _Progress:
 
 def run_fit(args: argparse.Namespace) -> int:
     """Fit the model to the files; exit 0 converged, 1 not converged, 130 interrupted."""
-    check_outputs(args)
+    check_outputs(args, suffixes={"out": (".toml",)})
     from pyactuator.inference.fit import fit_model
-    from pyactuator.io.measurement import read_measurement
-
     model = model_from_args(args)
-    meas = [read_measurement(f) for f in args.files]
+    meas = read_records(args.files)
     free = [s.strip() for s in args.free.split(",") if s.strip()]
     channels = [s.strip() for s in args.channels.split(",")] if args.channels else None
+    from pyactuator.cli.sweep import check_each_args, run_fit_each
+
+    check_each_args(args)
+    if args.each:                       # one fit per sample, on the batch engine
+        return run_fit_each(args, model, meas, free, cells=args.cells, bounds=_parse_bounds(args.bounds),
+                            max_nfev=args.max_nfev, channels=channels, layout=args.layout,
+                            drive_hold=args.drive_hold, instrument=instrument_from_args(args))
     progress = None if args.quiet else _Progress()
     try:
         res = fit_model(meas, model, free, cells=args.cells, bounds=_parse_bounds(args.bounds),

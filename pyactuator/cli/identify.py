@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from pyactuator.cli.common import check_outputs
 from pyactuator.errors import ParameterError
 
 _HELP = {
@@ -80,6 +81,7 @@ def run_identify(args: argparse.Namespace) -> int:
     from pyactuator.inference import identify as idf
     from pyactuator.io.measurement import read_force_displacement, read_measurement
 
+    check_outputs(args, ("out", "json", "plot"), suffixes={"out": (".toml",)})
     params = _params(args)
     if args.out and params is None:
         raise ParameterError("--out needs the parameter set to update: give --params FILE or --preset NAME")

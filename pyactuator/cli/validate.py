@@ -6,6 +6,8 @@ import argparse
 import shutil
 import sys
 
+from pyactuator.cli.common import check_outputs
+
 
 def register(sub) -> None:
     """Add the command to the CLI."""
@@ -25,6 +27,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``pyactuator validate``: print the validation table; exit code 1 when a case fails."""
     from pyactuator.analysis.validation import format_table, run_validation
 
+    check_outputs(args, ("json",))
     with_ngspice = not args.no_ngspice
     if with_ngspice and shutil.which("ngspice") is None:
         print("ngspice not found: skipping the cases that need it (install: apt-get install ngspice libngspice0)",

@@ -140,8 +140,8 @@ def model_outputs(measurements, model, cells: int = 10, layout: str = "centred",
             if c.startswith("displacement_m@"):
                 x = float(c.split("@", 1)[1])
                 if not 0 <= x <= L * (1 + 1e-9):
-                    raise MeasurementError(f"{m.source or f'measurement {j}'}: column {c} is at x = {x!r} m, "
-                                           f"outside the beam [0, {L!r}] m")
+                    raise MeasurementError(f"{m.source or f'measurement {j}'}: column {c} is at x = {x:.6g} m, "
+                                           f"outside the beam [0, {float(L):.6g}] m (the sample length)")
         r = solver.response(m.sampled_drive(drive_hold).waveform(), m.t_s, names)
         o = {}
         for c in chans:

@@ -95,6 +95,7 @@ class Measurement:
     meta : ``# key = value`` metadata of the file (strings).
     conversions : what was converted on read, e.g. ``"current_mA -> current_A (x 0.001)"``.
     source : the file it was read from ("" when built in memory).
+    ignored : columns of the file that name no quantity pyactuator uses (skipped on read).
     """
 
     t_s: np.ndarray
@@ -105,6 +106,7 @@ class Measurement:
     meta: dict = field(default_factory=dict)
     conversions: list = field(default_factory=list)
     source: str = ""
+    ignored: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.t_s = np.asarray(self.t_s, dtype=float).ravel()
@@ -130,6 +132,25 @@ class Measurement:
         if self.voltage_V is not None and not np.all(np.isfinite(self.voltage_V)):
             k = int(np.flatnonzero(~np.isfinite(self.voltage_V))[0])
             raise MeasurementError(f"{where}: voltage_V sample {k} (t = {self.t_s[k]!r} s) is missing or not finite")
+
+    def describe(self) -> str:
+        """One paragraph on what was read: samples, span and rate, the channels used, the unit
+        conversions made, the columns ignored and the channels absent (printed by the CLI)."""
+        dt = float(np.median(np.diff(self.t_s)))
+        used = [n for n, a in (("voltage_V", self.voltage_V), ("current_A", self.current_A),
+                               ("tip_displacement_m", self.tip_displacement_m)) if a is not None]
+        used += [f"displacement_m@{x:.6g}" for x in self.displacements_m]
+        lines = [f"{self.source or 'measurement'}: {self.t_s.size} samples, {self.t_s[0]:.6g} .. {self.t_s[-1]:.6g} s "
+                 f"(median step {dt:.3g} s = {1 / dt:.4g} Hz); channels used: {', '.join(used)}"]
+        lines += [f"  converted {c}" for c in self.conversions]
+        if self.ignored:
+            lines.append(f"  ignored column(s) {', '.join(self.ignored)} (not a quantity pyactuator uses)")
+        absent = [n for n, a in (("current_A", self.current_A), ("tip_displacement_m", self.tip_displacement_m))
+                  if a is None]
+        if absent and self.voltage_V is not None:
+            lines.append(f"  no {' or '.join(absent)} column: {'that channel is' if len(absent) == 1 else 'those are'} "
+                         "not used")
+        return "\n".join(lines)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -211,7 +232,7 @@ class Measurement:
             raise MeasurementError(f"{self.source or 'measurement'}: no voltage_V column, so no drive")
         if self.t_s[0] < 0:
             raise MeasurementError(
-                f"{self.source or 'measurement'}: time starts at {self.t_s[0]!r} s; the model's rest state is "
+                f"{self.source or 'measurement'}: time starts at {float(self.t_s[0]):.6g} s; the model's rest state is "
                 "at t = 0, so shift the time axis to start at >= 0")
         try:
             return PiecewiseLinear(self.t_s, self.voltage_V)
@@ -316,14 +337,25 @@ class _Table:
     lines: np.ndarray               # file line of each row
     meta: dict[str, str]
     conversions: list[str]
+    ignored: list[str] = field(default_factory=list)
 
 
 def _fail(path: str, line: int, msg: str) -> MeasurementError:
     return MeasurementError(f"{path}:{line}: {msg}")
 
 
-def _parse_header_cell(raw: str, quantities: dict, path: str, line: int) -> _Column:
-    name = raw.strip()
+def _unquote(cell: str) -> str:
+    """A cell without surrounding blanks and one pair of surrounding quotes ("time_s" -> time_s)."""
+    s = cell.strip()
+    if len(s) >= 2 and s[0] == s[-1] and s[0] in "\"'":
+        s = s[1:-1].strip()
+    return s
+
+
+def _parse_header_cell(raw: str, quantities: dict, path: str, line: int, ignore_unknown: bool = False):
+    """The column a header cell names; None for an unknown name when ``ignore_unknown`` (unless it is
+    close to a known column, which is reported as a typo)."""
+    name = _unquote(raw)
     norm = name.translate(_MICRO)
     base, at, pos_text = norm.partition("@")
     allowed = ", ".join(_allowed_headers(quantities))
@@ -336,6 +368,8 @@ def _parse_header_cell(raw: str, quantities: dict, path: str, line: int) -> _Col
             break
     if quantity is None:
         close = difflib.get_close_matches(norm, _allowed_headers(quantities), n=1)
+        if ignore_unknown and not close:
+            return None
         hint = f" (did you mean {close[0]}?)" if close else ""
         raise _fail(path, line, f"column {name!r}: unknown column{hint}; allowed columns: {allowed}")
     si_unit, units, missing_ok = quantities[quantity]
@@ -374,7 +408,7 @@ def _allowed_headers(quantities: dict) -> list[str]:
     return out
 
 
-def _read_table(path: str | Path, quantities: dict, required: Sequence[str]) -> _Table:
+def _read_table(path: str | Path, quantities: dict, required: Sequence[str], ignore_unknown: bool = False) -> _Table:
     p = Path(path)
     where = str(p)
     try:
@@ -402,7 +436,10 @@ def _read_table(path: str | Path, quantities: dict, required: Sequence[str]) -> 
                                f"{','.join(_allowed_headers(quantities)[:1] + ['...'])} after the # metadata lines)")
     header = lines[header_line - 1]
     delim = "," if "," in header else ("\t" if "\t" in header else (";" if ";" in header else ","))
-    cols = [_parse_header_cell(c, quantities, where, header_line) for c in header.split(delim)]
+    parsed = [_parse_header_cell(c, quantities, where, header_line, ignore_unknown) for c in header.split(delim)]
+    ignored = [_unquote(c) for c, col in zip(header.split(delim), parsed) if col is None]
+    keep = [j for j, col in enumerate(parsed) if col is not None]
+    cols = [parsed[j] for j in keep]
     seen: dict[str, _Column] = {}
     for c in cols:
         key = c.si_name if c.position_m is not None else c.quantity
@@ -415,7 +452,7 @@ def _read_table(path: str | Path, quantities: dict, required: Sequence[str]) -> 
             _, units, _ = quantities[q]
             raise _fail(where, header_line, f"missing column {q}_{next(iter(units))} (or "
                                             + ", ".join(f"{q}_{u}" for u in list(units)[1:]) + ")")
-    ncol = len(cols)
+    ncol = len(parsed)
     values = [[] for _ in cols]
     line_no: list[int] = []
     for n in range(header_line + 1, len(lines) + 1):
@@ -425,9 +462,9 @@ def _read_table(path: str | Path, quantities: dict, required: Sequence[str]) -> 
         cells = s.split(delim)
         if len(cells) != ncol:
             raise _fail(where, n, f"{len(cells)} cells but the header (line {header_line}) has {ncol} columns "
-                                  f"({', '.join(c.header for c in cols)})")
-        for j, (cell, c) in enumerate(zip(cells, cols)):
-            cell = cell.strip()
+                                  f"({', '.join(_unquote(c) for c in header.split(delim))})")
+        for j, c in enumerate(cols):
+            cell = _unquote(cells[keep[j]])
             if cell == "" or cell.lower() == "nan":
                 if not c.missing_ok:
                     raise _fail(where, n, f"column {c.header!r}: missing value "
@@ -457,7 +494,7 @@ def _read_table(path: str | Path, quantities: dict, required: Sequence[str]) -> 
         elif c.position_m is not None and c.header.translate(_MICRO) != c.si_name:
             conversions.append(f"{c.header} -> {c.si_name}")
         data[c.si_name] = a
-    return _Table(where, header_line, cols, data, np.asarray(line_no), meta, conversions)
+    return _Table(where, header_line, cols, data, np.asarray(line_no), meta, conversions, ignored)
 
 
 def _check_increasing(table: _Table, name: str) -> None:
@@ -483,14 +520,60 @@ def read_measurement(path: str | Path, require_voltage: bool = True) -> Measurem
     :class:`~pyactuator.errors.MeasurementError` naming the file, line and column.
     """
     required = ["time", "voltage"] if require_voltage else ["time"]
-    table = _read_table(path, _MEASUREMENT_QUANTITIES, required)
+    table = _read_table(path, _MEASUREMENT_QUANTITIES, required, ignore_unknown=True)
     _check_increasing(table, "time_s")
+    _check_sampling(table)
+    _check_magnitudes(table)
     d = table.data
     disp = {c.position_m: d[c.si_name] for c in table.columns if c.position_m is not None}
     if not require_voltage and "voltage_V" not in d and "tip_displacement_m" not in d and not disp:
         raise _fail(table.path, table.header_line, "no displacement column (tip_displacement_m or displacement_m@X)")
     return Measurement(d["time_s"], d.get("voltage_V"), d.get("current_A"), d.get("tip_displacement_m"),
-                       disp, table.meta, table.conversions, table.path)
+                       disp, table.meta, table.conversions, table.path, table.ignored)
+
+
+#: Plausible sampling of a bench recording (DAQ at 10-1000 Hz, and simulated results down to 1 us).
+MAX_MEDIAN_STEP_S = 1.0
+#: A step longer than this many median steps is a gap (the drive would be bridged by a ramp).
+GAP_FACTOR = 20.0
+#: Largest plausible magnitude of each channel, SI (a larger value is a unit error or garbage).
+PLAUSIBLE_MAGNITUDE = {"voltage_V": 1e3, "current_A": 1e3, "tip_displacement_m": 1.0, "displacement_m": 1.0}
+
+
+def _check_sampling(table: _Table) -> None:
+    """Refuse a time column whose step is implausible for a bench recording (e.g. milliseconds
+    under a ``time_s`` header) or that has a gap (a missing stretch the drive would bridge)."""
+    t = table.data["time_s"]
+    d = np.diff(t)
+    col = next(c.header for c in table.columns if c.si_name == "time_s")
+    median = float(np.median(d))
+    if median > MAX_MEDIAN_STEP_S:
+        raise _fail(table.path, table.header_line,
+                    f"column {col!r}: median time step {median:.4g} s ({t[-1] - t[0]:.6g} s in all) is implausible "
+                    f"for a bench recording (at most {MAX_MEDIAN_STEP_S:g} s); if the times are in milliseconds, "
+                    "name the column time_ms (docs/formats.md)")
+    k = int(np.argmax(d))
+    if d[k] > GAP_FACTOR * median:
+        raise _fail(table.path, int(table.lines[k + 1]),
+                    f"column {col!r}: a gap of {d[k]:.4g} s between t = {t[k]:.6g} s (line {int(table.lines[k])}) and "
+                    f"{t[k + 1]:.6g} s, {d[k] / median:.0f} x the median step {median:.3g} s; the drive would be "
+                    "bridged by a straight ramp there: split the record at the gap or fill it")
+
+
+def _check_magnitudes(table: _Table) -> None:
+    """Refuse a value beyond the plausible range of its channel (a unit error or a broken file)."""
+    for c in table.columns:
+        limit = PLAUSIBLE_MAGNITUDE.get(c.si_name.partition("@")[0])
+        if limit is None:
+            continue
+        a = np.abs(table.data[c.si_name])
+        bad = np.flatnonzero(a > limit)
+        if bad.size:
+            k = int(bad[0])
+            unit = c.si_name.partition("@")[0].rpartition("_")[2]
+            raise _fail(table.path, int(table.lines[k]),
+                        f"column {c.header!r}: {table.data[c.si_name][k]:.4g} {unit} is beyond the plausible range "
+                        f"+/-{limit:g} {unit} for this channel; check the unit in the header (docs/formats.md)")
 
 
 @dataclass

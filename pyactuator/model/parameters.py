@@ -61,6 +61,18 @@ _RULE_TEXT = {
     "pos_or_inf": "a number > 0, or inf",
 }
 
+#: Plausible range of each parameter (SI): far outside any trilayer, but inside what float64
+#: arithmetic of the model survives (an E of 1e300 Pa overflows the beam's eigenvalues).  A value
+#: outside is refused, naming the range; ``inf`` leakage is "no leakage" and stays allowed.
+PLAUSIBLE_RANGE: dict[str, tuple[float, float]] = {
+    "length_m": (1e-7, 10.0), "width_m": (1e-7, 10.0), "thickness_m": (1e-9, 1.0),
+    "through_resistance_ohm": (1e-9, 1e15), "capacitance_F": (1e-18, 1e6),
+    "sheet_resistance_ohm_sq": (0.0, 1e15), "leakage_resistance_ohm": (1e-9, math.inf),
+    "electrode_through_resistance_ohm": (0.0, 1e15), "contact_resistance_ohm": (0.0, 1e15),
+    "strain_to_charge_m3_C": (1e-25, 1.0), "young_modulus_Pa": (1e-3, 1e15),
+    "damping_N_s_m2": (0.0, 1e9), "density_kg_m3": (1e-3, 1e6),
+}
+
 #: Optional keys and their documented defaults (everything else is required).
 OPTIONAL_KEYS: dict[str, float] = {
     "sheet_resistance_ohm_sq": 0.0,
@@ -86,6 +98,10 @@ def _check(key: str, value: Any, where: str) -> float:
     )
     if bad:
         raise ParameterError(f"{where}{key} = {value!r}: must be {_RULE_TEXT[rule]}")
+    lo, hi = PLAUSIBLE_RANGE[key]
+    if not (lo <= v <= hi) and not (v == math.inf and hi == math.inf):
+        raise ParameterError(f"{where}{key} = {value!r}: outside the plausible range {lo:g} .. {hi:g} "
+                             "(SI units; see docs/formats.md)")
     return v
 
 

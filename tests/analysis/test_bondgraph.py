@@ -246,7 +246,7 @@ def test_cli_bondgraph(tmp_path, capsys):
     assert main(["bondgraph", "--preset", "paper-9375x2000x200", "-o", str(tmp_path / "g.txt")]) == 2
     assert main(["bondgraph", "-o", str(tmp_path / "g.dot")]) == 2
     err = capsys.readouterr().err
-    assert "suffix" in err and "--preset" in err
+    assert "unsupported file type '.txt'" in err and "--preset" in err
 
 
 def test_refuses_models_it_cannot_describe(paper):

@@ -142,7 +142,7 @@ ERROR_CASES = [
     (HEADER + "0,0,0\n1,nan,1\n2,1,1\n", 4, "voltage_V", "missing value"),
     (HEADER + "0,0,0\n1,1,abc\n2,1,1\n", 4, "current_A", "'abc' is not a number"),
     (HEADER + "0,0,0\n1,1,inf\n2,1,1\n", 4, "current_A", "not a finite number"),
-    ("time_s,voltage_V,temperature_C\n0,0,0\n1,1,1\n2,1,1\n", 2, "temperature_C", "unknown column"),
+    ("time_s,voltage_V,curent_A\n0,0,0\n1,1,1\n2,1,1\n", 2, "curent_A", "unknown column (did you mean current_A?)"),
     ("time_s,voltage_V,current_nA\n0,0,0\n1,1,1\n2,1,1\n", 2, "current_nA",
      "accepted: current_A, current_mA, current_uA"),
     ("time_s,voltage_V,current\n0,0,0\n1,1,1\n2,1,1\n", 2, "current", "gives no unit"),
@@ -263,3 +263,30 @@ def test_force_displacement_reader(tmp_path):
     assert ":1:" in str(exc.value) and "force_N, force_mN, force_uN" in str(exc.value)
     with pytest.raises(MeasurementError, match=r":3: column 'force_N': missing value"):
         read_force_displacement(write(tmp_path, "displacement_m,force_N\n1,1\n2,\n3,3\n", "c.csv"))
+
+
+def test_quoted_headers_and_cells_are_read_and_foreign_columns_ignored_with_a_note(tmp_path):
+    p = tmp_path / "q.csv"
+    p.write_text('"time_ms","voltage_V","temperature_C","tip_displacement_um"\n'
+                 '0,"0",25,0\n10,1.5,25,"1.0"\n20,1.5,25.1,2.0\n')
+    m = read_measurement(p)
+    assert np.array_equal(m.t_s, [0, 0.01, 0.02]) and np.allclose(m.tip_displacement_m, [0, 1e-6, 2e-6])
+    assert m.ignored == ["temperature_C"] and m.current_A is None
+    text = m.describe()
+    assert "channels used: voltage_V, tip_displacement_m" in text
+    assert "converted time_ms -> time_s (x 0.001)" in text and "ignored column(s) temperature_C" in text
+    assert "no current_A column" in text
+
+
+@pytest.mark.parametrize("body, line, message", [
+    ("".join(f"{k * 10},1,0\n" for k in range(5)), 1, "median time step 10 s"),         # ms under time_s
+    ("0,1,0\n0.01,1,0\n0.02,1,0\n5.02,1,0\n5.03,1,0\n", 5, "a gap of 5 s between t = 0.02 s (line 4)"),
+    ("0,1,0\n0.01,2e300,0\n0.02,1,0\n", 3, "2e+300 V is beyond the plausible range +/-1000 V"),
+    ("0,1,0\n0.01,1,3\n0.02,1,0\n", 3, "3 m is beyond the plausible range +/-1 m"),
+])
+def test_implausible_sampling_and_magnitudes_are_refused_with_file_and_line(tmp_path, body, line, message):
+    p = tmp_path / "bad.csv"
+    p.write_text("time_s,voltage_V,tip_displacement_m\n" + body)
+    with pytest.raises(MeasurementError) as exc:
+        read_measurement(p)
+    assert str(exc.value).startswith(f"{p}:{line}: ") and message in str(exc.value)

@@ -177,11 +177,13 @@ def identify_damping(data, params: ActuatorParameters | None = None, *, start_s:
     y = v - final
     k0 = _release_index(t, y, sigma, start_s, notes)
     t0 = float(t[k0])
+    _check_drive_off(data, t0, where)
     tt, yy = t[k0:], y[k0:]
     pt, pv = _first_peaks(tt, yy, sigma, min_peak_snr, where)
     peaks = _peak_line(pt, pv, sigma, t0)
     if not (peaks.gamma_1_s > 0):
-        notes.append("the peaks do not decay: not a free decay?")
+        raise MeasurementError(f"{where}: the {pt.size} peaks after t = {t0:.4g} s do not decay (gamma = "
+                               f"{peaks.gamma_1_s:.3g} 1/s): not a free decay")
     cosine = None
     try:
         cosine = _fit_damped_cosine(tt, yy, t0, peaks, sigma)
@@ -232,6 +234,26 @@ def _decay_record(data) -> tuple[np.ndarray, np.ndarray, str]:
         raise MeasurementError(f"{source or 'free decay'}: {t.size} displacement samples; a free decay needs at "
                                "least 20")
     return t, v, source
+
+
+#: The drive may vary by this fraction of its largest magnitude after the release of a free decay.
+DRIVE_OFF_TOLERANCE = 0.02
+
+
+def _check_drive_off(data, t0: float, where: str) -> None:
+    """Refuse a record whose drive still changes after the release: that is a driven response
+    (e.g. a square-wave run), not the free decay of paper section 3.4."""
+    volts = getattr(data, "voltage_V", None)
+    if volts is None:
+        return
+    after = volts[data.t_s >= t0]
+    span = float(np.ptp(after)) if after.size else 0.0
+    scale = float(np.max(np.abs(volts)))
+    if span > max(DRIVE_OFF_TOLERANCE * scale, 1e-3):
+        raise MeasurementError(f"{where}: the drive still changes after the release at t = {t0:.4g} s "
+                               f"(voltage {float(after.min()):.4g} .. {float(after.max()):.4g} V): identify damping "
+                               "needs a free decay (drive off or constant after the release); give --start after "
+                               "the last switch, or record the decay of a released tip")
 
 
 def _release_index(t: np.ndarray, y: np.ndarray, sigma: float, start_s: float | None, notes: list[str]) -> int:
