@@ -1,0 +1,142 @@
+"""Fitting impedance spectra, alone and jointly with time records, on independent data.
+
+Data: tests/independent/impedance_closed_form.py (finite RC transmission line with leakage and
+contact resistance, per-area units, proportional complex noise; shares no code with
+pyactuator) and tests/independent/records (the independent time-record corpus).  Recovery is
+judged against the fit's own standard uncertainties (|error| < 4 sigma); the numbers achieved
+are in each test's docstring.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pyactuator import ActuatorModel
+from pyactuator.errors import FitError, MeasurementError, ParameterError
+from pyactuator.inference.fit import fit_model
+from pyactuator.io.impedance import ImpedanceRecord, read_impedance
+from pyactuator.io.measurement import read_measurement
+from pyactuator.model.parameters import load_parameters, preset
+
+INDEPENDENT = Path(__file__).resolve().parents[1] / "independent"
+sys.path.insert(0, str(INDEPENDENT))
+
+import generator as corpus  # noqa: E402 -- tests/independent is not a package
+import impedance_closed_form as icf  # noqa: E402
+
+TLINE = INDEPENDENT / "impedance" / "tline_sheet_leak_contact.csv"
+TLINE_FREE = ["sheet_resistance_ohm_sq", "capacitance_F", "contact_resistance_ohm", "leakage_resistance_ohm"]
+
+
+def truth_of(rec: ImpedanceRecord, keys) -> dict:
+    return {k: float(rec.meta[f"truth.whole.{k}"]) for k in keys}
+
+
+def z_scores(res, truth: dict) -> dict:
+    return {k: (res.values[k] - truth[k]) / res.uncertainties[k] for k in truth}
+
+
+# ----------------------------------------------------------------------------- the generator itself
+def test_closed_form_against_its_limits_and_the_other_independent_ladder():
+    """Low-frequency limit R_c + R_s/3 + R_t + 1/(j w C) to 1e-9; the 240-cell ladder of
+    tests/independent/generator.py (cell-centred, error O((gamma dx)^2): 5e-7 at low, 3.2e-5 at high
+    frequency) to 3e-4 relative; without sheet resistance the lumped network to 1e-12."""
+    s = icf.sample_from_whole(9.375e-3, 2e-3, 60.0, 2.09e-3, sheet_resistance_ohm_sq=100.0,
+                              contact_resistance_ohm=15.0)
+    f = np.array([1e-7])
+    low = 15.0 + 2 * 100.0 * 9.375 / 2 / 3 + 60.0 + 1 / (2j * np.pi * f * 2.09e-3)
+    np.testing.assert_allclose(icf.impedance_ohm(s, f), low, rtol=1e-9)
+    leaky = icf.CASES["tline_sheet_leak_contact"][0]
+    truth = dict(corpus.NOMINAL, cells=240, effects={}, **leaky.whole_sample())
+    fs = np.logspace(-3, 2, 11)
+    ladder = corpus.ladder_impedance(corpus.build_ladder(truth), 2 * np.pi * fs)
+    closed = icf.impedance_ohm(leaky, fs)
+    assert np.max(np.abs(ladder / closed - 1)) < 3e-4          # achieved 3.2e-5
+    rt = icf.CASES["rc_leak_contact"][0].whole_sample()
+    w = 2 * np.pi * fs
+    branch = rt["through_resistance_ohm"] + 1 / (1j * w * rt["capacitance_F"])
+    lumped = rt["contact_resistance_ohm"] + 1 / (1 / rt["leakage_resistance_ohm"] + 1 / branch)
+    np.testing.assert_allclose(icf.impedance_ohm(icf.CASES["rc_leak_contact"][0], fs), lumped, rtol=1e-12)
+
+
+# ----------------------------------------------------------------------------- impedance alone
+@pytest.fixture(scope="module")
+def tline_fit():
+    rec = read_impedance(TLINE)
+    start = preset("paper-9375x2000x200").replace(through_resistance_ohm=60.0, sheet_resistance_ohm_sq=50.0,
+                                                  leakage_resistance_ohm=2000.0, contact_resistance_ohm=5.0,
+                                                  capacitance_F=3e-3)
+    return rec, fit_model(rec, ActuatorModel(start), TLINE_FREE, cells=40)
+
+
+def test_fit_recovers_the_transmission_line_within_its_uncertainties(tline_fit):
+    """Stored spectrum (0.5 % noise, 41 points, 1 mHz-100 Hz), N = 40: errors of +1.8, +1.6,
+    -2.2, -0.1 sigma (sheet, C, contact, leakage; 12 noise seeds: mean z^2 1.16, 1.18 for sheet
+    and contact); the ladder's own bias at N = 40 (noise-free data) is below 0.5 sigma.  The
+    noise estimated from the residual, 0.00481, is the generator's 0.005 within 4 %."""
+    rec, res = tline_fit
+    assert res.success and set(res.nrmse) == {"impedance"}
+    z = z_scores(res, truth_of(rec, TLINE_FREE))
+    assert all(abs(v) < 4 for v in z.values()), z
+    noise = res.impedance[0].noise["impedance_ohm"]
+    assert noise.source == "residual" and abs(noise.relative / 0.005 - 1) < 0.3
+    assert res.chi2_reduced == pytest.approx(1.0, rel=0.05)     # the re-estimated noise makes it 1
+    assert res.n_residuals == 2 * rec.size and res.impedance[0].relative_rms[
+        "impedance_ohm"] == pytest.approx(math.sqrt(2) * noise.relative, rel=0.3)
+
+
+def test_given_noise_is_used_as_stated(tline_fit):
+    """impedance_noise = 0.005 (the generator's): reduced chi^2 0.93 (1 +/- 0.16 expected);
+    the parameters are those of the estimated-noise fit (weights differ by a constant)."""
+    rec, first = tline_fit
+    start = first.model.params
+    res = fit_model(rec, ActuatorModel(start), TLINE_FREE, cells=40, impedance_noise=0.005)
+    assert res.impedance[0].noise["impedance_ohm"].source == "given"
+    assert 0.5 < res.chi2_reduced < 1.6
+    for k in TLINE_FREE:
+        assert res.values[k] == pytest.approx(first.values[k], rel=1e-5)
+    assert res.to_dict()["impedance"][str(TLINE)]["noise"]["impedance_ohm"]["model"] == "proportional complex"
+
+
+# ----------------------------------------------------------------------------- joint with a time record
+def test_joint_fit_of_spectrum_and_time_record():
+    """A leakage record of the independent corpus (31 s, 100 Hz, AR(1) noise, offsets, drive
+    delay) with a closed-form spectrum of the same truth (0.5 % noise): one problem, both
+    blocks; errors within 4 sigma (achieved -0.71, +0.46, +0.25, -0.50 sigma for R_t, C, R_cc,
+    alpha) and the joint uncertainty of C (2.9e-6 F) below the time record's alone (4.3e-6 F;
+    the spectrum alone: 6.4e-6 F)."""
+    man = json.loads((INDEPENDENT / "records" / "manifest.json").read_text())
+    tr = man["leakage"]["records"]["seed0.csv"]["truth"]
+    s = icf.sample_from_whole(tr["length_m"], tr["width_m"], tr["through_resistance_ohm"], tr["capacitance_F"],
+                              leakage_resistance_ohm=tr["leakage_resistance_ohm"])
+    f = icf.log_frequencies(1e-3, 1e3, 6)
+    spectrum = ImpedanceRecord(f, icf.with_noise(icf.impedance_ohm(s, f), 0.005, 7), source="Z")
+    meas = read_measurement(INDEPENDENT / "records" / "leakage" / "seed0.csv")
+    start = load_parameters(INDEPENDENT / "records" / "leakage" / "params.toml").replace(leakage_resistance_ohm=5000.0)
+    free = ["through_resistance_ohm", "capacitance_F", "leakage_resistance_ohm", "strain_to_charge_m3_C"]
+    joint = fit_model([spectrum, meas], ActuatorModel(start), free, cells=10)
+    assert joint.success and {"current", "tip_displacement", "impedance"} <= set(joint.nrmse)
+    assert joint.n_residuals == 2 * f.size + sum(int(np.isfinite(v).sum()) for v in meas.channels().values())
+    z = {k: (joint.values[k] - tr[k]) / joint.uncertainties[k] for k in free}
+    assert all(abs(v) < 4 for v in z.values()), z
+    alone = fit_model(meas, ActuatorModel(start), free, cells=10)
+    assert joint.uncertainties["capacitance_F"] < alone.uncertainties["capacitance_F"]
+
+
+# ----------------------------------------------------------------------------- errors
+def test_impedance_fit_errors():
+    f = np.logspace(-2, 2, 9)
+    rec = ImpedanceRecord(f, 100 + 1 / (2j * np.pi * f * 1e-3), source="z.csv")
+    model = ActuatorModel(preset("paper-9375x2000x200"), ["nonlinear_capacitance"])
+    with pytest.raises(FitError, match="impedance records need a linear model; non-linear effect"):
+        fit_model(rec, model, ["capacitance_F"])
+    with pytest.raises(ParameterError, match=r"impedance_noise = -1.0 .*relative sigma > 0"):
+        fit_model(rec, preset("paper-9375x2000x200"), ["capacitance_F"], impedance_noise=-1.0)
+    with pytest.raises(MeasurementError, match=r"z.csv: nothing to fit among the channels tip_per_volt_m_V"):
+        fit_model(rec, preset("paper-9375x2000x200"), ["capacitance_F"], channels=["tip_per_volt_m_V"])
