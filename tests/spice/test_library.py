@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -171,3 +172,10 @@ def test_netlist_command_writes_library_and_refuses_bad_options(tmp_path, capsys
         assert "error" in capsys.readouterr().err
     assert not (tmp_path / "b.lib").exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []   # no temporary file left
+
+
+def test_docs_show_the_library_deck_as_generated():
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "netlist.md").read_text()
+    shown = re.search(r"<!-- library deck -->\n```\n(.*?)```", doc, re.S).group(1)
+    assert shown == library_deck("actuator.lib", "IPA", PULSE, R_SERIES, DURATION, MAX_STEP,
+                                 output_name="library_deck.out.txt")
