@@ -10,10 +10,12 @@ The package's CSV (docs/formats.md, "Impedance CSV")::
 
 Z = z_real + j z_imag is the impedance at the clamp (V / I, a capacitive spectrum has
 z_imag < 0); tip_per_volt = tip displacement per volt of drive, complex (optional, both
-columns or neither).  Accepted units: ``frequency_Hz`` / ``_kHz``, ``z_*_ohm`` / ``_kohm``,
-``tip_per_volt_*_m_V`` / ``_mm_V`` / ``_um_V``; values are converted to SI on read.  The
-tip columns may have empty cells (missing samples); the impedance may not.  Any row order
-(potentiostats often sweep down).
+columns or neither).  Other columns (|Z|, phase, ...) are ignored with a note, unless their
+name is close to a known one (then it is an error, as in the measurement CSV).  Accepted
+units: ``frequency_Hz`` / ``_kHz``, ``z_*_ohm`` / ``_kohm``, ``tip_per_volt_*_m_V`` /
+``_mm_V`` / ``_um_V``; values are converted to SI on read.  The tip columns may have empty
+cells (missing samples); the impedance may not.  Any row order (potentiostats often sweep
+down).
 
 Potentiostat exports are read through the optional dependency impedance.py
 (``pip install impedance``; its ``impedance.preprocessing`` readers), chosen by the file's
@@ -80,6 +82,7 @@ class ImpedanceRecord:
     reader : what read it ("csv" or a key of :data:`POTENTIOSTATS`).
     conversions : unit conversions made on read.
     lines : file line of each point (CSV), or None.
+    ignored : columns of the file that name no quantity pyactuator uses (skipped on read).
     """
 
     frequency_Hz: np.ndarray
@@ -90,6 +93,7 @@ class ImpedanceRecord:
     reader: str = "csv"
     conversions: list = field(default_factory=list)
     lines: np.ndarray | None = field(default=None, repr=False)
+    ignored: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.frequency_Hz = np.asarray(self.frequency_Hz, dtype=float).ravel()
@@ -97,6 +101,18 @@ class ImpedanceRecord:
         if self.tip_per_volt_m_V is not None:
             self.tip_per_volt_m_V = np.asarray(self.tip_per_volt_m_V, dtype=complex).ravel()
         _check_record(self)
+
+    def describe(self) -> str:
+        """One paragraph on what was read: points, frequency span, channels, reader, conversions,
+        ignored columns (printed by the CLI)."""
+        f = self.frequency_Hz
+        lines = [f"{self.source or 'impedance record'}: impedance spectrum, {self.size} frequencies, "
+                 f"{f.min():.4g} .. {f.max():.4g} Hz, read as {self.reader}; channels used: "
+                 + ", ".join(self.channels())]
+        lines += [f"  converted {c}" for c in self.conversions]
+        if self.ignored:
+            lines.append(f"  ignored column(s) {', '.join(self.ignored)} (not a quantity pyactuator uses)")
+        return "\n".join(lines)
 
     @property
     def size(self) -> int:
@@ -170,7 +186,7 @@ def _reader_of(path: str | Path, potentiostat: str | None) -> str:
 
 
 def _read_csv(path: str | Path) -> ImpedanceRecord:
-    table = _read_table(path, _IMPEDANCE_QUANTITIES, ["frequency", "z_real", "z_imag"])
+    table = _read_table(path, _IMPEDANCE_QUANTITIES, ["frequency", "z_real", "z_imag"], ignore_unknown=True)
     d = table.data
     tip = [c for c in TIP_COLUMNS if c in d]
     if len(tip) == 1:
@@ -184,7 +200,7 @@ def _read_csv(path: str | Path) -> ImpedanceRecord:
             raise _fail(table.path, int(table.lines[bad[0]]), "tip_per_volt: one of the real and imaginary parts "
                                                                "is missing; leave both empty or give both")
     return ImpedanceRecord(d["frequency_Hz"], d["z_real_ohm"] + 1j * d["z_imag_ohm"], h, table.meta, table.path,
-                           "csv", table.conversions, table.lines)
+                           "csv", table.conversions, table.lines, list(table.ignored))
 
 
 def _preprocessing(path: str | Path):
@@ -217,20 +233,29 @@ def _read_export(path: str | Path, kind: str) -> ImpedanceRecord:
 
 
 def is_impedance_file(path: str | Path, potentiostat: str | None = None) -> bool:
-    """True when ``path`` is an impedance spectrum rather than a time record: a potentiostat
-    is named, the suffix is a potentiostat export's, or the CSV header (the first line that is
-    neither blank nor ``#``) has a ``frequency_`` column.  Unreadable files give False (the
-    time-record reader then reports why)."""
-    if potentiostat is not None or Path(path).suffix.lower() in POTENTIOSTAT_SUFFIXES:
+    """True when ``path`` is an impedance spectrum rather than a time record: its suffix is a
+    potentiostat export's (:data:`POTENTIOSTAT_SUFFIXES`), its CSV header (the first line that is
+    neither blank nor ``#``) has a ``frequency_`` column, or ``potentiostat`` is given and the
+    header is not a time record's (no ``time_`` column).  Unreadable files give False (unless a
+    suffix or ``potentiostat`` says otherwise: the reader then reports why)."""
+    if Path(path).suffix.lower() in POTENTIOSTAT_SUFFIXES:
         return True
+    cells = _header_cells(path)
+    if any(c.startswith("frequency_") for c in cells):
+        return True
+    return potentiostat is not None and str(potentiostat).lower() != "csv" and not any(
+        c.startswith("time_") for c in cells)
+
+
+def _header_cells(path: str | Path) -> list[str]:
+    """The cells of the first line that is neither blank nor ``#`` (unquoted), [] if unreadable."""
     try:
         with open(path, encoding="utf-8-sig") as fh:
             for raw in fh:
                 s = raw.strip()
                 if s and not s.startswith("#"):
                     delim = "," if "," in s else ("\t" if "\t" in s else (";" if ";" in s else ","))
-                    return any(c.strip().startswith("frequency_") for c in s.split(delim))
+                    return [c.strip().strip("\"'").strip() for c in s.split(delim)]
     except (OSError, UnicodeDecodeError):
-        return False
-    return False
-
+        return []
+    return []

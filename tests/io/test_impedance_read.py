@@ -38,6 +38,15 @@ def test_csv_round_trip_with_tip_and_units(tmp_path):
     assert set(rec.channels()) == {"impedance_ohm", "tip_per_volt_m_V"}
     assert any("frequency_kHz" in c for c in rec.conversions)
     assert is_impedance_file(p)
+    assert "4 frequencies, 1 .. 1000 Hz, read as csv" in rec.describe()
+
+
+def test_foreign_columns_are_ignored_typos_are_not(tmp_path):
+    rows = [(f, z.real, z.imag, abs(z)) for f, z in zip(F, Z)]
+    rec = read_impedance(write(tmp_path, "z.csv", csv_text(rows, "frequency_Hz,z_real_ohm,z_imag_ohm,modulus")))
+    assert rec.ignored == ["modulus"] and "ignored column(s) modulus" in rec.describe()
+    with pytest.raises(MeasurementError, match=r"t\.csv:2: column 'z_imag_ohn': unit 'ohn' is not accepted"):
+        read_impedance(write(tmp_path, "t.csv", csv_text(rows, "frequency_Hz,z_real_ohm,z_imag_ohn,modulus")))
 
 
 @pytest.mark.parametrize("rows, header, expected", [
@@ -70,8 +79,10 @@ def test_is_impedance_file_tells_time_records_apart(tmp_path):
     t = write(tmp_path, "run.csv", "# drive_hold = zoh\ntime_s,voltage_V,current_A\n0,0,0\n")
     assert not is_impedance_file(t)
     assert is_impedance_file(tmp_path / "anything.DTA")          # by suffix (need not exist)
-    assert is_impedance_file(t, potentiostat="autolab")
+    assert not is_impedance_file(t, potentiostat="autolab")      # a time record stays one
+    assert is_impedance_file(write(tmp_path, "eis.txt", "Freq/Hz,Z'/ohm\n"), potentiostat="chinstruments")
     assert not is_impedance_file(tmp_path / "missing.csv")
+    assert is_impedance_file(write(tmp_path, "q.csv", '"frequency_Hz","z_real_ohm","z_imag_ohm"\n'))
 
 
 # ----------------------------------------------------------------------------- potentiostat exports
