@@ -120,9 +120,9 @@ def _window(t: np.ndarray, lo: float, hi: float) -> np.ndarray:
 def tip_amplitude_m(t, x, wave) -> float:
     """Half the peak-to-peak tip displacement [m] over the last period (max |x| without one)."""
     period = _period_s(wave)
-    lo, hi = _last_window(t, period)
-    if period is None or (lo, hi) == (float(t[0]), float(t[-1])):
+    if period is None or t[-1] - t[0] < period * (1 - 1e-9):
         return float(np.max(np.abs(x)))
+    lo, hi = _last_window(t, period)
     seg = x[_window(t, lo, hi)]
     return float((seg.max() - seg.min()) / 2)
 

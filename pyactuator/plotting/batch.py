@@ -48,7 +48,8 @@ def sweep_plot(table, metric: str, ax=None, keys=None, style: str = "auto"):
     """Draw ``metric`` of a sweep table against its varied keys; returns the axes.
 
     ``table``: :class:`pyactuator.batch.sweep.SweepTable`, the structured array or DataFrame of
-    :func:`pyactuator.sweep`.  ``style`` "auto": one key -> a line (points for a random sample);
+    :func:`pyactuator.sweep`.  ``style`` "auto": one key -> a line (points for a random sample,
+    coloured by the metric over the first two keys when there are two or more);
     two keys of a complete grid -> a heat map; otherwise ``"lines"``: the metric against the first
     key, one line per value of the other keys (at most :data:`MAX_LINES`).  Failed points (NaN)
     leave gaps.  Geometric axes are drawn on a log scale.
@@ -61,7 +62,8 @@ def sweep_plot(table, metric: str, ax=None, keys=None, style: str = "auto"):
         raise ParameterError("the table has no varied key to plot against")
     if ax is None:
         _, ax = pyplot().subplots(figsize=(6.5, 4.5))
-    grid = _is_grid(cols, keys)
+    meta = getattr(table, "meta", None) or getattr(table, "attrs", None) or {}
+    grid = meta.get("mode") != "sample" and _is_grid(cols, keys)
     if style == "auto":
         style = "heatmap" if (len(keys) == 2 and grid) else ("lines" if grid else "points")
     if style == "heatmap":
