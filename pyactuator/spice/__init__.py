@@ -12,6 +12,10 @@ Both backends run the same ngspice and return the same numbers for the same deck
   slower (process start-up, tens of ms), fully isolated.
 
 Importing this package does not import PySpice or load ngspice; creating a backend does.
+
+Decks are written by :mod:`pyactuator.spice.netlist` (closed decks, ``ngspice`` and ``spice3``
+dialects) and :mod:`pyactuator.spice.library` (the actuator as ``.subckt NAME clamp ret tip``,
+V(tip) = tip displacement, 1 V = 1 um); see docs/netlist.md.
 """
 
 from __future__ import annotations
