@@ -45,10 +45,12 @@ def register(sub) -> None:
     p.add_argument("--plot", metavar="FILE.png", help="plot voltage, current and tip displacement")
     p.set_defaults(func=run_simulate)
 
-    n = sub.add_parser("netlist", help="write a self-contained ngspice netlist (.cir)",
+    n = sub.add_parser("netlist", help="write a self-contained ngspice netlist (.cir) or a library element (.lib)",
                        description="Write the N-cell ladder with the drive, a transient analysis and a "
                        ".control block that saves the clamp current and every cell's charge; run it "
-                       "with `ngspice -b FILE.cir` (results in FILE.out.txt).")
+                       "with `ngspice -b FILE.cir` (results in FILE.out.txt).  --dialect spice3: plain "
+                       ".tran and .print instead.  --subckt NAME: the actuator as a SPICE library element "
+                       "`.subckt NAME clamp ret tip` (V(tip) = tip displacement, 1 V = 1 um); docs/netlist.md.")
     add_model_args(n, effects=True, required=False)
     add_wave_args(n)
     n.add_argument("--out", "-o", metavar="FILE.cir", help="netlist file to write")
