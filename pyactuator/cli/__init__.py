@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
         identify,
         impedance,
         simulate,
+        sweep,
         validate,
     )
 
@@ -39,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"pyactuator {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for mod in (simulate, validate, identify, fit, effects, energy, bondgraph, compare, diagnose, impedance):
+    for mod in (simulate, validate, identify, fit, effects, energy, bondgraph, compare, diagnose, impedance, sweep):
         mod.register(sub)
     return parser
 
