@@ -42,7 +42,29 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for mod in (simulate, validate, identify, fit, effects, energy, bondgraph, compare, diagnose, impedance, sweep):
         mod.register(sub)
+    _add_formats_epilog(sub)
     return parser
+
+
+#: Where every command's help and input errors point for the file formats.
+FORMATS_DOC = "docs/formats.md"
+_EPILOG = (f"File formats (measurement and impedance CSV, parameter TOML with [effects.NAME] and "
+           f"[instrument] tables, JSON outputs, netlists, sweep tables): {FORMATS_DOC} in the pyactuator "
+           "repository. Exit codes: 0 success, 1 failure, 2 bad input.")
+
+
+def _add_formats_epilog(subparsers) -> None:
+    """Give every command (and sub-command) an epilog naming the formats document."""
+    for parser in subparsers.choices.values():
+        parser.epilog = ((parser.epilog + "\n\n") if parser.epilog else "") + _EPILOG
+        for action in parser._actions:                      # nested commands (identify rc, ...)
+            if isinstance(action, argparse._SubParsersAction):
+                _add_formats_epilog(action)
+
+
+def _with_formats_hint(message: str) -> str:
+    """An input error that does not point to a document yet gets the formats document appended."""
+    return message if "docs/" in message else f"{message} (see {FORMATS_DOC})"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -55,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code = args.func(args)
     except (ParameterError, MeasurementError) as exc:
-        print(f"pyactuator {args.command}: error: {exc}", file=sys.stderr)
+        print(f"pyactuator {args.command}: error: {_with_formats_hint(str(exc))}", file=sys.stderr)
         return 2
     except PyActuatorError as exc:
         print(f"pyactuator {args.command}: failed: {exc}", file=sys.stderr)

@@ -438,3 +438,53 @@ def _check_not_an_input(args, outputs: dict) -> None:
     for item in inputs:
         if isinstance(item, str) and Path(item).resolve() in outputs:
             raise ParameterError(f"{outputs[Path(item).resolve()]} {item}: would overwrite an input file")
+
+
+class Progress:
+    """Elapsed-time progress on stderr for a long step (a context manager).
+
+    Silent for steps shorter than ``after_s``; then one line every ``every_s`` seconds
+    (``simulating with ngspice, 1000 cells: 6 s``), rewritten in place on a terminal.
+    The line is finished (``... done in 14.5 s``) when the step ends.
+    """
+
+    def __init__(self, what: str, after_s: float = 2.0, every_s: float = 2.0, stream=None):
+        import sys
+
+        self.what, self.after_s, self.every_s = what, after_s, every_s
+        self.stream = stream if stream is not None else sys.stderr
+        self._shown = False
+
+    def __enter__(self):
+        import threading
+        import time
+
+        self._t0 = time.perf_counter()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        import time
+
+        if self._stop.wait(self.after_s):
+            return
+        while True:
+            self._line(f"{self.what}: {time.perf_counter() - self._t0:.0f} s")
+            if self._stop.wait(self.every_s):
+                return
+
+    def _line(self, text: str, end: bool = False) -> None:
+        tty = getattr(self.stream, "isatty", lambda: False)()
+        self.stream.write(("\r" + text + ("\n" if end else "")) if tty else text + "\n")
+        self.stream.flush()
+        self._shown = True
+
+    def __exit__(self, *exc) -> None:
+        import time
+
+        self._stop.set()
+        self._thread.join()
+        if self._shown:
+            self._line(f"{self.what}: done in {time.perf_counter() - self._t0:.1f} s", end=True)

@@ -11,7 +11,6 @@ from pyactuator.cli.common import (
     instrument_from_args,
     model_from_args,
     positive_float,
-    read_records,
 )
 from pyactuator.io.jsonout import write_json
 
@@ -33,25 +32,45 @@ def register(sub) -> None:
                    help="half-width of the noise band in sigmas of the smoothed residual (default 3)")
     p.add_argument("--plot", metavar="FILE.png", help="plot model vs data with residual panels and the noise band")
     p.add_argument("--json", metavar="FILE", help="write the comparison (metrics and regions) as JSON")
+    from pyactuator.cli.fit import add_impedance_args
+
+    add_impedance_args(p)              # impedance spectra: compared through the model's frequency response
     p.set_defaults(func=run_compare)
 
 
 def run_compare(args: argparse.Namespace) -> int:
     """Compare and print the summary; exit 0."""
     check_outputs(args)
-    from pyactuator.inference.compare import compare
+    from pyactuator.cli.fit import read_inputs, write_impedance_plots
+    from pyactuator.inference.compare import compare, compare_impedance
+    from pyactuator.io.impedance import ImpedanceRecord
+
     model = model_from_args(args)
-    meas = read_records(args.files)
-    cmp = compare(meas, model, args.cells, layout=args.layout, band_sigma=args.band_sigma,
-                  drive_hold=args.drive_hold, instrument=instrument_from_args(args))
-    print(cmp.summary())
+    inputs = read_inputs(args.files, args.potentiostat)
+    meas = [m for m in inputs if not isinstance(m, ImpedanceRecord)]
+    spectra = [m for m in inputs if isinstance(m, ImpedanceRecord)]
+    cmp = zcmp = None
+    if meas:
+        cmp = compare(meas, model, args.cells, layout=args.layout, band_sigma=args.band_sigma,
+                      drive_hold=args.drive_hold, instrument=instrument_from_args(args))
+        print(cmp.summary())
+    if spectra:
+        zcmp = compare_impedance(spectra, model, args.cells, layout=args.layout,
+                                 sensor_time_s=instrument_from_args(args).sensor_time_s)
+        print(zcmp.summary())
     if args.json:
-        write_json(args.json, cmp.to_dict())
+        out = cmp.to_dict() if cmp is not None else zcmp.to_dict()
+        if cmp is not None and zcmp is not None:
+            out["impedance"] = zcmp.to_dict()["impedance"]
+        write_json(args.json, out)
         print(f"wrote {args.json}")
     if args.plot:
         from pyactuator.plotting import save_figure
         from pyactuator.plotting.compare import comparison_plot
 
-        save_figure(comparison_plot(cmp).flat[0].figure, args.plot)
-        print(f"wrote {args.plot}")
+        if cmp is not None:
+            save_figure(comparison_plot(cmp).flat[0].figure, args.plot)
+            print(f"wrote {args.plot}")
+        for path in write_impedance_plots(model, spectra, args.plot, args.cells, args.layout, alone=cmp is None):
+            print(f"wrote {path}")
     return 0

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from pyactuator.analysis.energy import INTEGRATIONS
 from pyactuator.cli.common import (
+    Progress,
     add_model_args,
     add_wave_args,
     check_outputs,
@@ -62,7 +63,8 @@ def run_energy(args: argparse.Namespace) -> int:
     period = None if args.drive else (1.0 / args.frequency if args.wave in ("square", "sine") else None)
     disc = model.discretise(args.cells, args.layout)
     t0 = time.perf_counter()
-    sol = make_solver(disc, solver=args.solver, port=args.port, backend=args.backend).solve(wave, t, fields=True)
+    with Progress(f"simulating with {args.solver}, {args.cells} cells, {t.size} output samples"):
+        sol = make_solver(disc, solver=args.solver, port=args.port, backend=args.backend).solve(wave, t, fields=True)
     t_sim = time.perf_counter() - t0
     an = analyse(sol, port=args.port, integration=args.integration, wave=wave)
     an.timing["simulation_s"] = t_sim

@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 from pyactuator.cli.common import (
+    Progress,
     add_model_args,
     add_wave_args,
+    check_memory,
     check_outputs,
     model_from_args,
     wave_from_args,
 )
+from pyactuator.errors import ParameterError
 
 PAPER_NETLISTS = {
     "paper-9375x2000x200_N10.cir": "paper-9375x2000x200",
@@ -76,15 +80,22 @@ def register(sub) -> None:
 
 def run_simulate(args: argparse.Namespace) -> int:
     """Run ``pyactuator simulate``: simulate and write the result CSV (and plot); returns the exit code."""
-    check_outputs(args)
+    check_outputs(args, suffixes={"out": (".csv",)})
     from pyactuator.simulation import Simulation, output_grid_with_breakpoints
 
     model = model_from_args(args)
+    length_m = model.params.geometry.length_m
+    for x in args.at:
+        if not (math.isfinite(x) and 0 <= x <= length_m):
+            raise ParameterError(f"--at {x:g}: outside the beam; allowed 0 <= X_M <= {length_m:.6g} m (the sample "
+                                 "length, positions in metres from the clamp)")
     wave, t_s = wave_from_args(args)
     sim = Simulation(model, args.cells, args.solver, layout=args.layout, backend=args.backend)
     fields = True if (args.at or args.fields) else "auto"
     t_out = output_grid_with_breakpoints(wave, t_s)
-    sol = sim.solve(wave, t_s=t_out, fields=fields)
+    check_memory(args.cells, t_out.size if fields is True else 0)
+    with Progress(f"simulating with {args.solver}, {args.cells} cells, {t_out.size} output samples"):
+        sol = sim.solve(wave, t_s=t_out, fields=fields)
     sol.meta["drive_hold"] = "linear"
     sol.to_csv(args.out, displacement_at_m=args.at)
     print(f"wrote {args.out}: {sol.t_s.size} samples, peak current {abs(sol.current_A).max() * 1e3:.4g} mA, "

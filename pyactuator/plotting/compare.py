@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from pyactuator.inference.compare import PHASES, DrivePhases, _scales, channel_label
-from pyactuator.plotting.figures import pyplot
+from pyactuator.plotting.figures import add_zoom_inset, pyplot, unit_text, zoom_window
 
 __all__ = ["comparison_plot"]
 
@@ -49,14 +49,18 @@ def comparison_plot(cmp, axes=None, title: str | None = None):
                     ax.axvspan(a, b, color="#e8e8e8", lw=0, zorder=0)
             ax.plot(t, f.data[c] * s, ".", ms=1.6, color="0.45", label="measured")
             ax.plot(t, f.model[c] * s, "-", lw=1.1, color="C3", label="model")
-            ax.set_ylabel(f"{channel_label(c)} [{unit}]", fontsize=8)
+            ax.set_ylabel(f"{channel_label(c)} [{unit_text(unit)}]", fontsize=8)
+            window = zoom_window(t, f.voltage_V)
+            if window is not None:           # a long record: the last switches zoomed in
+                add_zoom_inset(ax, window, [(t, f.data[c] * s, {"ls": "", "marker": ".", "ms": 1.2, "color": "0.45"}),
+                                            (t, f.model[c] * s, {"lw": 0.9, "color": "C3"})])
             ax.grid(True, alpha=0.3)
             cc = f.channels[c]
             half = (cc.band_halfwidth if math.isfinite(cc.band_halfwidth)
                     else cmp.band_sigma * cc.noise_sigma / math.sqrt(f.window))
             band = half * rs
             axr.axhspan(-band, band, color="#c9e7c9", lw=0, zorder=0,
-                        label=f"noise band +/-{cmp.band_sigma:g} sigma (smoothed over {f.window} samples)")
+                        label=f"noise band \u00b1{cmp.band_sigma:g}\u03c3 (smoothed over {f.window} samples)")
             axr.plot(t, f.residual[c] * rs, ".", ms=1.0, color="#9ab8d8", zorder=1)
             axr.plot(t, f.smoothed[c] * rs, "-", lw=0.9, color="C0", zorder=2,
                      label="residual (model - data), smoothed")
@@ -78,7 +82,7 @@ def comparison_plot(cmp, axes=None, title: str | None = None):
                                          (1 if r.mean_residual < 0 else -1) * (0.82 if k != 1 else 0.6) * lim),
                                  fontsize=6.5, ha="center", va="center", color=col,
                                  bbox=dict(boxstyle="round,pad=0.15", fc="white", ec=col, lw=0.5, alpha=0.9))
-            axr.set_ylabel(f"resid. [{ru}]", fontsize=8)
+            axr.set_ylabel(f"resid. [{unit_text(ru)}]", fontsize=8)
             axr.grid(True, alpha=0.3)
             name = Path(f.source).name if f.source else f"file {j}"
             stats = (f"NRMSE {cc.nrmse:.3g}, max |err| {cc.max_abs_error * rs:.3g} {ru} at "
@@ -98,7 +102,7 @@ def comparison_plot(cmp, axes=None, title: str | None = None):
                Patch(color="#fff2cc", label="after switch (signal panels)"),
                Patch(color="#e8e8e8", label="rest (signal panels)"),
                Line2D([], [], color="C0", label="residual = model - data (smoothed; dots: raw)"),
-               Patch(color="#c9e7c9", label=f"noise band +/-{cmp.band_sigma:g} sigma of the smoothed residual")]
+               Patch(color="#c9e7c9", label=f"noise band \u00b1{cmp.band_sigma:g}\u03c3 of the smoothed residual")]
     handles += [Patch(color=col, alpha=0.35, label=f"beyond the noise: {ph}") for ph, col in _PHASE_COLOURS.items()]
     fig.legend(handles=handles, loc="lower center", ncol=5 if ncol > 1 else 3, fontsize=7, frameon=False)
     rows = 2 if ncol > 1 else 3

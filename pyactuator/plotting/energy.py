@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from pyactuator.plotting.figures import pyplot
+from pyactuator.plotting.figures import pyplot, unit_text
 
 __all__ = ["power_maps_plot", "total_powers_plot", "efficiencies_plot", "MAX_MAP_COLUMNS"]
 
@@ -109,11 +109,11 @@ def total_powers_plot(an, axes=None):
     for col, dom, scale, prefix in ((0, an.electrical, _MILLI, "m"), (1, an.mechanical, _NANO, "n")):
         ax = axes[0, col]
         _domain_curves(ax, t, (dom.injected_W, dom.stored_W, dom.dissipated_W, dom.transferred_W), scale)
-        ax.set_ylabel(f"power [{prefix}W]")
+        ax.set_ylabel(f"power [{unit_text(prefix)}W]")
         ax.set_title(f"({'ab'[col]}) {dom.name} powers", fontsize=10)
         ax = axes[1, col]
         _domain_curves(ax, t, (dom.injected_J, dom.stored_J, dom.dissipated_J, dom.transferred_J), scale)
-        ax.set_ylabel(f"energy [{prefix}J]")
+        ax.set_ylabel(f"energy [{unit_text(prefix)}J]")
         ax.set_xlabel("time [s]")
         ax.set_title(f"({'cd'[col]}) {dom.name} energies", fontsize=10)
     for ax in axes.flat:

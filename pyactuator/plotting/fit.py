@@ -8,7 +8,7 @@ from pyactuator.plotting import pyplot
 
 __all__ = ["fit_plot"]
 
-_SCALE = {"current_A": (1e3, "mA"), "tip_displacement_m": (1e6, "um")}
+_SCALE = {"current_A": (1e3, "mA"), "tip_displacement_m": (1e6, "\u00b5m")}
 _RESIDUAL_SCALE = {"current_A": (1e6, "uA")}
 
 
@@ -35,7 +35,7 @@ def fit_plot(result, axes=None):
     for j, m in enumerate(result.measurements):
         for i, c in enumerate(chans):
             ax, axr = axes[2 * i, j], axes[2 * i + 1, j]
-            s, unit = _SCALE.get(c, (1e6, "um"))
+            s, unit = _SCALE.get(c, (1e6, "\u00b5m"))
             rs, runit = _RESIDUAL_SCALE.get(c, (s, unit))
             if c in result.residuals[j]:
                 data = result.model_outputs[j][c] - result.residuals[j][c]

@@ -106,12 +106,12 @@ def plot_stiffness(result, axes=None):
         axes[0].plot(x * 1e6, F * 1e6, "o", label="measured")
         axes[0].plot(x * 1e6, line * 1e6, "-", label=f"k = {result.stiffness_N_m:.4g} N/m")
         axes[1].plot(x * 1e6, (F - line) * 1e6, "o")
-    axes[0].set_ylabel("force [uN]")
+    axes[0].set_ylabel("force [µN]")
     e_mpa, de_mpa = result.young_modulus_Pa / 1e6, result.young_modulus_uncertainty_Pa / 1e6
     axes[0].set_title(f"E = {e_mpa:.4g} +/- {de_mpa:.2g} MPa", fontsize=9)
     axes[0].legend(loc="best", fontsize=8)
-    axes[1].set_ylabel("residual [uN]")
-    axes[1].set_xlabel("displacement [um]")
+    axes[1].set_ylabel("residual [µN]")
+    axes[1].set_xlabel("displacement [µm]")
     for ax in axes:
         ax.grid(True, alpha=0.3)
     return axes
@@ -138,10 +138,10 @@ def plot_damping(result, axes=None):
         axes[1].semilogy(tt * 1e3, result.envelope_m(tt) * 1e6, "C1-",
                          label=f"exp(-gamma t), gamma = {result.gamma_1_s:.4g} 1/s")
     axes[0].set_xlabel("time [ms]")
-    axes[0].set_ylabel("tip displacement [um]")
+    axes[0].set_ylabel("tip displacement [µm]")
     axes[0].legend(loc="best", fontsize=8)
     axes[1].set_xlabel("time [ms]")
-    axes[1].set_ylabel("|peak - baseline| [um]")
+    axes[1].set_ylabel("|peak - baseline| [µm]")
     axes[1].legend(loc="best", fontsize=8)
     for ax in axes:
         ax.grid(True, alpha=0.3, which="both")

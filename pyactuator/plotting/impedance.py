@@ -73,7 +73,7 @@ def impedance_plot(response, axes=None, measured=None):
     axes[2].set_ylabel("-phase Z [deg]")
     axes[1].set_title("Bode")
     if len(axes) > 3:
-        axes[3].set_ylabel("|tip / V| [um/V]")
+        axes[3].set_ylabel("|tip / V| [µm/V]")
         axes[4].set_ylabel("phase tip / V [deg]")
         _mark_modes(axes[3:], response)
     for ax in axes[1:]:

@@ -33,15 +33,31 @@ def plot_signals(sig, axes=None, label: str | None = None, style: str = "-"):
     axes[1].set_ylabel("clamp current [mA]")
     if sig.tip_displacement_m is not None:
         axes[2].plot(sig.t_s, np.asarray(sig.tip_displacement_m) * 1e6, style, label=label)
-    axes[2].set_ylabel("tip displacement [um]")
+    axes[2].set_ylabel("tip displacement [µm]")
     axes[2].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(True, alpha=0.3)
+    _zoom_long_record(sig, axes)
     axes[1].legend(loc="best", fontsize=8)
     meta = getattr(sig, "meta", {})
     if meta:
         axes[0].set_title(f"{meta.get('parameters', '')}  {meta.get('drive', '')}", fontsize=9)
     return axes
+
+
+def _zoom_long_record(sig, axes) -> None:
+    """On a long record (thousands of seconds of switching) each panel gets a zoomed inset of the
+    last switches, instead of only a solid block."""
+    from pyactuator.plotting.figures import add_zoom_inset, zoom_window
+
+    window = zoom_window(sig.t_s, sig.voltage_V)
+    if window is None:
+        return
+    series = (sig.voltage_V, None if sig.current_A is None else np.asarray(sig.current_A) * 1e3,
+              None if sig.tip_displacement_m is None else np.asarray(sig.tip_displacement_m) * 1e6)
+    for ax, y in zip(axes, series):
+        if y is not None:
+            add_zoom_inset(ax, window, [(sig.t_s, y, {"lw": 0.8})])
 
 
 def plot_displacements(meas, ax=None, label: str | None = None):
@@ -58,7 +74,7 @@ def plot_displacements(meas, ax=None, label: str | None = None):
     for x in meas.positions_m:
         ax.plot(meas.t_s, meas.displacements_m[x] * 1e6, label=f"x = {x * 1e3:g} mm")
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("displacement [um]")
+    ax.set_ylabel("displacement [µm]")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     return ax

@@ -160,7 +160,8 @@ class Solution:
         v = self._need("v_m")
         L = self.x_nodes_m[-1]
         if not (0 <= x_m <= L * (1 + 1e-12)):
-            raise ParameterError(f"x = {float(x_m):.6g} m is outside the beam [0, {float(L):.6g}] m (the sample length)")
+            raise ParameterError(f"x = {float(x_m):.6g} m is outside the beam [0, {float(L):.6g}] m "
+                                 "(the sample length)")
         j = min(int(np.searchsorted(self.x_nodes_m, x_m, side="right")) - 1, v.shape[0] - 2)
         w = (x_m - self.x_nodes_m[j]) / (self.x_nodes_m[j + 1] - self.x_nodes_m[j])
         return (1 - w) * v[j] + w * v[j + 1]

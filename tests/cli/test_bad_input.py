@@ -36,7 +36,8 @@ def records(tmp_path_factory):
     t = [float(r[0]) for r in rows]
     files = {"good": good}
     files["ms"] = _write(d / "ms.csv", meta, hdr, [[repr(x * 1000)] + r[1:] for x, r in zip(t, rows)])
-    files["tms"] = _write(d / "tms.csv", meta, ["time_ms"] + hdr[1:], [[repr(x * 1000)] + r[1:] for x, r in zip(t, rows)])
+    files["tms"] = _write(d / "tms.csv", meta, ["time_ms"] + hdr[1:],
+                          [[repr(x * 1000)] + r[1:] for x, r in zip(t, rows)])
     files["neg"] = _write(d / "neg.csv", meta, hdr, [[repr(x - 1)] + r[1:] for x, r in zip(t, rows)])
     files["gap"] = _write(d / "gap.csv", meta, hdr, [r for x, r in zip(t, rows) if not 5 <= x < 10])
     files["short"] = _write(d / "short.csv", meta, hdr, [r for x, r in zip(t, rows) if x <= 5])
@@ -103,7 +104,8 @@ def test_negative_start_time_and_positions_outside_the_beam(capsys, records, old
 
 
 def test_absurd_values_in_data_and_parameters(capsys, records, old_out):
-    _refused(capsys, ["compare", str(records["absurd"]), *PRESET], f"{records['absurd']}:3:", "voltage_V",
+    line = next(k for k, ln in enumerate(records["absurd"].read_text().splitlines(), 1) if "e+300" in ln)
+    _refused(capsys, ["compare", str(records["absurd"]), *PRESET], f"{records['absurd']}:{line}: column 'voltage_V'",
              "beyond the plausible range +/-1000 V")
     _refused(capsys, ["simulate", *PRESET, "--set", "young_modulus_Pa=1e300", "--out", str(old_out)],
              "young_modulus_Pa = 1e+300", "plausible range", out=old_out)
@@ -121,3 +123,19 @@ def test_quoted_headers_extra_columns_units_and_absent_channels_are_reported(cap
     assert "ignored column(s) temperature_C" in out
     assert "converted time_ms -> time_s (x 0.001)" in out
     assert "channels used: voltage_V, tip_displacement_m" in out and "no current_A column" in out
+
+
+def test_progress_is_silent_for_short_steps_and_reports_long_ones():
+    import io
+    import time
+
+    from pyactuator.cli.common import Progress
+
+    quick, slow = io.StringIO(), io.StringIO()
+    with Progress("quick", after_s=0.5, stream=quick):
+        pass
+    with Progress("simulating", after_s=0.05, every_s=0.05, stream=slow):
+        time.sleep(0.3)
+    lines = slow.getvalue().splitlines()
+    assert quick.getvalue() == "" and len(lines) >= 3
+    assert lines[0].startswith("simulating: ") and lines[-1].startswith("simulating: done in 0.")

@@ -94,8 +94,8 @@ def test_stiffness_plot_shows_the_points_the_line_and_the_residuals():
     F = k * x + np.random.default_rng(1).normal(0, 0.2e-6, x.size)
     r = identify_stiffness(F, x, PAPER)
     axes = plot_stiffness(r)
-    assert [a.get_ylabel() for a in axes] == ["force [uN]", "residual [uN]"]
-    assert axes[1].get_xlabel() == "displacement [um]"
+    assert [a.get_ylabel() for a in axes] == ["force [µN]", "residual [µN]"]
+    assert axes[1].get_xlabel() == "displacement [µm]"
     assert f"E = {r.young_modulus_Pa / 1e6:.4g}" in axes[0].get_title()
     points, line = axes[0].get_lines()
     assert np.array_equal(ydata(points), F * 1e6)
@@ -109,7 +109,7 @@ def test_damping_plot_shows_the_decay_the_fit_the_peaks_and_the_envelope():
     decay = with_noise(simulate_release(PAPER, np.arange(0.0, 0.06, 1e-4)), 0.0, 5e-7, seed=5)
     d = identify_damping(decay, PAPER)
     axes = plot_damping(d)
-    assert [a.get_ylabel() for a in axes] == ["tip displacement [um]", "|peak - baseline| [um]"]
+    assert [a.get_ylabel() for a in axes] == ["tip displacement [µm]", "|peak - baseline| [µm]"]
     assert [a.get_xlabel() for a in axes] == ["time [ms]", "time [ms]"]
     assert axes[1].get_yscale() == "log"
     measured, fit, peaks = axes[0].get_lines()

@@ -12,7 +12,7 @@ from pyactuator.model.parameters import preset
 from pyactuator.plotting import plot_signals, pyplot
 from pyactuator.plotting.signals import plot_displacements, plot_measurement
 
-LABELS = ["voltage [V]", "clamp current [mA]", "tip displacement [um]"]
+LABELS = ["voltage [V]", "clamp current [mA]", "tip displacement [µm]"]
 
 
 @pytest.fixture(autouse=True)
@@ -68,7 +68,7 @@ def test_mechanical_record_is_one_displacement_panel(solution):
     mech = Measurement(m.t_s, None, None, m.tip_displacement_m, m.displacements_m)
     (ax,) = plot_measurement(mech)
     assert len(ax.figure.axes) == 1
-    assert (ax.get_xlabel(), ax.get_ylabel()) == ("time [s]", "displacement [um]")
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("time [s]", "displacement [µm]")
     assert [line.get_label() for line in ax.get_lines()] == ["tip", "x = 5 mm"]
     assert np.array_equal(ydata(ax, 0), mech.tip_displacement_m * 1e6)
     assert np.array_equal(ydata(ax, 1), mech.displacements_m[0.005] * 1e6)
@@ -76,3 +76,23 @@ def test_mechanical_record_is_one_displacement_panel(solution):
     _, given = pyplot().subplots()
     assert plot_displacements(mech, ax=given, label="laser") is given
     assert given.get_lines()[0].get_label() == "laser"
+
+
+def test_a_long_record_gets_a_zoom_panel_of_its_last_switches():
+    from pyactuator.plotting.figures import zoom_window
+
+    t = np.arange(0, 2000.0001, 0.5)
+    sol = Simulation(preset("paper-9375x2000x200")).solve(SquareWave(1.5, 0.05), t_s=t)
+    axes = plot_signals(sol)
+    zooms = [c for a in axes for c in a.child_axes if c.get_title().startswith("zoom: ")]
+    assert len(zooms) == 3
+    lo, hi = zoom_window(sol.t_s, sol.voltage_V)
+    assert hi == 2000.0 and 1945 < lo < 1951           # from the 5th-last switch (10 s apart) with a margin
+    assert zooms[2].get_xlim() == (lo, hi) and zooms[2].get_ylim() == axes[2].get_ylim()
+    shown = np.asarray(zooms[2].get_lines()[0].get_xdata())
+    assert shown.min() >= lo and shown.max() == hi
+
+
+def test_a_short_record_has_no_zoom(solution):
+    axes = plot_signals(solution)
+    assert not [c for a in axes for c in a.child_axes]
