@@ -13,11 +13,13 @@ from pyactuator.io.measurement import read_measurement
 PRESET = ["--preset", "paper-9375x2000x200"]
 
 
-@pytest.mark.parametrize("rise", ["1e-4", "2e-3"])
-def test_simulate_then_compare_its_own_output_is_exact(tmp_path, capsys, rise):
-    """A 0.1 ms rise at a 1 ms output step: the written voltage column reproduces the drive."""
+@pytest.mark.parametrize("step, rise", [("1e-3", "1e-4"), ("1e-3", "2e-3"), ("1e-2", "1e-4"), ("1e-2", "3e-2"),
+                                        ("4e-3", "1e-3"), ("2e-2", "2e-2")])
+def test_simulate_then_compare_its_own_output_is_exact(tmp_path, capsys, step, rise):
+    """A rise shorter, equal to or longer than the output step: the written voltage column
+    (with a row at every breakpoint) reproduces the drive, so the residual is round-off."""
     out = tmp_path / "sim.csv"
-    assert main(["simulate", *PRESET, "--duration", "6", "--step", "1e-3", "--rise-time", rise,
+    assert main(["simulate", *PRESET, "--duration", "6", "--step", step, "--rise-time", rise,
                  "--frequency", "0.2", "--out", str(out)]) == 0
     m = read_measurement(out)
     assert m.drive_hold == "linear"

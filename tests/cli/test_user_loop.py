@@ -49,6 +49,8 @@ def test_compare_on_the_file_gives_the_chosen_error_without_add(diagnosed, tmp_p
     c = _compare(tmp_path, "--params", str(fitted))
     for ch, v in d["chosen"]["nrmse"].items():
         assert c["channels"][ch]["nrmse"] == pytest.approx(v, rel=1e-6)
+        # the loop closes: what is left is the recording's noise (RMS residual within 10 % of it)
+        assert c["channels"][ch]["rmse"] <= 1.10 * c["channels"][ch]["noise_sigma"], ch
     out = capsys.readouterr().out
     assert "(10 cells, leakage)" in out
 
