@@ -1,4 +1,5 @@
-"""Command ``fit``: least-squares fit of the full model to one or several measurement CSVs."""
+"""Command ``fit``: least-squares fit of the full model to one or several measurement CSVs
+and impedance spectra (jointly)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from pyactuator.cli.common import (
     check_outputs,
     instrument_from_args,
     model_from_args,
+    positive_float,
     positive_int,
     read_records,
     write_params,
@@ -30,8 +32,11 @@ def register(sub) -> None:
         "channel's noise (estimated from the data); parameters are fitted in log space within "
         "[1e-3, 1e3] x their start. Prints values with standard uncertainties, correlations, NRMSE and "
         "identifiability warnings; progress goes to stderr. Exit codes: 0 converged, 1 not converged "
-        "(the best point is still written), 2 bad input, 130 interrupted (Ctrl-C; best point written).")
-    p.add_argument("files", nargs="+", metavar="DATA.csv", help="measurement CSV file(s), fitted jointly")
+        "(the best point is still written), 2 bad input, 130 interrupted (Ctrl-C; best point written). "
+        "Impedance spectra (frequency_Hz, z_real_ohm, z_imag_ohm CSV or potentiostat exports) join the same "
+        "least-squares problem: real and imaginary parts weighted by a proportional noise (--z-noise).")
+    p.add_argument("files", nargs="+", metavar="DATA.csv", help="measurement CSV file(s) and impedance spectra, "
+                   "fitted jointly")
     add_model_args(p)
     add_instrument_args(p)
     p.add_argument("--free", required=True, metavar="KEYS",
@@ -50,10 +55,67 @@ def register(sub) -> None:
     p.add_argument("--json", metavar="FILE", help="write the fit result as JSON")
     p.add_argument("--plot", metavar="FILE.png", help="plot model against measurement with residuals")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
+    add_impedance_args(p, fit=True)
     from pyactuator.cli.sweep import add_each_args
 
     add_each_args(p)                    # --each, --group-by, --table, --workers | --scheduler
     p.set_defaults(func=run_fit)
+
+
+def add_impedance_args(p: argparse.ArgumentParser, fit: bool = False) -> None:
+    """--potentiostat (and, for fits, --z-noise): how impedance spectra are read and weighted."""
+    from pyactuator.io.impedance import POTENTIOSTATS
+
+    p.add_argument("--potentiostat", choices=["csv", *POTENTIOSTATS], default=None,
+                   help="format of impedance exports that their suffix does not tell (.DTA gamry, .mpt biologic, "
+                   ".z zplot, .par versastudio; others need this), read through the optional impedance.py; "
+                   "files with a time_ column stay time records")
+    if fit:
+        p.add_argument("--z-noise", type=positive_float, default=None, metavar="REL",
+                       help="relative noise of impedance spectra: sigma = REL |Z| on each of Re and Im "
+                       "(default: estimated from the residual of a first fit)")
+
+
+def read_inputs(paths, potentiostat: str | None = None) -> list:
+    """Time records (:func:`read_records`, described on stdout) and impedance spectra
+    (:func:`pyactuator.io.impedance.is_impedance_file`), in the order given."""
+    from pyactuator.io.impedance import is_impedance_file, read_impedance
+
+    out = []
+    for path in paths:
+        if is_impedance_file(path, potentiostat):
+            rec = read_impedance(path, potentiostat)
+            print(rec.describe())
+            out.append(rec)
+        else:
+            out += read_records([path])
+    return out
+
+
+def write_impedance_plots(model, records, path: str, cells: int, layout: str, alone: bool) -> list[str]:
+    """Nyquist and Bode of ``model`` (a line over each record's span) with each impedance record
+    (markers): to ``path`` when ``alone`` and there is one record, else beside it as
+    ``STEM-zK.SUFFIX``.  Returns the paths written."""
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from pyactuator.plotting import save_figure
+    from pyactuator.plotting.impedance import impedance_plot
+    from pyactuator.solvers.frequency import frequency_response, log_frequencies
+
+    out = []
+    for k, rec in enumerate(records, start=1):
+        f = rec.frequency_Hz
+        resp = frequency_response(model, log_frequencies(float(np.min(f)), float(np.max(f)), 200), cells, layout)
+        if "tip_per_volt_m_V" not in rec.channels():        # draw what was measured: Z only
+            resp = SimpleNamespace(frequency_Hz=resp.frequency_Hz, impedance_ohm=resp.impedance_ohm, cells=cells)
+        target = path if (alone and len(records) == 1) else str(Path(path).with_name(
+            f"{Path(path).stem}-z{k}{Path(path).suffix}"))
+        save_figure(impedance_plot(resp, measured=rec)[0].figure, target)
+        out.append(target)
+    return out
 
 
 def _parse_bounds(items: list[str]) -> dict[str, tuple[float, float]]:
@@ -101,12 +163,18 @@ def run_fit(args: argparse.Namespace) -> int:
     check_outputs(args, suffixes={"out": (".toml",)})
     from pyactuator.inference.fit import fit_model
     model = model_from_args(args)
-    meas = read_records(args.files)
+    meas = read_inputs(args.files, args.potentiostat)
     free = [s.strip() for s in args.free.split(",") if s.strip()]
     channels = [s.strip() for s in args.channels.split(",")] if args.channels else None
     from pyactuator.cli.sweep import check_each_args, run_fit_each
 
     check_each_args(args)
+    from pyactuator.io.impedance import ImpedanceRecord
+
+    spectra = [m for m in meas if isinstance(m, ImpedanceRecord)]
+    if args.each and spectra:
+        raise ParameterError(f"--each fits time records one sample at a time; {spectra[0].source} is an impedance "
+                             "spectrum (fit it without --each)")
     if args.each:                       # one fit per sample, on the batch engine
         return run_fit_each(args, model, meas, free, cells=args.cells, bounds=_parse_bounds(args.bounds),
                             max_nfev=args.max_nfev, channels=channels, layout=args.layout,
@@ -115,7 +183,8 @@ def run_fit(args: argparse.Namespace) -> int:
     try:
         res = fit_model(meas, model, free, cells=args.cells, bounds=_parse_bounds(args.bounds),
                         progress=progress, max_nfev=args.max_nfev, channels=channels, layout=args.layout,
-                        drive_hold=args.drive_hold, instrument=instrument_from_args(args))
+                        drive_hold=args.drive_hold, instrument=instrument_from_args(args),
+                        impedance_noise=args.z_noise)
     finally:
         if progress is not None:
             progress.close()
@@ -130,8 +199,12 @@ def run_fit(args: argparse.Namespace) -> int:
         from pyactuator.plotting import save_figure
         from pyactuator.plotting.fit import fit_plot
 
-        save_figure(fit_plot(res).flat[0].figure, args.plot)
-        print(f"wrote {args.plot}")
+        if res.measurements:
+            save_figure(fit_plot(res).flat[0].figure, args.plot)
+            print(f"wrote {args.plot}")
+        for path in write_impedance_plots(res.model, res.impedance_records, args.plot, args.cells, args.layout,
+                                          alone=not res.measurements):
+            print(f"wrote {path}")
     if res.status == "interrupted":
         return 130
     return 0 if res.success else 1

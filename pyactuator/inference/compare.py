@@ -33,6 +33,9 @@ Definitions (per channel, per file and pooled over the files):
   end level, to fall to 1/e of its first value), from the measured current when there is
   one, else from the model's; ``plateau``: the rest of each half period.
 
+Impedance spectra: :func:`compare_impedance` (the model's frequency response at the measured
+frequencies; NRMSE = RMS |Z_model - Z| / range of |Z|, relative errors, :class:`ImpedanceComparison`).
+
 Model outputs: :func:`model_outputs` (the native exact solver; the non-linear solver for a
 model with non-linear effects), driven by each file's drive as applied
 (:meth:`~pyactuator.io.measurement.Measurement.sampled_drive`).
@@ -46,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pyactuator.errors import MeasurementError, ParameterError
+from pyactuator.errors import FitError, MeasurementError, ParameterError
 from pyactuator.inference.fit.problem import interpolate_nodes
 from pyactuator.inference.noise import robust_white_noise
 from pyactuator.io.measurement import Measurement
@@ -54,7 +57,8 @@ from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import ActuatorParameters
 
 __all__ = ["compare", "Comparison", "FileComparison", "ChannelComparison", "Region", "model_outputs",
-           "simplified_drive", "drive_phases", "channel_label", "PHASES", "DEFAULT_BAND_SIGMA"]
+           "simplified_drive", "drive_phases", "channel_label", "PHASES", "DEFAULT_BAND_SIGMA",
+           "compare_impedance", "ImpedanceComparison"]
 
 #: Labels of the drive phases.
 PHASES = ("rest", "after switch", "plateau")
@@ -577,3 +581,66 @@ def _add_model_current(meas, model, cells, layout, outs, drive_hold) -> None:
             wave = m.sampled_drive(drive_hold).waveform()
             r = make_solver(model, cells, layout).response(wave, m.t_s, ["current_A"])
             o["_model_current_A"] = np.asarray(r["current_A"][0], dtype=float)
+
+
+# ===================================================================== impedance spectra
+@dataclass
+class ImpedanceComparison:
+    """Result of :func:`compare_impedance`: the model against impedance spectra.
+
+    ``fits`` holds one :class:`~pyactuator.inference.fit.impedance.ImpedanceFit` per record
+    (complex model and residual at the measured frequencies, NRMSE = RMS |Z_model - Z| / range
+    of |Z|, relative RMS, the largest relative error and its frequency); ``records`` the
+    :class:`~pyactuator.io.impedance.ImpedanceRecord` objects.
+    """
+
+    model: ActuatorModel
+    cells: int
+    records: list
+    fits: list
+
+    @property
+    def nrmse(self) -> dict[str, dict[str, float]]:
+        """NRMSE per record (source) and channel ("impedance", "tip_per_volt")."""
+        return {(z.source or f"impedance record {k}"): {channel_label(c): v for c, v in z.nrmse.items()}
+                for k, z in enumerate(self.fits)}
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (no spectra)."""
+        from pyactuator.inference.identify import _jsonable
+
+        return _jsonable({
+            "model": {"effects": self.model.effect_names, "coupling": self.model.coupling, "cells": self.cells,
+                      "parameters": self.model.params.flat()},
+            "impedance": {(z.source or f"impedance record {k}"): z.to_dict() for k, z in enumerate(self.fits)},
+        })
+
+    def summary(self) -> str:
+        """Text report: the errors of every record and channel."""
+        eff = ", ".join(self.model.effect_names) or "no effects"
+        lines = [f"comparison of {len(self.fits)} impedance record(s) with the model ({self.cells} cells, {eff})"]
+        lines += ["  " + z.describe() for z in self.fits]
+        return "\n".join(lines)
+
+
+def compare_impedance(records, model, cells: int = 10, *, layout: str = "centred",
+                      sensor_time_s: float = 0.0) -> ImpedanceComparison:
+    """Compare ``model`` with impedance spectra (:class:`~pyactuator.io.impedance.ImpedanceRecord`,
+    one or a list): its frequency response
+    (:func:`pyactuator.solvers.frequency.frequency_response`, linear models only) at every
+    measured frequency, for the impedance and, where measured, the tip per volt.  Draw it with
+    :func:`pyactuator.plotting.impedance.impedance_plot` (``measured=`` the record)."""
+    from pyactuator.inference.fit.impedance import check_linear_model, impedance_data, impedance_fits, model_spectra
+    from pyactuator.io.impedance import ImpedanceRecord
+
+    recs = [records] if isinstance(records, ImpedanceRecord) else list(records)
+    if not recs:
+        raise ParameterError("no impedance record given")
+    model = _as_model(model)
+    try:
+        check_linear_model(model)
+    except FitError as exc:
+        raise ParameterError(str(exc)) from None
+    data = impedance_data(recs, None, None, [])
+    spectra = model_spectra(model, data, cells, layout, sensor_time_s)
+    return ImpedanceComparison(model, int(cells), recs, impedance_fits(data, spectra))

@@ -140,3 +140,30 @@ def test_impedance_fit_errors():
         fit_model(rec, preset("paper-9375x2000x200"), ["capacitance_F"], impedance_noise=-1.0)
     with pytest.raises(MeasurementError, match=r"z.csv: nothing to fit among the channels tip_per_volt_m_V"):
         fit_model(rec, preset("paper-9375x2000x200"), ["capacitance_F"], channels=["tip_per_volt_m_V"])
+
+
+# ----------------------------------------------------------------------------- command line
+def test_fit_and_compare_commands_read_impedance_files(tmp_path, capsys):
+    """``fit Z.csv --params P --free ...`` recognises the spectrum by its columns; ``compare``
+    reports its NRMSE; plots are Nyquist/Bode with the data as markers."""
+    from pyactuator.cli import main
+
+    spectrum = INDEPENDENT / "impedance" / "rc_leak_contact.csv"
+    common = ["--preset", "paper-9375x2000x200", "--set", "contact_resistance_ohm=15", "--cells", "2"]
+    fitted, js, png = tmp_path / "fitted.toml", tmp_path / "fit.json", tmp_path / "z.png"
+    code = main(["fit", str(spectrum), *common, "--free", "through_resistance_ohm,capacitance_F,leakage_resistance_ohm",
+                 "--set", "leakage_resistance_ohm=3000", "--z-noise", "0.005", "--quiet", "--out", str(fitted),
+                 "--json", str(js), "--plot", str(png)])
+    out = capsys.readouterr().out
+    assert code == 0 and "impedance spectrum, 37 frequencies" in out and png.stat().st_size > 0
+    result = json.loads(js.read_text())
+    assert result["nrmse"]["impedance"] < 0.01 and result["measurements"] == []
+    assert result["impedance"][str(spectrum)]["noise"]["impedance_ohm"]["relative_sigma"] == 0.005
+    assert abs(result["fitted"]["leakage_resistance_ohm"] / 6450.0 - 1) < 0.01
+    cmp_json = tmp_path / "cmp.json"
+    assert main(["compare", str(spectrum), "--params", str(fitted), "--cells", "2", "--json", str(cmp_json)]) == 0
+    assert "impedance_ohm: NRMSE" in capsys.readouterr().out
+    nrmse = json.loads(cmp_json.read_text())["impedance"][str(spectrum)]["nrmse"]["impedance_ohm"]
+    assert nrmse == pytest.approx(result["nrmse"]["impedance"], rel=1e-6)     # same model, same data
+    assert main(["fit", str(spectrum), *common, "--free", "capacitance_F", "--each"]) == 2
+    assert "is an impedance spectrum" in capsys.readouterr().err

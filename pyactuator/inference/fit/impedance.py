@@ -23,7 +23,7 @@ estimate absorbs any misfit of the model, as the time records' residual estimate
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -211,7 +211,8 @@ class ImpedanceFit:
     ``model[channel]`` / ``residual[channel]`` (model - data) are complex, NaN where the record
     has no sample; ``nrmse[channel]`` = RMS |residual| / (max |data| - min |data|) (the
     package's NRMSE: RMS residual over the measured range), ``relative_rms[channel]`` =
-    RMS |residual / data|; ``noise`` the noise model used.
+    RMS |residual / data|, ``max_relative[channel]`` = max |residual / data| and
+    ``at_frequency_Hz[channel]`` where it is; ``noise`` the noise model used.
     """
 
     source: str
@@ -222,16 +223,25 @@ class ImpedanceFit:
     nrmse: dict[str, float]
     relative_rms: dict[str, float]
     noise: dict[str, ProportionalNoise]
+    max_relative: dict[str, float] = field(default_factory=dict)
+    at_frequency_Hz: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """JSON-ready summary (no arrays)."""
-        return {"nrmse": self.nrmse, "relative_rms": self.relative_rms,
-                "noise": {c: n.to_dict() for c, n in self.noise.items()}, "points": int(self.frequency_Hz.size)}
+        return {"nrmse": self.nrmse, "relative_rms": self.relative_rms, "max_relative": self.max_relative,
+                "at_frequency_Hz": self.at_frequency_Hz, "points": int(self.frequency_Hz.size),
+                "noise": {c: n.to_dict() for c, n in self.noise.items() if n.source != "provisional"}}
 
     def describe(self) -> str:
         """One line: file, errors and noise per channel."""
-        parts = [f"{c}: NRMSE {self.nrmse[c]:.3g}, relative RMS {self.relative_rms[c]:.3g}, noise "
-                 f"{self.noise[c].relative:.3g} |value| per component ({self.noise[c].source})" for c in self.nrmse]
+        parts = []
+        for c in self.nrmse:
+            text = (f"{c}: NRMSE {self.nrmse[c]:.3g}, relative RMS {self.relative_rms[c]:.3g}, largest "
+                    f"{self.max_relative[c]:.3g} at {self.at_frequency_Hz[c]:.4g} Hz")
+            n = self.noise.get(c)
+            if n is not None and n.source != "provisional":
+                text += f", noise {n.relative:.3g} |value| per component ({n.source})"
+            parts.append(text)
         return f"{self.source or 'impedance record'}: " + "; ".join(parts)
 
 
@@ -239,7 +249,7 @@ def impedance_fits(data: Sequence[ImpedanceData], spectra: Sequence[dict[str, np
     """:class:`ImpedanceFit` of every record at the model values ``spectra``."""
     out = []
     for d, s in zip(data, spectra):
-        res, nrmse, rel = {}, {}, {}
+        res, nrmse, rel, worst, where = {}, {}, {}, {}, {}
         for c in d.channels:
             mk = d.masks[c]
             r = np.where(mk, s[c] - d.data[c], np.nan + 0j)
@@ -248,7 +258,10 @@ def impedance_fits(data: Sequence[ImpedanceData], spectra: Sequence[dict[str, np
             span = float(mag.max() - mag.min())
             rms = float(np.sqrt(np.mean(np.abs(r[mk]) ** 2)))
             nrmse[c] = rms / span if span > 0 else math.inf
-            rel[c] = float(np.sqrt(np.mean(np.abs(r[mk] / d.data[c][mk]) ** 2)))
+            e = np.abs(r[mk] / d.data[c][mk])
+            rel[c] = float(np.sqrt(np.mean(e**2)))
+            k = int(np.argmax(e))
+            worst[c], where[c] = float(e[k]), float(d.record.frequency_Hz[mk][k])
         out.append(ImpedanceFit(d.source, d.record.frequency_Hz, dict(d.data), dict(s), res, nrmse, rel,
-                                dict(d.noise)))
+                                dict(d.noise), worst, where))
     return out
