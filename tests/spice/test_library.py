@@ -101,6 +101,27 @@ def test_library_spice3_dialect_and_floating_return_match_ngspice_dialect(tmp_pa
 
 
 @needs_ngspice
+@pytest.mark.parametrize("effects", [(), LINEAR_EFFECTS], ids=["plain", "linear-effects"])
+def test_library_ac_analysis_matches_native_frequency_response(tmp_path, effects):
+    """ngspice .ac of the element: Z and tip/V equal the native frequency response; all modes kept: exact
+    (achieved 2e-13, 2e-14); default: truncation error 3.4e-5 of |tip/V| up to 100 Hz."""
+    from pyactuator.solvers.frequency import frequency_response
+    from pyactuator.spice import get_backend
+
+    model = ActuatorModel(_params(), effects)
+    disc = model.discretise(CELLS)
+    for modes, tol in ((disc.beam.modes[0].size, 1e-12), (None, 3e-4)):
+        (tmp_path / "act.lib").write_text(library_text(disc, "IPA", modes=modes))
+        deck = (f"ac\n.include {tmp_path / 'act.lib'}\nVin clamp 0 DC 0 AC 1\nXact clamp 0 tip IPA\n"
+                ".ac dec 10 0.1 1e4\n.end\n")
+        res = get_backend("subprocess").run(deck, ["v(tip)", "i(vin)"])
+        nat = frequency_response(model, res.scale, cells=CELLS)
+        assert np.abs(1 / (-res["i(vin)"]) / nat.impedance_ohm - 1).max() < 2e-12
+        err = np.abs(res["v(tip)"] / (1e6 * nat.tip_per_volt_m_V) - 1)
+        assert err[res.scale <= (1e4 if modes else 100.0)].max() < tol, (modes, err.max())
+
+
+@needs_ngspice
 def test_library_static_tip_is_the_closed_form(tmp_path):
     """Equal charge in every cell: tip = kappa L^2 / 2 with kappa = 2 alpha rho / h (DC operating point)."""
     params = _params()
