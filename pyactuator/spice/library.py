@@ -174,6 +174,21 @@ def modal_analogue(disc: Discretisation, modes: int | None = None, cutoff_Hz: fl
                          tuple((c.name, c.node) for c in caps), mode_w, direct_w)
 
 
+def _as_discretisation(obj, cells: int, layout: str) -> Discretisation:
+    """``obj`` if a Discretisation, else the ActuatorModel / ActuatorParameters discretised."""
+    from pyactuator.model.actuator import ActuatorModel
+    from pyactuator.model.parameters import ActuatorParameters
+
+    if isinstance(obj, Discretisation):
+        return obj
+    if isinstance(obj, ActuatorParameters):
+        obj = ActuatorModel(obj)
+    if not isinstance(obj, ActuatorModel):
+        raise ParameterError(f"library element: need a Discretisation, ActuatorModel or ActuatorParameters, "
+                             f"not {type(obj).__name__}")
+    return obj.discretise(cells, layout)
+
+
 def _check_name(name: str) -> str:
     if not isinstance(name, str) or not _NAME_RE.match(name):
         raise ParameterError(f"subckt name {name!r}: must be a SPICE identifier (letters, digits, _; "
@@ -214,19 +229,24 @@ def _mode_lines(j: int, analogue: ModalAnalogue) -> list[str]:
     return lines
 
 
-def library_text(disc: Discretisation, name: str = "ACTUATOR", modes: int | None = None,
-                 cutoff_Hz: float | None = None) -> str:
+def library_text(disc, name: str = "ACTUATOR", modes: int | None = None, cutoff_Hz: float | None = None,
+                 cells: int = 10, layout: str = "centred") -> str:
     """Text of the library file: one ``.subckt NAME clamp ret tip`` (see the module docstring).
 
     Args:
-        disc: the N-cell actuator (every linear effect is represented).
+        disc: the N-cell actuator, a :class:`~pyactuator.model.actuator.Discretisation` (every
+            linear effect is represented), or an ``ActuatorModel`` / ``ActuatorParameters``
+            discretised here with ``cells`` and ``layout``.
         name: subcircuit name, a SPICE identifier.
         modes, cutoff_Hz: which beam modes are kept dynamically (:func:`modal_analogue`).
+
+    >>> text = library_text(ActuatorModel(preset("paper-9375x2000x200")), "IPA", cells=10)
 
     Raises:
         ParameterError: bad name, bad mode selection, or a non-linear effect.
     """
     _check_name(name)
+    disc = _as_discretisation(disc, cells, layout)
     an = modal_analogue(disc, modes, cutoff_Hz)
     ckt = disc.circuit
     lag = f", strain lag {an.lag_s:.6g} s" if an.lag_s is not None else ""
