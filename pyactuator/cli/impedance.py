@@ -6,8 +6,16 @@ import argparse
 
 import numpy as np
 
-from pyactuator.cli.common import add_model_args, check_outputs, model_from_args, positive_float, positive_int
+from pyactuator.cli.common import (
+    add_model_args,
+    check_outputs,
+    model_from_args,
+    nonneg_float,
+    positive_float,
+    positive_int,
+)
 from pyactuator.errors import ParameterError
+from pyactuator.solvers import PORTS
 from pyactuator.solvers.frequency import FREQUENCY_SOLVERS
 from pyactuator.spice import BACKENDS
 
@@ -30,6 +38,11 @@ def register(sub) -> None:
                    help="number of frequencies, log-spaced, both ends included (default 61: 10 per decade)")
     p.add_argument("--solver", choices=FREQUENCY_SOLVERS, default="native",
                    help="native (default, exact) or ngspice (.ac analysis of the netlist)")
+    p.add_argument("--port", choices=PORTS, default="mse",
+                   help="coupling port: mse (the paper's modulated source, default) or tf (energy-consistent "
+                   "transformer: the beam's motion feeds back into Z; native only)")
+    p.add_argument("--sensor-time", type=nonneg_float, default=0.0, metavar="S",
+                   help="first-order displacement sensor lag applied to the tip columns [s] (default 0: none)")
     p.add_argument("--backend", choices=sorted(BACKENDS), default="subprocess",
                    help="ngspice backend for --solver ngspice (default subprocess: ngspice -b)")
     p.add_argument("--out", "-o", required=True, metavar="Z.csv", help="impedance CSV to write")
@@ -56,7 +69,8 @@ def run_impedance(args: argparse.Namespace) -> int:
 
     f = frequencies_from_args(args)
     model = model_from_args(args)
-    resp = frequency_response(model, f, args.cells, args.layout, args.solver, backend=args.backend)
+    resp = frequency_response(model, f, args.cells, args.layout, args.solver, backend=args.backend,
+                              sensor_time_s=args.sensor_time, port=args.port)
     write_impedance_csv(args.out, resp, resp.meta)
     print(f"wrote {args.out}: {f.size} frequencies {f[0]:.4g} .. {f[-1]:.4g} Hz ({resp.solver}, {resp.cells} cells)")
     print("  " + summary(resp))

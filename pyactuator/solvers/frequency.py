@@ -24,6 +24,10 @@ transfer function here and are refused.  An optional first-order displacement se
 Cost: one eigendecomposition of the circuit (O(N^3), shared with the beam's banded one), then
 O(N^2) per frequency; N = 1000 cells and 200 frequencies take about a second.
 
+``port="tf"`` solves the energy-consistent transformer coupling instead
+(:func:`pyactuator.solvers.transformer.tf_state_space`; the back-coupling is not block
+triangular, so one dense LU solve per frequency, for N up to about 100).
+
 ``solver="ngspice"`` takes the circuit part from ngspice's ``.ac`` analysis of the same netlist
 (:mod:`pyactuator.spice.ac`) and carries ngspice's complex cell charges through the same beam
 map (step 3), as the co-simulation does in the time domain.
@@ -80,11 +84,14 @@ class FrequencyResponse:
     @property
     def meta(self) -> dict:
         """What made the response, as the ``# key = value`` metadata of the CSV files
-        (``parameters``, ``cells``, ``layout``, ``coupling``, ``effects``, ``solver``, ``sensor_time_s``)."""
+        (``parameters``, ``cells``, ``layout``, ``coupling``, ``effects``, ``solver``; ``port`` when
+        ``tf``, ``sensor_time_s`` when > 0)."""
         i = self.info
         meta = {"parameters": i.get("model", ""), "cells": self.cells, "layout": i.get("layout", ""),
                 "coupling": i.get("coupling", ""), "effects": ",".join(i.get("effects", ())) or "none",
                 "solver": self.solver}
+        if i.get("port", "mse") != "mse":
+            meta["port"] = i["port"]
         if i.get("sensor_time_s"):
             meta["sensor_time_s"] = repr(float(i["sensor_time_s"]))
         return meta
@@ -219,6 +226,38 @@ def _native(disc: Discretisation, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return _inverse(current), tip
 
 
+def _transformer(disc: Discretisation, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Z, tip / V) of the TF-coupled state equations (:func:`pyactuator.solvers.transformer.tf_state_space`).
+
+    With x_dc = -A^-1 B the DC state, x(omega) = x_dc - j omega (j omega I - A)^-1 x_dc: one LU
+    solve per frequency, and the current's DC part apart as in :func:`_native`.
+    """
+    from scipy.linalg import lu_factor, lu_solve, solve
+
+    from pyactuator.solvers.transformer import coupling_voltage_map, tf_state_space
+
+    A, B, _ = tf_state_space(disc)
+    ns, nb, nx = len(disc.mna.state_nodes), beam_dofs_of(disc), A.shape[0]
+    node_v = np.hstack([np.eye(ns), np.zeros((ns, nx - ns))]) + coupling_voltage_map(disc)   # node voltages
+    R, D = disc.electrical_readouts()["current_A"]
+    r = R[0] @ node_v
+    x_dc = -solve(A, B)
+    dc = D[0] + r @ x_dc if has_dc_path(disc.circuit) else 0.0
+    current = np.empty(f.size, dtype=complex)
+    tip = np.empty(f.size, dtype=complex)
+    eye = np.eye(nx)
+    for k, w in enumerate(2.0 * np.pi * f):
+        y = lu_solve(lu_factor(1j * w * eye - A), x_dc.astype(complex))
+        current[k] = dc - 1j * w * (r @ y)
+        tip[k] = x_dc[ns + nb - 1] - 1j * w * y[ns + nb - 1]          # v_N, the last beam displacement
+    return _inverse(current), tip
+
+
+def beam_dofs_of(disc: Discretisation) -> int:
+    """Number of beam DOFs (displacements) in the state vector."""
+    return int(np.asarray(disc.beam.mass_diagonal).size)
+
+
 def has_dc_path(ckt) -> bool:
     """True when a resistor joins a node to ground (leakage): the circuit conducts at DC."""
     return any(GROUND in (r.n1, r.n2) for r in ckt.resistors)
@@ -233,7 +272,8 @@ def _inverse(current: np.ndarray) -> np.ndarray:
 
 
 def frequency_response(model, frequency_Hz, cells: int = 10, layout: str = "centred", solver: str = "native",
-                       backend: str = "subprocess", sensor_time_s: float = 0.0) -> FrequencyResponse:
+                       backend: str = "subprocess", sensor_time_s: float = 0.0, port: str = "mse"
+                       ) -> FrequencyResponse:
     """Clamp impedance and tip displacement per volt of ``model`` at ``frequency_Hz`` [Hz].
 
     ``model``: an :class:`~pyactuator.model.actuator.ActuatorModel` (its effects and coupling
@@ -241,11 +281,18 @@ def frequency_response(model, frequency_Hz, cells: int = 10, layout: str = "cent
     :class:`~pyactuator.model.actuator.Discretisation` (then ``cells`` and ``layout`` are its own).
     ``solver``: ``native`` (exact, module doc) or ``ngspice`` (``.ac`` analysis of the netlist,
     backend ``subprocess`` or ``pyspice``).  ``sensor_time_s``: first-order displacement sensor
-    lag [s] applied to the tip (0 = none).  Frequencies must be >= 0 Hz (0 is the DC limit
-    except for an open circuit: then Z = inf).  Raises ParameterError for non-linear effects.
+    lag [s] applied to the tip (0 = none).  ``port``: ``mse`` (the paper's one-way coupling) or
+    ``tf`` (the energy-consistent transformer of :mod:`pyactuator.solvers.transformer`, whose
+    back-coupling puts the beam's motion into Z; one dense solve per frequency, for N up to about
+    100, native only).  Frequencies must be >= 0 Hz (0 is the DC limit except for an open
+    circuit: then Z = inf).  Raises ParameterError for non-linear effects.
     """
     if solver not in FREQUENCY_SOLVERS:
         raise ParameterError(f"solver = {solver!r}: unknown; allowed: {', '.join(FREQUENCY_SOLVERS)}")
+    if port not in ("mse", "tf"):
+        raise ParameterError(f"port = {port!r}: unknown; allowed: mse, tf")
+    if port == "tf" and solver != "native":
+        raise ParameterError("port 'tf' is one linear system solved natively; use solver 'native'")
     if not (math.isfinite(sensor_time_s) and sensor_time_s >= 0):
         raise ParameterError(f"sensor_time_s = {sensor_time_s!r}: must be a finite number >= 0 [s]")
     f = _checked_frequencies(frequency_Hz)
@@ -254,8 +301,8 @@ def frequency_response(model, frequency_Hz, cells: int = 10, layout: str = "cent
     t0 = time.perf_counter()
     with np.errstate(divide="ignore", invalid="ignore"):
         if solver == "native":
-            z, tip = _native(disc, f)
-            info = {}
+            z, tip = _native(disc, f) if port == "mse" else _transformer(disc, f)
+            info = {"port": port}
         else:
             z, tip, info = _ngspice(disc, f, backend)
     if sensor_time_s > 0:

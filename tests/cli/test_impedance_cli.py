@@ -41,6 +41,16 @@ def test_writes_the_impedance_csv_and_plot(tmp_path, capsys, paper):
     assert not list(tmp_path.glob(".*tmp*"))                      # no temporary file left behind
 
 
+def test_transformer_port_and_sensor_time(tmp_path, paper):
+    out = tmp_path / "tf.csv"
+    assert main(["impedance", "--preset", PRESET, "--cells", "4", "--fmin", "1", "--fmax", "100", "--points", "3",
+                 "--port", "tf", "--sensor-time", "0.002", "--out", str(out)]) == 0
+    meta, _, data = read(out)
+    assert meta["port"] == "tf" and meta["sensor_time_s"] == "0.002"
+    api = frequency_response(paper, log_frequencies(1.0, 100.0, 3), 4, sensor_time_s=0.002, port="tf")
+    assert np.array_equal(data[:, 3] + 1j * data[:, 4], api.tip_per_volt_m_V)
+
+
 @needs_ngspice
 def test_ngspice_solver(tmp_path):
     nat, spi = tmp_path / "n.csv", tmp_path / "s.csv"

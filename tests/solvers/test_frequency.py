@@ -10,6 +10,8 @@ Measured when written (N = cells, relative errors, max over 1 mHz .. 1 kHz):
 * modal solution vs a dense solve of (j omega I - A) x = B on the state equations: 2e-11 (Z), 2e-9 (tip);
 * tip / V at 0 Hz vs the static cantilever alpha C L / (w h^2): 2e-14 (with leakage: its divider, 2e-14);
   every linear effect at once vs the end of a 600 s native step: 1e-15;
+* a 100 Hz sine in the time-domain solvers (native mse, transformer tf), after the transients: Z and tip / V
+  to 6e-13 and 8e-14 (tf: 2e-11) once the sampled drive's sinc^2 factor is applied;
 * |tip / V| peak (damping / 100) vs the discrete first mode: 1.7e-5; Richardson-extrapolated in N
   (N = 40, 80) vs the Euler-Bernoulli closed form: 3e-5.
 """
@@ -22,11 +24,12 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq, minimize_scalar
 
-from pyactuator import StepWave
+from pyactuator import SineWave, StepWave
 from pyactuator.errors import ParameterError
 from pyactuator.model.actuator import ActuatorModel, beam_displacement_operator
 from pyactuator.solvers.frequency import FrequencyResponse, frequency_response, log_frequencies
 from pyactuator.solvers.native import NativeSolver
+from pyactuator.solvers.transformer import TFCoupling
 
 F = np.logspace(-3, 3, 25)
 LINEAR_EFFECTS = ("leakage", "surface_resistance", "contact_resistance", "ion_diffusion", "strain_lag")
@@ -152,6 +155,63 @@ def test_low_frequency_limit_equals_a_long_time_domain_step(paper):
     assert abs(resp.tip_per_volt_m_V[0].imag) == 0.0
     assert resp.tip_per_volt_m_V[0].real == pytest.approx(tip_end, rel=1e-13)
     assert 1.0 / resp.impedance_ohm[0].real == pytest.approx(out["current_A"][0, -1], rel=1e-13)
+
+
+def steady_state_phasors(solver, f_Hz, periods, per_period):
+    """Complex amplitudes (sin -> real part, cos -> imaginary part) of the clamp current and the tip
+    over the last 4 periods of a 1 V sine drive started at rest, from the time-domain solver."""
+    t = np.arange(periods * per_period + 1) / (f_Hz * per_period)
+    out = solver.response(SineWave(1.0, f_Hz, points_per_period=per_period), t, ["current_A", "tip_displacement_m"])
+    last = t >= t[-1] - 4 / f_Hz - 1e-12
+    basis = np.column_stack([np.sin(2 * np.pi * f_Hz * t[last]), np.cos(2 * np.pi * f_Hz * t[last])])
+    phasor = {}
+    for name in ("current_A", "tip_displacement_m"):
+        a, b = np.linalg.lstsq(basis, out[name][0][last], rcond=None)[0]
+        phasor[name] = a + 1j * b
+    return phasor
+
+
+@pytest.mark.parametrize("port", ["mse", "tf"])
+def test_sine_steady_state_of_the_time_domain_solvers_equals_the_response(paper, port):
+    """The native (mse) and transformer (tf) time-domain solvers, driven by a 100 Hz sine until the
+    transients have died out, give Z and tip / V.  Their drive is the sine sampled 2000 times a period
+    and linear in between, whose fundamental is sinc^2(1 / 2000) of the sine's (the linear
+    interpolation's transfer), so the dynamic responses carry that factor; the resistive feedthrough
+    of the current (the clamp current's direct term) sees the samples only.  What remains, O(1/2000^4),
+    is the harmonics of the interpolation aliased onto the samples.  Fast time constants (C / 1000,
+    quick diffusion and lag) keep the run to 40 periods."""
+    p = paper.replace(capacitance_F=paper.electrochemical.capacitance_F / 1000, sheet_resistance_ohm_sq=20.0)
+    effects = ["leakage", "contact_resistance"]
+    if port == "mse":
+        p = p.with_effect_parameters("ion_diffusion", diffusion_capacitance_F=1e-6, diffusion_time_s=0.01)
+        p = p.with_effect_parameters("strain_lag", strain_lag_time_s=2e-3)
+        effects += ["ion_diffusion", "strain_lag"]
+    disc = ActuatorModel(p, effects).discretise(8)
+    f, per_period = 100.0, 2000
+    resp = frequency_response(disc, [f], port=port)
+    solver = NativeSolver(disc) if port == "mse" else TFCoupling(disc)
+    got = steady_state_phasors(solver, f, 40, per_period)
+    foh = np.sinc(1.0 / per_period) ** 2
+    direct = disc.electrical_readouts()["current_A"][1][0]
+    current = direct + (1.0 / resp.impedance_ohm[0] - direct) * foh
+    err_i = abs(got["current_A"] / current - 1)
+    err_tip = abs(got["tip_displacement_m"] / (resp.tip_per_volt_m_V[0] * foh) - 1)
+    print(f"{port}: current {err_i:.2e}, tip {err_tip:.2e}")
+    assert err_i < 1e-11
+    assert err_tip < 3e-10
+
+
+def test_transformer_back_coupling_is_small_and_vanishes_at_dc(paper):
+    """The TF port feeds the beam's moment back as a voltage: Z changes by parts in 1e9 around the
+    resonance and not at all at 0 Hz (a free beam under active curvature carries no moment)."""
+    p = paper.replace(sheet_resistance_ohm_sq=20.0, leakage_resistance_ohm=5000.0)
+    f = np.array([0.0, 1.0, 130.0])
+    mse, tf = frequency_response(p, f, 6), frequency_response(p, f, 6, port="tf")
+    change = np.abs(tf.impedance_ohm / mse.impedance_ohm - 1)
+    assert change[0] < 1e-13 and 0 < change[2] < 6e-8
+    assert abs(tf.tip_per_volt_m_V[0] / mse.tip_per_volt_m_V[0] - 1) < 1e-13
+    with pytest.raises(ParameterError, match="natively"):
+        frequency_response(p, f, 6, solver="ngspice", port="tf")
 
 
 def euler_bernoulli_first_mode_Hz(g, m):
