@@ -77,7 +77,8 @@ LABEL_OFFSET = 1.4        # element label offset from its junction
 
 
 def _fmt_si(v: float, unit: str) -> str:
-    for f, p in ((1e9, "G"), (1e6, "M"), (1e3, "k"), (1.0, ""), (1e-3, "m"), (1e-6, "u"), (1e-9, "n"), (1e-12, "p")):
+    for f, p in ((1e9, "G"), (1e6, "M"), (1e3, "k"), (1.0, ""), (1e-3, "m"), (1e-6, "\u00b5"), (1e-9, "n"),
+                 (1e-12, "p")):
         if abs(v) >= f:
             return f"{v / f:.3g} {p}{unit}"
     return f"{v:.3g} {unit}"
@@ -213,8 +214,14 @@ class _Assembly:
         p = np.mean([npos[n] for n in ends], axis=0)
         horizontal = abs(npos[r.n1][1] - npos[r.n2][1]) < 1e-9
         jp = (float(p[0]), float(p[1])) if not horizontal or npos[r.n1][0] != npos[r.n2][0] else (p[0], p[1] - 1)
+        # a resistor from a node shared by many cells (the clamp without sheet resistance): its junction
+        # sits above its cell, not half-way along the fan, and its label below-right, clear of the fan
+        fan = not horizontal and abs(npos[r.n1][0] - npos[r.n2][0]) > 0.3
+        if fan:
+            jp = (float(npos[r.n2][0]), float(p[1]))
         bg.add(f"1:{r.name}", "1", domain="electrical", cell=cell, pos=jp)
-        rp = (jp[0], jp[1] + 0.9) if horizontal else (jp[0] + LABEL_OFFSET, jp[1])
+        rp = ((jp[0], jp[1] + 0.9) if horizontal else
+              (jp[0] + 0.75 * LABEL_OFFSET, jp[1] - 0.55) if fan else (jp[0] + LABEL_OFFSET, jp[1]))
         bg.add(f"R:{r.name}", "R", value=r.R_ohm, unit="ohm", label=label, domain="electrical", cell=cell,
                members=(r.name,), pos=rp)
         bg.bond(f"0:{r.n1}", f"1:{r.name}", f"u({r.n1})", f"i({r.name})")
@@ -265,7 +272,7 @@ class _Assembly:
             bg.add(f"1:v{i}", "1", domain="mechanical", cell=cell, pos=(x_i, ym - 4))
             bg.add(f"I:m{i}", "I", value=m_i, unit="kg", label=f"I: {_fmt_si(m_i * 1e3, 'g')}", domain="mechanical",
                    cell=cell, pos=(x_i - 0.9, ym - 5.4))
-            bg.add(f"R:d{i}", "R", value=r_i, unit="N s/m", label=f"R: {r_i:.3g}", domain="mechanical",
+            bg.add(f"R:d{i}", "R", value=r_i, unit="N s/m", label=f"R: {_fmt_si(r_i, 'N s/m')}", domain="mechanical",
                    cell=cell, pos=(x_i + 0.9, ym - 5.4))
             bg.bond(f"1:v{i}", f"I:m{i}", f"F_I{i}", f"v{i}dot")
             bg.bond(f"1:v{i}", f"R:d{i}", f"F_d{i}", f"v{i}dot")
@@ -280,7 +287,7 @@ class _Assembly:
             xj = self.xnode(j)
             comp = dx * self.weights[j] / self.EI
             bg.add(f"0:M{j}", "0", domain="mechanical", cell=cell, pos=(xj, ym - 2))
-            bg.add(f"C:k{j}", "C", value=comp, unit="rad/(N m)", label=f"C: {comp:.3g}", domain="mechanical",
+            bg.add(f"C:k{j}", "C", value=comp, unit="rad/(N m)", label=f"C: {comp:.3g} rad/(N m)", domain="mechanical",
                    cell=cell, pos=(xj + LABEL_OFFSET, ym - (1 if self.port == "mse" else 2)))
             if self.port == "mse":
                 self._add_effort_source(j, cell, xj, ym, lag_of_cell)
@@ -290,7 +297,7 @@ class _Assembly:
                 i = int(i)
                 name = f"TF:j{j}v{i}"
                 n = float(rotation_rate[j, i])
-                bg.add(name, "TF", value=n, unit="rad/m", label=f"TF: {rotation_rate[j, i]:.3g}",
+                bg.add(name, "TF", value=n, unit="rad/m", label=f"TF: {rotation_rate[j, i]:.3g} rad/m",
                        domain="mechanical", cell=cell, pos=(0.5 * (xj + self.xnode(i)), ym - 3 - 0.45 * (i - j)))
                 bg.bond(f"1:v{i}", name, f"F{i}<-M{j}", f"v{i}dot")
                 bg.bond(name, f"0:M{j}", f"M{j}", f"dpsi{j}/dt part")
@@ -330,7 +337,7 @@ class _Assembly:
                     modulus = -c * dx * self.weights[j] * self.cell_to_node[j, k]
                     name = f"TF:c{node}j{j}"
                     xq = self.npos[node][0]
-                    bg.add(name, "TF", value=modulus, unit="rad/C", label=f"TF: {modulus:.3g}", domain="coupling",
+                    bg.add(name, "TF", value=modulus, unit="rad/C", label=f"TF: {modulus:.3g} rad/C", domain="coupling",
                            cell=k, pos=(0.5 * (xq + self.xnode(j)), ym + 0.6 - 0.5 * (j - k)))
                     bg.bond(f"1:q{node}", name, f"-n M{j}", f"dq({node})/dt")
                     bg.bond(name, f"0:M{j}", f"M{j}", f"-dpsi_a{j}/dt")

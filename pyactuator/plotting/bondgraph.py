@@ -72,10 +72,12 @@ def _draw_bond(ax, bg, b, pos, fontsize: float) -> None:
 def _draw_labels(ax, bg, fontsize: float) -> None:
     """Element labels (junctions coloured by domain, word subsystems boxed) and lag blocks."""
     for el in bg.elements.values():
-        box = dict(boxstyle="round,pad=0.3", fc="white", ec="k") if el.kind == "word" else None
+        # a white ground under every label: bonds that pass behind it do not cross its text
+        box = (dict(boxstyle="round,pad=0.3", fc="white", ec="k") if el.kind == "word" else
+               dict(boxstyle="round,pad=0.08", fc="white", ec="none", alpha=0.9))
         ax.text(el.pos[0], el.pos[1], el.display(), fontsize=fontsize if el.kind != "word" else fontsize + 3,
                 ha="center", va="center", color=DOMAIN_COLOURS.get(el.domain, "k") if el.kind in ("0", "1") else "k",
-                bbox=box)
+                bbox=box, zorder=3)
     for s in bg.signals.values():
         ax.text(s.pos[0], s.pos[1], f"lag\n{s.tau_s:.2g} s", fontsize=fontsize, ha="center", va="center",
                 bbox=dict(boxstyle="square,pad=0.2", fc="white", ec="gray", ls="--"))

@@ -68,3 +68,29 @@ def test_refuses_a_graph_without_layout():
     bg.add("Se", "Se")
     with pytest.raises(ParameterError, match="layout position"):
         bond_graph_plot(bg)
+
+
+def _distance_to_segment(p, a, b) -> float:
+    p, a, b = (np.asarray(v, float) for v in (p, a, b))
+    d = b - a
+    s = np.clip(np.dot(p - a, d) / np.dot(d, d), 0.0, 1.0) if np.dot(d, d) else 0.0
+    return float(np.hypot(*(p - (a + s * d))))
+
+
+def test_paper_graph_at_ten_cells_is_readable():
+    """Every element label carries its unit; no electrical R or C label sits on a bond that does not
+    end at it (the fan of bonds from the clamp passes above the cells' junctions)."""
+    disc = pa.ActuatorModel(pa.preset("paper-9375x2000x200")).discretise(10)
+    bg = build_bond_graph(disc)
+    units = {"R": ("ohm", "N s/m"), "C": ("F", "rad/(N m)"), "I": ("g",), "TF": ("rad/m", "rad/C")}
+    for el in bg.elements.values():
+        if el.kind in units:
+            assert el.display().endswith(units[el.kind]), el.display()
+    for name, el in bg.elements.items():
+        if el.domain != "electrical" or el.kind not in ("R", "C"):
+            continue
+        for b in bg.bonds:
+            if name in (b.tail, b.head):
+                continue
+            gap = _distance_to_segment(el.pos, bg.elements[b.tail].pos, bg.elements[b.head].pos)
+            assert gap > 0.3, (el.display(), b.tail, b.head, gap)
