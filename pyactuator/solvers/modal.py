@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["phi_functions", "step_coefficients", "linear_knots", "ModalSystem",
-           "diagonalise_cascade", "Block"]
+           "diagonalise_cascade", "Block", "cluster_nodes", "cluster_error_factor"]
 
 _LFILTER_MIN_RUN = 24
 #: The input replaced by its chords between knots deviates from it by at most this
@@ -492,6 +492,32 @@ def _filter_run(Z, X, rs, re, p, g0, g1) -> None:
         x = X[0 if shared else j, rs:re + 1]
         zi = [Z[j, rs] - g1[j] * x[0]]
         Z[j, rs:re + 1] = lfilter([g1[j], g0[j]], [1.0, -p[j]], x, zi=zi)[0]
+
+
+def cluster_nodes(lower: float, upper: float, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Chebyshev nodes of a rate cluster and the Lagrange basis in the scaled variable.
+
+    For decay rates ``mu`` in [lower, upper] (1/s) returns ``(x, A)``: the ``count`` nodes
+    ``x_i = c + h cos((2i + 1) pi / (2 count))`` (c the centre, h the half width) and the
+    coefficients ``A`` (count x count) of the Lagrange polynomials in ``s = (mu - c) / h``:
+    ``l_i(mu) = sum_k A[k, i] s^k`` (``l_i(x_m) = delta_im``).  Interpolating ``e^{-mu t}``
+    at these nodes errs by at most :func:`cluster_error_factor` once integrated over t.
+    """
+    c, h = 0.5 * (lower + upper), 0.5 * (upper - lower)
+    u = np.cos((2 * np.arange(count) + 1) * np.pi / (2 * count))
+    return c + h * u, np.linalg.inv(np.vander(u, count, increasing=True))
+
+
+def cluster_error_factor(lower: float, upper: float, count: int) -> float:
+    """Bound [s] of ``int_0^inf |e^{-mu t} - sum_i l_i(mu) e^{-x_i t}| dt`` for every mu in
+    [lower, upper] (:func:`cluster_nodes`, ``lower > 0``).
+
+    Chebyshev interpolation of ``f(mu) = e^{-mu t}`` at ``count`` nodes errs by at most
+    ``max |f^(count)| / count! * 2 (h / 2)^count = 2 t^count e^{-lower t} (h / 2)^count / count!``
+    (h the half width); integrated over t >= 0 this is ``2 (h / 2)^count / lower^(count + 1)``.
+    """
+    h = 0.5 * (upper - lower)
+    return 2.0 * (0.5 * h) ** count / lower ** (count + 1)
 
 
 def diagonalise_cascade(blocks: list[Block], min_gap: float = 1e-9) -> ModalSystem:

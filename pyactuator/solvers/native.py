@@ -19,6 +19,7 @@ per evaluation, always with the same drive and output times.
 from __future__ import annotations
 
 import contextlib
+import functools
 import time
 from dataclasses import dataclass
 from functools import cached_property
@@ -32,7 +33,14 @@ from pyactuator.model.actuator import (
     beam_slope_operator,
 )
 from pyactuator.model.waveforms import Waveform
-from pyactuator.solvers.modal import Block, ModalSystem, diagonalise_cascade, linear_knots
+from pyactuator.solvers.modal import (
+    Block,
+    ModalSystem,
+    cluster_error_factor,
+    cluster_nodes,
+    diagonalise_cascade,
+    linear_knots,
+)
 from pyactuator.solvers.solution import Solution
 from pyactuator.solvers.threads import single_blas_thread
 
@@ -153,6 +161,7 @@ class _Readout:
     block: int
     R: np.ndarray         # rows over the block's coordinates
     D: np.ndarray         # coefficient of V per row
+    extra: tuple = ()     # further (block, rows) terms of the same outputs (static corrections)
 
 
 class NativeSolver:
@@ -163,13 +172,16 @@ class NativeSolver:
     :class:`pyactuator.solvers.nonlinear.NonlinearSolver`.
     """
 
-    def __init__(self, disc: Discretisation):
+    def __init__(self, disc: Discretisation, truncate: bool | str = "auto"):
         if not (disc.model.has_linear_dynamics and disc.circuit.is_linear):
             raise SimulationError(
                 "the modal native solver needs linear state equations; effects "
                 + ", ".join(e.name for e in disc.model.effects if not e.has_linear_dynamics)
                 + " need pyactuator.solvers.nonlinear.NonlinearSolver (Simulation picks it automatically)")
         self.disc = disc
+        if truncate not in ("auto", True, False):
+            raise ParameterError(f"truncate = {truncate!r}: use 'auto', True or False")
+        self.truncate = disc.cells >= TRUNCATE_MIN_CELLS if truncate == "auto" else truncate
         t0 = time.perf_counter()
         with _blas_limit(disc):
             self._build()
@@ -177,21 +189,20 @@ class NativeSolver:
 
     # ------------------------------------------------------------------ assembly
     def _build(self) -> None:
-        from scipy.linalg import eigh
-
         d = self.disc
-        mna = d.mna
-        mu, phi_e = eigh(mna.G_eff, np.diag(mna.C_s))
-        self.electrical_rates_1_s = mu
-        blocks = [Block(-mu.astype(complex), (phi_e.T @ mna.b_eff)[:, None].astype(complex), {})]
-        readouts = {name: _Readout(0, R @ phi_e, D) for name, (R, D) in d.electrical_readouts().items()}
-        readouts["state_V"] = _Readout(0, phi_e, np.zeros(len(mna.state_nodes)))
-        charge_from_block0 = d.charge_map @ phi_e                       # q (N) from block-0 coords
-        mech_blocks, mech_readouts = mechanical_blocks(d, source=(0, charge_from_block0), first=1)
+        ladder = reduced_ladder(d) if self.truncate else None
+        self.ladder = ladder if ladder is not None else full_ladder(d)
+        self.electrical_rates_1_s = self.ladder.rates
+        blocks = [Block(-self.ladder.rates.astype(complex), self.ladder.b[:, None].astype(complex), {})]
+        charge_from_block0 = self.ladder.charge_map @ self.ladder.phi        # q (N) from block-0 coords
+        self.beam_reduction = reduced_beam(d, self.ladder) if self.truncate else None
+        mech_blocks, mech_readouts = mechanical_blocks(d, source=(0, charge_from_block0), first=1,
+                                                       beam_modes=self.beam_reduction)
         self.blocks = blocks + mech_blocks
-        self.readouts = {**readouts, **mech_readouts}
+        self.readouts = _ElectricalReadouts(d, self.ladder, mech_readouts)
         self.system: ModalSystem = diagonalise_cascade(self.blocks)
-        self.mechanical_omega_rad_s = d.beam.modes[0]
+        self.mechanical_omega_rad_s = (d.beam.modes[0] if self.beam_reduction is None
+                                       else self.beam_reduction.omega)
 
     @cached_property
     def _output_cache(self) -> dict:
@@ -204,7 +215,10 @@ class NativeSolver:
             rows, ds, slices, at = [], [], [], 0
             for n in names:
                 r = self.readouts[n]
-                rows.append(self.system.readout(r.block, r.R))
+                row = self.system.readout(r.block, r.R)
+                for blk, R in r.extra:
+                    row = row + self.system.readout(blk, R)
+                rows.append(row)
                 ds.append(r.D)
                 slices.append(slice(at, at + r.R.shape[0]))
                 at += r.R.shape[0]
@@ -243,8 +257,8 @@ class NativeSolver:
             info={"setup_time_s": self.setup_time_s, "solve_time_s": time.perf_counter() - t0})
 
 
-def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | None, first: int
-                      ) -> tuple[list[Block], dict[str, "_Readout"]]:
+def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | None, first: int,
+                      beam_modes: "BeamReduction | None" = None) -> tuple[list[Block], dict[str, "_Readout"]]:
     """Blocks of the charge -> curvature -> beam chain, numbered from ``first``.
 
     ``source = (block, Q)`` feeds the cell charges q = Q z_block from an earlier block (the
@@ -254,6 +268,8 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
     ``slope_rate_rad_s`` (centreline slope dv/dx at the nodes and its rate, for output
     non-linearities).  The beam may be any discretisation with the :class:`Beam` interface
     (its DOFs are read through ``displacement_operator`` / ``slope_operator``).
+    ``beam_modes`` (:func:`reduced_beam`, native solver only) keeps its slow modes and adds
+    the others as the residual static response to the curvature.
     """
     n = disc.cells
     c = disc.curvature_per_charge
@@ -268,20 +284,27 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
         return np.zeros((matrix.shape[0], 1), complex), {blk: (matrix @ Q).astype(complex)}
 
     tau = disc.strain_lag_s
+    lag_index = None
     if tau is not None:
         B, cpl = fed(np.eye(n) * (c / tau))
         blocks.append(Block(np.full(n, -1.0 / tau, dtype=complex), B, cpl))
         lag_index = first
         readouts["kappa_1_m"] = _Readout(lag_index, np.eye(n), np.zeros(n))
     beam = disc.beam
-    omega, phi_m = beam.modes
+    if beam_modes is None:
+        omega, phi_m = beam.modes
+        force_per_kappa = phi_m.T @ beam.active_force_operator @ disc.beam_map       # (nb, N)
+        P = beam_displacement_operator(beam)              # (N+1, DOFs) v_0 .. v_N
+        Sl = beam_slope_operator(beam)                    # (N+1, DOFs) dv/dx at the nodes
+    else:
+        omega, phi_m, force_per_kappa = beam_modes.omega, beam_modes.phi, beam_modes.force
+        P, Sl = beam_modes.displacement, beam_modes.slope
     gamma = beam.decay_rate_1_s
     root = np.sqrt(gamma**2 - omega.astype(complex) ** 2)
     crit = np.abs(root) < 1e-9 * np.maximum(omega, 1.0)
     root = np.where(crit, 1e-6 * omega, root)  # critically damped: split the double root slightly
     lp, lm = -gamma + root, -gamma - root
     gap = (lp - lm)[:, None]
-    force_per_kappa = phi_m.T @ beam.active_force_operator @ disc.beam_map       # (nb, N)
     nb = omega.size
     if tau is not None:
         G = force_per_kappa.astype(complex)
@@ -293,17 +316,47 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
         if source is not None:  # (in co-simulation kappa_a = c q is computed from ngspice's q)
             readouts["kappa_1_m"] = _Readout(source[0], c * source[1], np.zeros(n))
     mech = first + len(blocks) - 1
-    P = beam_displacement_operator(beam)                  # (N+1, DOFs) v_0 .. v_N
-    Sl = beam_slope_operator(beam)                        # (N+1, DOFs) dv/dx at the nodes
-    disp = np.hstack([P @ phi_m, P @ phi_m]).astype(complex)
-    vel = np.hstack([P @ phi_m * lp, P @ phi_m * lm])
-    nv = P.shape[0]
+    Pphi, Sphi = P @ phi_m, Sl @ phi_m
+    disp = np.hstack([Pphi, Pphi]).astype(complex)
+    vel = np.hstack([Pphi * lp, Pphi * lm])
+    nv = Pphi.shape[0]
     readouts["v_m"] = _Readout(mech, disp, np.zeros(nv))
     readouts["vdot_m_s"] = _Readout(mech, vel, np.zeros(nv))
     readouts["tip_displacement_m"] = _Readout(mech, disp[-1:], np.zeros(1))
-    readouts["slope_rad"] = _Readout(mech, np.hstack([Sl @ phi_m, Sl @ phi_m]).astype(complex), np.zeros(nv))
-    readouts["slope_rate_rad_s"] = _Readout(mech, np.hstack([Sl @ phi_m * lp, Sl @ phi_m * lm]), np.zeros(nv))
+    readouts["slope_rad"] = _Readout(mech, np.hstack([Sphi, Sphi]).astype(complex), np.zeros(nv))
+    readouts["slope_rate_rad_s"] = _Readout(mech, np.hstack([Sphi * lp, Sphi * lm]), np.zeros(nv))
+    if beam_modes is not None:
+        _add_static_corrections(readouts, beam_modes, source, c, tau, lag_index)
     return blocks, readouts
+
+
+def _add_static_corrections(readouts: dict, beam_modes: "BeamReduction", source, c: float,
+                            tau: float | None, lag_index: int | None) -> None:
+    """Add the dropped beam modes' residual static response (:class:`BeamReduction`) to the
+    displacement and slope readouts, and its time derivative to their rates.
+
+    The static part is ``S kappa(t)`` (S: rows x cells, per unit cell curvature).  Without
+    strain lag ``kappa = c Q z_0`` (electrical block 0, ``dz_0/dt = -mu z_0 + b V``), so its
+    rate is ``c S Q (-mu z_0 + b V)``; with strain lag kappa is the lag block's state and
+    ``dkappa/dt = (c Q z_0 - kappa) / tau``.
+    """
+    blk, Q = source
+    ops = {"v_m": beam_modes.displacement, "vdot_m_s": beam_modes.displacement,
+           "tip_displacement_m": beam_modes.displacement[-1:], "slope_rad": beam_modes.slope,
+           "slope_rate_rad_s": beam_modes.slope}
+
+    def corrected(name: str, base: _Readout) -> _Readout:
+        S = beam_modes.static(ops[name])                               # (rows, cells)
+        if name in ("vdot_m_s", "slope_rate_rad_s"):
+            if tau is not None:
+                return _Readout(base.block, base.R, base.D, ((blk, (c / tau) * (S @ Q)), (lag_index, -S / tau)))
+            SQ = c * (S @ Q)
+            return _Readout(base.block, base.R, base.D + SQ @ beam_modes.input_b,
+                            ((blk, SQ * -beam_modes.rates[None, :]),))
+        return _Readout(base.block, base.R, base.D, ((lag_index, S),) if tau is not None else ((blk, c * (S @ Q)),))
+
+    for name in ops:
+        readouts[name] = functools.partial(corrected, name, readouts[name])
 
 
 #: Readouts of the beam that an output non-linearity (``transform_deflection``) replaces.
@@ -341,3 +394,363 @@ def deflection_readout_plan(disc: Discretisation, names: list[str]):
         return out
 
     return inner, finish
+
+
+# ---------------------------------------------------------------------- modes that matter
+#: From this many cells on ``NativeSolver(truncate="auto")`` keeps only the modes that matter
+#: (:func:`reduced_ladder`, :func:`reduced_beam`); below it every mode is stepped.
+TRUNCATE_MIN_CELLS = 64
+#: Target of the ladder's stated error bound, relative to the cluster's own DC gain.
+CLUSTER_TOL = 1e-13
+#: Target of the beam's stated truncation bound per unit of the drive's TV(V) / max|V|
+#: (total variation over peak: 9 for the paper's 20 s square wave), relative to the tip's
+#: DC gain: an error below 1e-9 of the peak for drives up to 10 full swings.
+TRUNCATION_TOL = 5e-11
+#: At most this many interpolation nodes stand for the ladder's cluster of fast-settling modes.
+CLUSTER_MAX_NODES = 8
+#: Lanczos starts with this many kept modes (doubled until the bound is met).
+FIRST_KEPT_MODES = 16
+
+
+@dataclass
+class LadderModes:
+    """Electrical modal coordinates of a discretisation: ``v_s = phi z``, ``dz/dt = -rates z + b V``.
+
+    ``phi`` (states x modes) [V per unit z], ``rates`` [1/s], ``b`` (modes) [unit z per V s],
+    ``charge_map`` (cells x states) [F], ``current`` the clamp current readout (row over the
+    states, coefficient of V) or None (then ``Discretisation.electrical_readouts`` is used).
+    ``kept`` true modes come first; the rest (``nodes``) are interpolation nodes of the
+    cluster of fast modes (:func:`reduced_ladder`); ``bound_per_volt(R)`` bounds the error of
+    the readout ``R`` (rows over the states) per volt of max |V| (0 for the full ladder).
+    """
+
+    rates: np.ndarray
+    phi: np.ndarray
+    b: np.ndarray
+    charge_map: np.ndarray
+    current: tuple | None = None
+    kept: int = 0
+    nodes: int = 0
+    factor_s: float = 0.0
+    _perp: object = None
+
+    def bound_per_volt(self, R: np.ndarray) -> np.ndarray:
+        """Per row of ``R``: |error of R v_s| <= this * max |V| (see :func:`reduced_ladder`)."""
+        if self._perp is None:
+            return np.zeros(np.atleast_2d(R).shape[0])
+        project, scale, beta_norm = self._perp
+        X = project(scale[:, None] * np.atleast_2d(R).T)
+        return np.linalg.norm(X, axis=0) * beta_norm * self.factor_s
+
+
+def full_ladder(disc: Discretisation) -> LadderModes:
+    """Every electrical mode: ``G_eff phi = mu C_s phi`` (dense symmetric eigenproblem)."""
+    from scipy.linalg import eigh
+
+    mna = disc.mna
+    mu, phi = eigh(mna.G_eff, np.diag(mna.C_s))
+    return LadderModes(mu, phi, phi.T @ mna.b_eff, disc.charge_map, kept=mu.size)
+
+
+def _nodal_blocks(circuit):
+    """Sparse nodal conductances of ``circuit`` split as MNA does (state nodes first, in
+    :meth:`pyactuator.model.circuit.MNA.from_circuit` order): returns (states, index, C_s,
+    G_ss, G_sa, G_aa, b_s, b_a), or None when a capacitor sits on ground or the clamp."""
+    import scipy.sparse as sp
+
+    caps: dict[str, float] = {}
+    for cap in circuit.capacitors:
+        if cap.node in ("0", "clamp"):
+            return None
+        caps[cap.node] = caps.get(cap.node, 0.0) + cap.C_F
+    nodes = circuit.nodes()
+    state = [n for n in nodes if n in caps]
+    order = state + [n for n in nodes if n not in caps]
+    idx = {n: i for i, n in enumerate(order)}
+    rows, cols, vals, b = [], [], [], np.zeros(len(order))
+    for r in circuit.resistors:
+        g = 1.0 / r.R_ohm
+        for a, other in ((r.n1, r.n2), (r.n2, r.n1)):
+            if a in idx:
+                rows.append(idx[a]); cols.append(idx[a]); vals.append(g)
+                if other in idx:
+                    rows.append(idx[a]); cols.append(idx[other]); vals.append(-g)
+                elif other == "clamp":
+                    b[idx[a]] += g
+    G = sp.csr_matrix((vals, (rows, cols)), shape=(len(order),) * 2)
+    ns = len(state)
+    return (state, idx, np.array([caps[n] for n in state]), G[:ns, :ns], G[:ns, ns:].tocsr(),
+            G[ns:, ns:].tocsc(), b[:ns], b[ns:])
+
+
+def _clamp_current(circuit, idx: dict, ns: int, solve_aa, G_sa, b_a) -> tuple[np.ndarray, np.ndarray]:
+    """Clamp current readout (1 x states, coefficient of V): sum of (V - v_other) / R over the
+    resistors at the clamp, algebraic node voltages eliminated."""
+    w = np.zeros(len(idx))
+    D = 0.0
+    for r in circuit.resistors:
+        if "clamp" not in (r.n1, r.n2):
+            continue
+        other = r.n2 if r.n1 == "clamp" else r.n1
+        D += 1.0 / r.R_ohm
+        if other in idx:
+            w[idx[other]] -= 1.0 / r.R_ohm
+    R = w[:ns].copy()
+    if w[ns:].any():
+        y = solve_aa(w[ns:])
+        R -= G_sa @ y
+        D += float(w[ns:] @ solve_aa(b_a))
+    return R[None, :], np.array([D])
+
+
+def reduced_ladder(disc: Discretisation) -> LadderModes | None:
+    """The slow electrical modes plus a few nodes for the cluster of the others, or None.
+
+    Applies when every capacitor node connects only to algebraic nodes and all of them have
+    the same ``rho = G_ss / C`` (identical cells, e.g. the paper's ladder with any sheet,
+    contact or leakage resistance).  Then, with ``W = C^-1/2 G_sa``,
+    ``C^-1/2 G_eff C^-1/2 = rho I - W G_aa^-1 W^T``: the rates are ``mu_j = rho - nu_j`` with
+    ``nu_j >= 0`` the eigenvalues of the compact, positive semi-definite ``W G_aa^-1 W^T``,
+    applied by one sparse solve.  Its largest ``J`` (Lanczos, ``eigsh``) give the slow modes
+    kept; every other rate lies in ``[rho - nu_{J+1}, rho]`` (half width h = nu_{J+1} / 2),
+    and their part of the response is represented exactly in the first K moments by K
+    modes at the Chebyshev nodes of that interval (:func:`pyactuator.solvers.modal.cluster_nodes`),
+    their vectors ``C^-1/2 l_i(A) P beta`` (``P`` the projection off the kept modes,
+    ``beta = C^-1/2 b_eff``) from K - 1 further solves.
+
+    Error bound (interpolation of ``e^{-mu t}`` in mu, integrated over the response): for a
+    readout row R over the capacitor voltages,
+    ``|R v_s(t) - R v~_s(t)| <= max|V| ||P C^-1/2 R^T|| ||P beta|| 2 (h/2)^K / a^(K+1)``,
+    ``a = rho - nu_{J+1}`` (:meth:`LadderModes.bound_per_volt`); J and K are chosen so that
+    ``2 (h / 2a)^K <= CLUSTER_TOL``, i.e. this error is below TRUNCATION_TOL of the
+    cluster's own DC gain ``||P C^-1/2 R^T|| ||P beta|| / a``.  None: the structure does not
+    apply or the cluster would need more than half the modes (use :func:`full_ladder`).
+    """
+    from scipy.sparse.linalg import LinearOperator, eigsh, splu
+
+    parts = _nodal_blocks(disc.circuit)
+    if parts is None:
+        return None
+    state, idx, C, G_ss, G_sa, G_aa, b_s, b_a = parts
+    ns, na = len(state), G_aa.shape[0]
+    diag = G_ss.diagonal()
+    if G_ss.nnz != np.count_nonzero(diag) or not np.all(diag > 0):
+        return None
+    rho_k = diag / C
+    rho = float(rho_k.max())
+    if np.ptp(rho_k) > 1e-12 * rho:
+        return None
+    lu = splu(G_aa) if na else None
+    solve_aa = lu.solve if na else (lambda x: x)
+    G_as = G_sa.T.tocsr()
+    b_eff = b_s - (G_sa @ solve_aa(b_a) if na else 0.0)
+    sc = 1.0 / np.sqrt(C)
+    beta = sc * b_eff
+    charge_map = np.zeros((disc.cells, ns))
+    for cap in disc.circuit.capacitors:
+        if cap.strain and cap.cell is not None:
+            charge_map[cap.cell, idx[cap.node]] += cap.C_F
+    current = _clamp_current(disc.circuit, idx, ns, solve_aa, G_sa, b_a)
+
+    def compact(x):
+        return sc * (G_sa @ solve_aa(G_as @ (sc * x)))
+
+    nu, psi = np.zeros(1), np.zeros((ns, 0))
+    J = 0 if na == 0 else min(FIRST_KEPT_MODES, ns)
+    while na:
+        if 2 * (J + 1) > ns:
+            return None
+        op = LinearOperator((ns, ns), matvec=compact, dtype=float)
+        vals, vecs = eigsh(op, k=J + 1, which="LA", v0=beta / np.linalg.norm(beta), tol=0)
+        order = np.argsort(vals)[::-1]
+        nu, psi = np.maximum(vals[order], 0.0), vecs[:, order[:J]]
+        count = _cluster_count(rho, nu[J])
+        if count <= CLUSTER_MAX_NODES:
+            break
+        J *= 2
+    lower, h = rho - nu[J] if na else rho, 0.5 * nu[J] if na else 0.0
+    count = _cluster_count(rho, nu[J]) if na else 1
+
+    def project(X):
+        return X - psi @ (psi.T @ X)
+
+    y = [project(beta)]
+    for _ in range(count - 1):
+        y.append(project(y[-1] - compact(y[-1]) / h))
+    nodes, A = cluster_nodes(lower, rho, count)
+    cluster = np.column_stack(y) @ A
+    rates = np.r_[rho - nu[:J], nodes]
+    phi = sc[:, None] * np.hstack([psi, cluster])
+    b = np.r_[psi.T @ beta, np.ones(count)]
+    factor = cluster_error_factor(lower, rho, count) if h > 0 else 0.0
+    return LadderModes(rates, phi, b, charge_map, current, kept=J, nodes=count, factor_s=factor,
+                       _perp=(project, sc, float(np.linalg.norm(y[0]))))
+
+
+def _cluster_count(rho: float, nu_next: float) -> int:
+    """Chebyshev nodes K for ``2 (h / 2a)^K <= CLUSTER_TOL`` on [rho - nu_next, rho]."""
+    ratio = 0.25 * nu_next / (rho - nu_next)
+    if ratio <= 0:
+        return 1
+    if ratio >= 1:
+        return CLUSTER_MAX_NODES + 1
+    return max(1, int(np.ceil(np.log(0.5 * CLUSTER_TOL) / np.log(ratio))))
+
+
+class _ElectricalReadouts(dict):
+    """The mechanical readouts, plus electrical ones built on first use over ``ladder.phi``."""
+
+    def __init__(self, disc: Discretisation, ladder: LadderModes, mechanical: dict):
+        super().__init__(mechanical)
+        self.disc, self.ladder = disc, ladder
+
+    def __getitem__(self, name: str) -> "_Readout":
+        r = super().__getitem__(name)
+        if callable(r):        # a readout built on first use (beam static corrections)
+            r = r()
+            self[name] = r
+        return r
+
+    def __missing__(self, name: str) -> "_Readout":
+        lad = self.ladder
+        if name == "state_V":
+            r = _Readout(0, lad.phi, np.zeros(lad.phi.shape[0]))
+        elif name == "q_C":
+            r = _Readout(0, lad.charge_map @ lad.phi, np.zeros(lad.charge_map.shape[0]))
+        elif name == "current_A" and lad.current is not None:
+            r = _Readout(0, lad.current[0] @ lad.phi, lad.current[1])
+        else:
+            ro = self.disc.electrical_readouts()
+            if name not in ro:
+                raise KeyError(name)
+            R, D = ro[name]
+            r = _Readout(0, R @ lad.phi, D)
+        self[name] = r
+        return r
+
+
+@dataclass
+class BeamReduction:
+    """The slow modes of an Euler-Bernoulli beam and the static response of the others.
+
+    ``omega`` (J) [rad/s], ``phi`` (DOFs x J, mass-normalised), ``force`` (J x cells) the
+    modal force per unit cell curvature [N/m... per 1/m], ``displacement`` / ``slope`` the sparse
+    node readouts, ``rates`` / ``input_b`` the electrical modes' (for the rate of the static
+    part), ``next_omega`` the first dropped mode [rad/s], ``tip_bound_per_volt`` the bound of
+    :func:`reduced_beam` [m per volt of drive total variation].
+    """
+
+    omega: np.ndarray
+    phi: np.ndarray
+    force: np.ndarray
+    displacement: object
+    slope: object
+    rates: np.ndarray
+    input_b: np.ndarray
+    next_omega: float
+    tip_bound_per_volt: float
+    _solve_T: object
+    _static_cells: object
+    _modal_static: np.ndarray
+
+    def static(self, op) -> np.ndarray:
+        """Residual static response (rows x cells) of the node readout ``op`` (sparse, rows x
+        DOFs) per unit cell curvature: ``op (K^-1 - Phi Omega^-2 Phi^T) F B``."""
+        R = np.asarray(op.toarray() if hasattr(op, "toarray") else op)
+        Y = self._solve_T(R.T)                                   # D^-T R^T
+        return (self._static_cells.T @ Y).T - (R @ self.phi) @ self._modal_static
+
+
+def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | None:
+    """Keep the beam modes that matter; None for other beams or when all are needed.
+
+    For the finite-difference Euler-Bernoulli :class:`pyactuator.model.beam.Beam`
+    ``K = a D^T W D`` (``a = E I dx``, D the lower-banded curvature operator, W the trapezoid
+    weights) and the active force is ``F = a D^T W P`` (P: cells to curvature nodes), so the
+    flexibility ``K^-1 = D^-1 W^-1 D^-T / a`` and the static shape ``K^-1 F = D^-1 P`` are
+    two banded triangular solves (well conditioned, unlike the eigenproblem of K whose lowest
+    modes lose ~cond(K) eps).  The J slowest modes are the largest eigenpairs of
+    ``M^1/2 K^-1 M^1/2`` (Lanczos); the others respond quasi-statically, added as the residual
+    static response ``(K^-1 - Phi Omega^-2 Phi^T) F kappa(t)``.
+
+    Error bound.  For a dropped mode, ``eta'' + 2 gamma eta' + omega^2 eta = f(t)``, from rest:
+    ``|eta - f / omega^2| <= (1 + gamma / omega_d) / omega^3 (|f'(t)| + TV(f'))`` (the step
+    response's deviation from 1/omega^2 integrates to at most that, by parts).  With
+    the curvature ``kappa = sum_e u_e z_e(t)`` over the electrical modes (``u_e = c Q phi_e``;
+    each ``z_e' =: y`` obeys ``y' = -mu_e y + b_e V'``, so ``sup|y| + TV(y) <= 3 |b_e| TV(V)``;
+    a strain lag only smooths kappa), ``f_j = sum_e (g_j . u_e) z_e``, the tip
+    ``sum r_j eta_j`` and Cauchy-Schwarz over the dropped modes:
+    ``|tip error| <= (1 + gamma/omega_d) / omega_{J+1} sqrt(T_r) 3 TV(V) sum_e |b_e| sqrt(T_e)``,
+    ``T_r = e_N^T K^-1 e_N - sum_kept r_j^2 / omega_j^2``, ``T_e = u_e^T F^T K^-1 F u_e -
+    sum_kept (g_j . u_e)^2 / omega_j^2`` (``F^T K^-1 F = a P^T W P``).  J is doubled from
+    FIRST_KEPT_MODES until that bound per volt of TV(V) is below TRUNCATION_TOL of the tip's
+    DC gain per volt (``tip_bound_per_volt``).
+    """
+    import scipy.sparse as sp
+    from scipy.linalg.lapack import dtbtrs
+    from scipy.sparse.linalg import LinearOperator, eigsh
+
+    from pyactuator.model.beam import Beam, fd_slope_matrix
+
+    beam = disc.beam
+    if type(beam) is not Beam:
+        return None
+    n = beam.cells
+    Dd = np.asarray(beam.curvature_operator)
+    if np.any(np.triu(Dd, 1)) or np.any(np.tril(Dd, -3)):
+        return None
+    abL = np.zeros((3, n), order="F")
+    for k in range(3):
+        abL[k, :n - k] = np.diagonal(Dd, -k)
+    D = sp.diags([np.diagonal(Dd, -k) for k in range(3)], [0, -1, -2], format="csr")
+
+    def solve_L(x):          # D^-1 x (LAPACK triangular band solve, no copies of D)
+        y = dtbtrs(abL, x.reshape(n, -1), uplo="L")[0]
+        return y.reshape(x.shape)
+
+    def solve_T(x):          # D^-T x
+        y = dtbtrs(abL, x.reshape(n, -1), uplo="L", trans="T")[0]
+        return y.reshape(x.shape)
+
+    a = beam.bending_stiffness_N_m2 * beam.dx_m
+    w = beam.weights
+    sm = np.sqrt(beam.mass_diagonal)
+    Pbm = sp.csr_matrix(beam.cell_to_node) @ sp.csr_matrix(disc.beam_map)     # (nodes, cells)
+    WPbm = sp.diags(w) @ Pbm
+
+    def flex(x):
+        return sm * solve_L(solve_T(sm * x) / w) / a
+
+    c = disc.curvature_per_charge
+    U = c * (ladder.charge_map @ ladder.phi)                           # (cells, electrical modes)
+    flex_modes = a * np.sum((WPbm @ U) * (Pbm @ U), axis=0)            # u_e^T F^T K^-1 F u_e
+    static_tip = Pbm.T @ solve_T(np.eye(n)[-1])                      # tip per unit cell curvature
+    dc_tip = abs(float(c * static_tip @ (ladder.charge_map @ (ladder.phi @ (ladder.b / ladder.rates)))))
+    flex_tip = float(np.sum(solve_T(np.eye(n)[-1]) ** 2 / w) / a)
+    gamma = beam.decay_rate_1_s
+    v0 = sm * solve_L(Pbm @ np.ones(Pbm.shape[1]))
+    J = min(FIRST_KEPT_MODES, n)
+    while True:
+        if 2 * (J + 1) > n:
+            return None
+        op = LinearOperator((n, n), matvec=flex, dtype=float)
+        vals, vecs = eigsh(op, k=J + 1, which="LA", v0=v0 / np.linalg.norm(v0), tol=0)
+        order = np.argsort(vals)[::-1]
+        omega_all = 1.0 / np.sqrt(vals[order])
+        omega, phi = omega_all[:J], vecs[:, order[:J]] / sm[:, None]
+        force = a * (WPbm.T @ (D @ phi)).T                                 # (J, cells)
+        T_r = max(flex_tip - float(np.sum(phi[-1] ** 2 / omega**2)), 0.0) + 1e-15 * flex_tip
+        T_e = np.maximum(flex_modes - np.sum((force @ U) ** 2 / omega[:, None] ** 2, axis=0), 0.0) \
+            + 1e-15 * flex_modes
+        nxt = float(omega_all[J])
+        wd = np.sqrt(max(nxt**2 - gamma**2, 0.0))
+        per_tv = 3.0 * float(np.sum(np.abs(ladder.b) * np.sqrt(T_e)))
+        bound = (1 + gamma / wd) / nxt * np.sqrt(T_r) * per_tv if wd > 0 else np.inf
+        target = TRUNCATION_TOL * dc_tip
+        if bound <= target:
+            break
+        J = max(2 * J, int(np.ceil(1.15 * J * (bound / target) ** (1 / 3.5)))) if np.isfinite(bound) else 2 * J
+    disp = sp.vstack([sp.csr_matrix((1, n)), sp.identity(n, format="csr")]).tocsr()
+    slope = (sp.csr_matrix(fd_slope_matrix(n, beam.dx_m)) @ disp).tocsr()
+    return BeamReduction(omega, phi, force, disp, slope, ladder.rates, ladder.b, nxt, bound,
+                         solve_T, Pbm, force / omega[:, None] ** 2)
