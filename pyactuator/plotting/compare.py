@@ -77,7 +77,8 @@ def comparison_plot(cmp, axes=None, title: str | None = None):
                     lab = f"beyond the noise: {r.phase}"
                 axr.axvspan(r.start_s, r.end_s, color=col, alpha=0.22, lw=0, zorder=0, label=lab)
                 if k < 3:
-                    axr.annotate(f"{r.phase}: {r.mean_residual * rs:+.3g} {ru}", (0.5 * (r.start_s + r.end_s), 0.0),
+                    axr.annotate(f"{r.phase}: {r.mean_residual * rs:+.3g} {unit_text(ru)}",
+                                 (0.5 * (r.start_s + r.end_s), 0.0),
                                  xytext=(0.5 * (r.start_s + r.end_s),
                                          (1 if r.mean_residual < 0 else -1) * (0.82 if k != 1 else 0.6) * lim),
                                  fontsize=6.5, ha="center", va="center", color=col,
@@ -85,7 +86,7 @@ def comparison_plot(cmp, axes=None, title: str | None = None):
             axr.set_ylabel(f"resid. [{unit_text(ru)}]", fontsize=8)
             axr.grid(True, alpha=0.3)
             name = Path(f.source).name if f.source else f"file {j}"
-            stats = (f"NRMSE {cc.nrmse:.3g}, max |err| {cc.max_abs_error * rs:.3g} {ru} at "
+            stats = (f"NRMSE {cc.nrmse:.3g}, max |err| {cc.max_abs_error * rs:.3g} {unit_text(ru)} at "
                      f"{cc.time_of_max_s:.2f} s ({cc.phase_of_max}); {len(cc.regions)} region(s) beyond noise")
             if ncol > 1:
                 ax.set_title(f"{name}: {channel_label(c)}\n{stats}", fontsize=7)

@@ -36,9 +36,14 @@ def steps_plot(diagnosis, axes=None):
     ax1.set_title("error at each step", fontsize=9)
     bic = np.array([s.bic for s in diagnosis.steps])
     ax2.plot(x, bic - bic[0], "s-", color="C3")
-    for k in range(1, len(bic)):
-        ax2.annotate(f"{bic[k] - bic[k - 1]:+.4g}", (x[k], bic[k] - bic[0]), fontsize=7,
-                     textcoords="offset points", xytext=(4, 6))
+    for k in range(1, len(bic)):                  # the step's change, inside the axes (left of the last point)
+        last = k == len(bic) - 1
+        ax2.annotate(f"\u0394BIC {bic[k] - bic[k - 1]:+.4g}", (x[k], bic[k] - bic[0]), fontsize=7,
+                     textcoords="offset points", xytext=(-6 if last else 6, 6), ha="right" if last else "left",
+                     annotation_clip=False)
+    ax2.set_xlim(x[0] - 0.3, x[-1] + 0.3)
+    lo, hi = min(0.0, float(np.min(bic - bic[0]))), max(0.0, float(np.max(bic - bic[0])))
+    ax2.set_ylim(lo - 0.12 * (hi - lo or 1.0), hi + 0.12 * (hi - lo or 1.0))
     ax2.set_xticks(x, labels, rotation=15, fontsize=8)
     ax2.set_ylabel("BIC - BIC(baseline)")
     ax2.grid(True, alpha=0.3)

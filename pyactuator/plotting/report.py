@@ -28,6 +28,7 @@ h2 { font-size: 1.2em; margin-top: 1.6em; border-bottom: 1px solid #ddd; }
 .meta { color: #666; font-size: 0.9em; }
 .verdict { padding: 0.8em 1em; border-radius: 6px; margin: 1em 0; font-size: 1.05em; }
 .ok { background: #e8f5e9; border: 1px solid #a5d6a7; } .bad { background: #fff3e0; border: 1px solid #ffcc80; }
+.scroll { overflow-x: auto; } td.text { min-width: 16em; } td.params { min-width: 13em; }
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.88em; }
 th, td { border: 1px solid #ddd; padding: 4px 8px; text-align: left; vertical-align: top; }
 th { background: #f5f5f5; } td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
@@ -145,7 +146,8 @@ def _section_ranking(d, chosen: str, srcs: list[str]) -> list[str]:
                  "converged and the effect's parameters are identifiable (not at a bound, uncertainty below half "
                  "the value). &ldquo;largest contribution&rdquo;: the largest change of any sample when the effect "
                  "is switched off at the fitted values, in noise sigmas.</p>")
-    parts.append("<table><tr><th>#</th><th>effect</th><th>delta BIC</th><th>significant</th><th>NRMSE</th>"
+    parts.append("<div class='scroll'><table><tr><th>#</th><th>effect</th><th>delta BIC</th><th>significant</th>"
+                 "<th>NRMSE</th>"
                  "<th>effect parameters</th><th>largest contribution</th><th>notes</th><th>looks like</th></tr>")
     for k, c in enumerate(d.candidates, start=1):
         effp = "<br>".join(f"{_e(n.split('.', 1)[1])} = {_vu(v, c.uncertainties.get(n, math.nan))}"
@@ -153,12 +155,12 @@ def _section_ranking(d, chosen: str, srcs: list[str]) -> list[str]:
         cls = "sig" + (" best" if c.effect == d.missing_effect else "") if c.significant else ""
         parts.append(f"<tr class='{cls}'><td class='num'>{k}</td><td>{_e(c.effect)}</td>"
                      f"<td class='num'>{_num(c.delta_bic, 5)}</td><td>{'yes' if c.significant else 'no'}</td>"
-                     f"<td class='num'>{_nrmse(c.nrmse)}</td><td>{effp}</td>"
+                     f"<td class='num'>{_nrmse(c.nrmse)}</td><td class='params'>{effp}</td>"
                      f"<td class='num'>{_num(c.contribution_sigma, 3)} &sigma;</td>"
-                     f"<td class='small'>"
+                     f"<td class='small text'>"
                      f"{_e('; '.join([c.status] + [n for n in c.notes if not n.startswith('fit ')]))}</td>"
-                     f"<td class='small'>{_e(c.signature)}</td></tr>")
-    parts.append("</table>")
+                     f"<td class='small text'>{_e(c.signature)}</td></tr>")
+    parts.append("</table></div>")
     return parts
 
 

@@ -218,7 +218,14 @@ def test_two_hidden_effects_stepwise(tmp_path):
     from pyactuator.plotting import save_figure
     from pyactuator.plotting.diagnose import steps_plot
 
-    save_figure(steps_plot(d)[0].figure, tmp_path / "steps.png")
+    axes = steps_plot(d)
+    fig = axes[0].figure
+    fig.canvas.draw()
+    box = axes[1].get_window_extent()
+    for text in axes[1].texts:                      # every delta-BIC label inside its panel (not clipped)
+        ext = text.get_window_extent()
+        assert box.x0 <= ext.x0 and ext.x1 <= box.x1 and box.y0 <= ext.y0 and ext.y1 <= box.y1, text.get_text()
+    save_figure(fig, tmp_path / "steps.png")
     assert (tmp_path / "steps.png").stat().st_size > 10_000
 
 
