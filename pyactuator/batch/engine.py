@@ -48,12 +48,15 @@ class Failure:
 @dataclass(frozen=True)
 class EngineInfo:
     """Which engine ran a batch: ``kind`` "in-process" or "dask.distributed", the scheduler
-    ``address`` (None in-process), the number of ``workers`` and the ``chunk`` size used."""
+    ``address`` (None in-process), the number of ``workers``, the ``chunk`` size used and
+    ``start_s``, the seconds spent starting the cluster (or connecting to it) and loading the
+    task's module on every worker (0 in-process)."""
 
     kind: str
     address: str | None
     workers: int
     chunk: int
+    start_s: float = 0.0
 
     def describe(self) -> str:
         """The ``# engine = ...`` text: ``in-process`` or ``dask.distributed tcp://... (K workers)``."""
@@ -129,10 +132,12 @@ def _run_in_process(func, items, chunk, progress) -> tuple[list[Any], EngineInfo
 
 def _run_dask(func, items, n_workers, scheduler, chunk, progress) -> tuple[list[Any], EngineInfo]:
     import logging
+    import time
 
     from distributed import Client, LocalCluster
 
     cluster = None
+    t0 = time.perf_counter()
     try:
         if scheduler is None:
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
@@ -142,12 +147,23 @@ def _run_dask(func, items, n_workers, scheduler, chunk, progress) -> tuple[list[
             client = _connect(scheduler)
         with client:
             workers = len(client.nthreads())
+            client.run(_warm_up, getattr(getattr(func, "func", func), "__module__", None))
+            start_s = time.perf_counter() - t0
             size = chunk or chunk_size(len(items), workers)
             results = _map_chunks(client, func, items, size, progress)
-            return results, EngineInfo("dask.distributed", str(client.scheduler.address), workers, size)
+            return results, EngineInfo("dask.distributed", str(client.scheduler.address), workers, size, start_s)
     finally:
         if cluster is not None:
             cluster.close()
+
+
+def _warm_up(module: str | None) -> None:
+    """Import the task's module (and the solvers, scipy.linalg) on a worker before the batch's clock starts."""
+    import importlib
+
+    for name in (module, "pyactuator.solvers.native", "scipy.linalg"):
+        if name and name != "__main__":
+            importlib.import_module(name)
 
 
 def _connect(address: str):

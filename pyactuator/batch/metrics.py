@@ -105,9 +105,7 @@ def _last_window(t: np.ndarray, length_s: float | None) -> tuple[float, float]:
 
 
 def _window_integral(t: np.ndarray, y: np.ndarray, lo: float, hi: float) -> float:
-    from scipy.integrate import cumulative_trapezoid
-
-    cum = cumulative_trapezoid(y, t, initial=0.0)
+    cum = np.concatenate([[0.0], np.cumsum(np.diff(t) * (y[1:] + y[:-1]) / 2)])     # trapezoid rule
     return float(np.interp(hi, t, cum) - np.interp(lo, t, cum))
 
 
@@ -171,7 +169,7 @@ def _efficiencies(sol, wave) -> dict[str, float]:
 def point_metrics(disc, wave: Waveform, duration_s: float, step_s: float, metrics) -> dict[str, float]:
     """The ``metrics`` of one run of ``disc`` (a Discretisation) driven by ``wave`` from rest for
     ``duration_s`` [s] on output step ``step_s`` [s], with the native solver."""
-    from pyactuator.analysis.energy import energy_time_grid
+    from pyactuator.analysis.integration import energy_time_grid
     from pyactuator.solvers import make_solver
 
     out: dict[str, float] = {}

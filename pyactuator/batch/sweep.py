@@ -382,7 +382,7 @@ def run_sweep(params="paper-9375x2000x200", vary=None, sample=None, samples: int
             "effects": ",".join(model.effect_names) or "none", "drive": wave.describe(),
             "duration_s": repr(float(duration_s)), "step_s": repr(float(step_s)), "cells": str(cells),
             "layout": layout, **info, "points": str(len(points)), "failed": str(sum(1 for e in errors if e)),
-            "elapsed_s": f"{time.perf_counter() - t0:.3f}"}
+            "elapsed_s": f"{time.perf_counter() - t0:.3f}", "engine_start_s": f"{engine.start_s:.3f}"}
     head.update(meta or {})
     return SweepTable(keys, list(names), columns, errors, head)
 

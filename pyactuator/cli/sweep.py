@@ -113,7 +113,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     table.to_csv(args.out)
     failed = table.failed
     print(f"wrote {args.out}: {len(table)} points, {len(failed)} failed, on {table.meta['engine']} "
-          f"in {table.meta['elapsed_s']} s")
+          f"in {table.meta['elapsed_s']} s (of which {table.meta['engine_start_s']} s starting the engine)")
     for k in failed[:5]:
         where = ", ".join(f"{key} = {table.columns[key][k]:.6g}" for key in table.keys)
         print(f"  point {k} ({where}): {table.errors[k]}")
