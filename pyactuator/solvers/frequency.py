@@ -299,7 +299,7 @@ def frequency_response(model, frequency_Hz, cells: int = 10, layout: str = "cent
     disc = model if isinstance(model, Discretisation) else _as_model(model).discretise(cells, layout)
     check_linear(disc)
     t0 = time.perf_counter()
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"), _blas_limit(disc):
         if solver == "native":
             z, tip = _native(disc, f) if port == "mse" else _transformer(disc, f)
             info = {"port": port}
@@ -312,6 +312,20 @@ def frequency_response(model, frequency_Hz, cells: int = 10, layout: str = "cent
             "solve_time_s": time.perf_counter() - t0,
             "mode_frequencies_Hz": [float(x) for x in disc.beam.natural_frequencies_Hz(3)], **info}
     return FrequencyResponse(f, z, tip, disc.cells, solver if solver == "native" else f"ngspice-{backend}", info)
+
+
+#: From this many cells on, the dense linear algebra runs on one BLAS thread: on 2-core machines
+#: multi-threaded OpenBLAS is 5-15x slower for these sizes (measured: N = 100, 315 -> 20 ms).
+BLAS_LIMIT_MIN_CELLS = 32
+
+
+def _blas_limit(disc: Discretisation):
+    """:func:`pyactuator.solvers.threads.single_blas_thread` from BLAS_LIMIT_MIN_CELLS cells on."""
+    import contextlib
+
+    from pyactuator.solvers.threads import single_blas_thread
+
+    return single_blas_thread() if disc.cells >= BLAS_LIMIT_MIN_CELLS else contextlib.nullcontext()
 
 
 def _ngspice(disc: Discretisation, f: np.ndarray, backend: str) -> tuple[np.ndarray, np.ndarray, dict]:
