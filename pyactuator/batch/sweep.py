@@ -96,7 +96,8 @@ def _split_key(text: str, option: str) -> tuple[str, str]:
 
 
 def parse_axis(text: str) -> Axis:
-    """``KEY=START:STOP:N[:log]`` -> :class:`Axis` (N >= 1 values, ends included)."""
+    """``KEY=START:STOP:N[:log]`` -> :class:`Axis` (N >= 1 values, ends included, rounded to 15
+    significant digits)."""
     key, rng = _split_key(text, "--vary")
     parts = rng.split(":")
     usage = "expected KEY=START:STOP:N or KEY=START:STOP:N:log, e.g. length_m=5e-3:15e-3:5"
@@ -120,7 +121,8 @@ def parse_axis(text: str) -> Axis:
         values = np.geomspace(start, stop, n) if n > 1 else np.array([start])
     else:
         values = np.linspace(start, stop, n)
-    return Axis(key, tuple(float(v) for v in values), text)
+    # 15 significant digits: 0.01, not linspace's 0.009999999999999998 (the value meant, to 1e-15)
+    return Axis(key, tuple(float(f"{v:.15g}") for v in values), text)
 
 
 def parse_distribution(text: str) -> Distribution:
