@@ -8,6 +8,7 @@ Measured when written (N = cells, relative errors, max over 1 mHz .. 1 kHz):
 * a sample without sheet resistance (every cell in parallel) matches its lumped closed form to 3e-14 at any N,
   ion diffusion's extra branch and strain lag's factor to 5e-16;
 * modal solution vs a dense solve of (j omega I - A) x = B on the state equations: 2e-11 (Z), 2e-9 (tip);
+  Z vs a sparse nodal solve of the circuit's elements written in the test (N = 100): 4e-11;
 * tip / V at 0 Hz vs the static cantilever alpha C L / (w h^2): 2e-14 (with leakage: its divider, 2e-14);
   every linear effect at once vs the end of a 600 s native step: 1e-15;
 * a 100 Hz sine in the time-domain solvers (native mse, transformer tf), after the transients: Z and tip / V
@@ -107,6 +108,51 @@ def test_ion_diffusion_and_strain_lag_closed_forms(paper):
     assert np.max(np.abs(lag.impedance_ohm / base.impedance_ohm - 1)) < 1e-14
     expected = base.tip_per_volt_m_V / (1 + 1j * w * 0.5)              # the effect's default tau = 0.5 s
     assert np.max(np.abs(lag.tip_per_volt_m_V - expected)) < 1e-14 * np.max(np.abs(expected))
+
+
+def nodal_impedance(ckt, f_Hz):
+    """Z of the ladder's elements by a sparse nodal solve per frequency, written here independently of
+    the package's MNA (no elimination of algebraic nodes, no eigendecomposition).
+
+    With every node voltage written v = V (1 + u), the nodal equations (G + j w C) v = b V become
+    (G + j w C) u = -(j w C 1 + g_0) (g_0: conductance to ground), because G 1 - b = g_0; the clamp
+    current V sum g (1 - v_n / V) = -V sum g u_n then has no cancellation at low frequency.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    nodes = {n: i for i, n in enumerate(ckt.nodes())}
+    G = sp.lil_matrix((len(nodes), len(nodes)))
+    g0, cap, at_clamp = np.zeros(len(nodes)), np.zeros(len(nodes)), []
+    for r in ckt.resistors:
+        g = 1.0 / r.R_ohm
+        for a, b in ((r.n1, r.n2), (r.n2, r.n1)):
+            if a in nodes:
+                G[nodes[a], nodes[a]] += g
+                if b in nodes:
+                    G[nodes[a], nodes[b]] -= g
+                elif b == "0":
+                    g0[nodes[a]] += g
+            elif a == "clamp":
+                at_clamp.append((nodes.get(b), g))
+    for c in ckt.capacitors:
+        cap[nodes[c.node]] += c.C_F
+    G = G.tocsc()
+    z = []
+    for w in 2 * np.pi * np.asarray(f_Hz):
+        u = spla.spsolve((G + sp.diags(1j * w * cap)).tocsc(), -(1j * w * cap + g0))
+        z.append(1.0 / sum(g if i is None else -g * u[i] for i, g in at_clamp))
+    return np.array(z)
+
+
+def test_impedance_equals_an_independent_nodal_solve(paper):
+    """Every circuit effect, N = 100: the modal solution on the eliminated MNA equals a sparse nodal
+    solve of the circuit's elements (measured 4e-11, at 1 mHz with leakage; 1e-12 without)."""
+    p = paper.replace(electrode_through_resistance_ohm=100.0)
+    disc = ActuatorModel(p, ["leakage", "surface_resistance", "contact_resistance", "ion_diffusion"]).discretise(100)
+    f = F[::2]
+    err = np.max(np.abs(frequency_response(disc, f).impedance_ohm / nodal_impedance(disc.circuit, f) - 1))
+    assert err < 4e-10, err
 
 
 @pytest.mark.parametrize("effects", [LINEAR_EFFECTS, ("timoshenko", "contact_resistance")])
