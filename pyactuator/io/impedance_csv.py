@@ -33,22 +33,22 @@ def write_impedance_csv(path: str | Path, response, metadata: dict[str, Any] | N
     ``response``: any object with ``frequency_Hz`` [Hz], complex ``impedance_ohm`` [ohm] and
     optionally complex ``tip_per_volt_m_V`` [m/V] (None or absent: no tip columns), such as
     :class:`pyactuator.solvers.frequency.FrequencyResponse`.  ``metadata``: ``# key = value``
-    lines, written after ``# convention = ...`` (values on one line each).  NaN is written as an
-    empty cell (a missing value).
+    lines, written after ``# convention = ...`` (values on one line each).  A NaN value is written
+    as two empty cells (a missing value).
     """
     f = np.asarray(response.frequency_Hz, dtype=float)
     z = np.asarray(response.impedance_ohm, dtype=complex)
     if f.ndim != 1 or z.shape != f.shape:
         raise ParameterError(f"impedance CSV {path}: frequency_Hz {f.shape} and impedance_ohm {z.shape} "
                              "must be 1-D arrays of one length")
-    cols = {"frequency_Hz": f, "z_real_ohm": z.real, "z_imag_ohm": z.imag}
+    cols = {"frequency_Hz": f, **dict(zip(IMPEDANCE_COLUMNS[1:], _parts(z)))}
     tip = getattr(response, "tip_per_volt_m_V", None)
     if tip is not None:
         tip = np.asarray(tip, dtype=complex)
         if tip.shape != f.shape:
             raise ParameterError(f"impedance CSV {path}: tip_per_volt_m_V {tip.shape} must match "
                                  f"frequency_Hz {f.shape}")
-        cols.update(zip(TIP_COLUMNS, (tip.real, tip.imag)))
+        cols.update(zip(TIP_COLUMNS, _parts(tip)))
     meta = {"convention": SIGN_CONVENTION}
     for k, v in (metadata or {}).items():
         text = str(v)
@@ -56,3 +56,9 @@ def write_impedance_csv(path: str | Path, response, metadata: dict[str, Any] | N
             raise ParameterError(f"impedance CSV {path}: metadata {k!r} must be on one line")
         meta[str(k)] = text
     return write_signal_csv(path, cols, meta)
+
+
+def _parts(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(real, imaginary) parts, both NaN (empty cells) where either is NaN: a missing value."""
+    missing = np.isnan(values.real) | np.isnan(values.imag)
+    return np.where(missing, np.nan, values.real), np.where(missing, np.nan, values.imag)
