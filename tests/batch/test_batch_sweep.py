@@ -181,3 +181,23 @@ def test_facade_is_lazy_and_returns_a_table():
     table = pa.sweep(sample={"capacitance_F": "normal(2e-3,1e-4)"}, samples=2, seed=1,
                      metrics="first_resonance_Hz", workers=1)
     assert len(table) == 2 and "first_resonance_Hz" in (table.dtype.names if hasattr(table, "dtype") else table)
+
+
+def test_unreachable_scheduler_is_a_failure_naming_the_address(monkeypatch):
+    from pyactuator.batch import engine
+    from pyactuator.batch.cluster import free_port
+    from pyactuator.errors import SimulationError
+
+    monkeypatch.setattr(engine, "CONNECT_TIMEOUT_S", 0.5)
+    address = f"tcp://127.0.0.1:{free_port()}"
+    with pytest.raises(SimulationError, match=f"scheduler {address}: cannot connect"):
+        engine.run_batch(abs, [1, -2], scheduler=address)
+
+
+def test_chunks_keep_the_per_task_overhead_small_and_the_workers_busy():
+    from pyactuator.batch.engine import MAX_CHUNK, chunk_size, run_batch
+
+    assert chunk_size(400, 2) == MAX_CHUNK and chunk_size(40, 2) == 5 and chunk_size(3, 8) == 1
+    out, info = run_batch(math.sqrt, [4.0, -1.0, 9.0], workers=1, chunk=2)
+    assert out[0] == 2.0 and out[2] == 3.0 and out[1].reason == "ValueError: math domain error"
+    assert info.describe() == "in-process" and info.chunk == 2
