@@ -7,12 +7,13 @@ For tests, benchmarks and trying ``--scheduler`` without a real cluster::
         table = run_sweep(..., scheduler=address)
 
 It starts the ``dask`` command next to the running Python (the virtual environment's
-``bin/``): one scheduler on a free port of ``host`` (no dashboard) and ``workers``
-single-threaded worker processes, waits until all have joined, and on exit stops exactly the
+``bin/``): one scheduler on a free port of ``host`` (no dashboard) and, at the same time,
+``workers`` single-threaded worker processes (``--no-nanny``: one process each, BLAS limited to
+one thread through the environment), waits until all have joined, and on exit stops exactly the
 processes it started (terminate, then kill after a timeout).  The equivalent commands by hand::
 
     dask scheduler --host 127.0.0.1 --port 8786 --no-dashboard
-    dask worker tcp://127.0.0.1:8786 --nthreads 1 --no-dashboard     # once per worker
+    dask worker tcp://127.0.0.1:8786 --nthreads 1 --no-nanny --no-dashboard     # once per worker
 """
 
 from __future__ import annotations
@@ -91,9 +92,10 @@ def scheduler_processes(workers: int = 2, host: str = "127.0.0.1") -> Iterator[s
         deadline = time.monotonic() + START_TIMEOUT_S
         procs.append(subprocess.Popen([dask, "scheduler", "--host", host, "--port", str(port), "--no-dashboard"],
                                       **quiet))
+        for _ in range(workers):            # started at once: a worker waits for its scheduler
+            procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-nanny",
+                                           "--no-dashboard"], **quiet))
         _wait_listening(host, port, procs[0], deadline)
-        for _ in range(workers):
-            procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard"], **quiet))
         _wait_workers(address, workers, deadline)
         yield address
     finally:
