@@ -18,9 +18,9 @@ For ``dz/dt = lam * z + x(t)`` with ``x`` linear on [t_n, t_{n+1}], the exact st
   arithmetic for real modes).  Modes of equal eigenvalue are merged (exact for a scalar
   input).  Slow modes (``|lam| T`` below SPLIT_MIN over the segment length ``T``, where
   the split would cancel) use the phi-function form instead.
-* **recursive** (any other input): runs of equal steps are filtered with
-  :func:`scipy.signal.lfilter`, irregular steps use a vectorised loop; modes are processed in
-  chunks so that memory stays bounded.
+* **recursive** (any other input): the exact step over every grid interval, coefficients
+  once per class of equal steps, the recursion blocked over all steps (no scipy.signal);
+  modes are processed in blocks so that memory stays bounded.
 
 Error of the segment evaluation against the exact response of the first-order-hold input,
 besides rounding in each mode (a few eps of its amplitude, like the recursion): the input
@@ -43,7 +43,6 @@ import numpy as np
 __all__ = ["phi_functions", "step_coefficients", "linear_knots", "ModalSystem",
            "diagonalise_cascade", "Block", "cluster_nodes", "cluster_error_factor"]
 
-_LFILTER_MIN_RUN = 24
 #: The input replaced by its chords between knots deviates from it by at most this
 #: fraction of max |u| (:func:`linear_knots`).
 CHORD_TOL = 1e-14
@@ -435,63 +434,76 @@ class ModalSystem:
         return self._simulate_recursive(t, u, C, chunk)
 
     def _simulate_recursive(self, t: np.ndarray, u: np.ndarray, C: np.ndarray, chunk: int) -> np.ndarray:
-        """:meth:`simulate` by the exact step over every grid interval (lfilter on runs)."""
+        """:meth:`simulate` by the exact step over every grid interval.
+
+        The step coefficients are computed once per class of equal steps (relative 1e-9)
+        and the recursion ``z_{n+1} = p_n z_n + f_n`` runs blocked over all steps and a block
+        of modes at once (:func:`_affine_scan`); blocks keep
+        modes x samples near SCAN_ELEMENTS (``chunk`` caps the modes per block).
+        """
         n_t = t.size
         out = np.zeros((C.shape[0], n_t))
         h = np.diff(t)
-        # classes of equal step (relative 1e-9) and runs of consecutive equal classes
         key = np.round(h / h.max() * 1e9).astype(np.int64)
-        classes, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        inv = inv.ravel()
         h_class = h[first]
-        change = np.flatnonzero(np.diff(inv)) + 1
-        runs = list(zip(np.r_[0, change], np.r_[change, inv.size]))
         keep, weight = self._pairs()
         Cw = C[:, keep] * weight[None, :]
         lam_all, B_all = self.lam[keep], self.B[keep]
         is_real = np.abs(lam_all.imag) <= 1e-12 * (np.abs(lam_all) + 1e-300)
-        for group, dtype in ((np.flatnonzero(is_real), float), (np.flatnonzero(~is_real), complex)):
-            for a in range(0, group.size, chunk):
-                sel = group[a:a + chunk]
-                lam = lam_all[sel] if dtype is complex else lam_all[sel].real.astype(complex)
-                Bsel = B_all[sel] if dtype is complex else B_all[sel].real
-                single = u.shape[0] == 1
-                if single:   # scalar drive: filter u itself with the input gain folded into b
-                    X, gain = u, Bsel[:, 0]
-                else:        # real matmuls only: complex BLAS is ~20x slower on some CPUs
-                    X = Bsel.real @ u if dtype is float else (Bsel.real @ u + 1j * (Bsel.imag @ u))
-                    gain = None
-                coeffs = [tuple(c if dtype is complex else c.real for c in step_coefficients(lam, hc))
-                          for hc in h_class]
-                Z = np.zeros((sel.size, n_t), dtype=dtype)
-                for rs, re in runs:
-                    p, g0, g1 = coeffs[inv[rs]]
-                    if gain is not None:
-                        g0, g1 = g0 * gain, g1 * gain
-                    if re - rs >= _LFILTER_MIN_RUN:
-                        _filter_run(Z, X, rs, re, p, g0, g1)
-                    else:
-                        z = Z[:, rs]
-                        for n in range(rs, re):
-                            z = p * z + g0 * X[:, n] + g1 * X[:, n + 1]
-                            Z[:, n + 1] = z
-                out += Cw[:, sel].real @ Z.real
-                if dtype is complex:
-                    out -= Cw[:, sel].imag @ Z.imag
+        size = max(1, min(chunk, SCAN_ELEMENTS // n_t))
+        for group, real in ((np.flatnonzero(is_real), True), (np.flatnonzero(~is_real), False)):
+            for a in range(0, group.size, size):
+                sel = group[a:a + size]
+                lam = lam_all[sel].real.astype(complex) if real else lam_all[sel]
+                p, g0, g1 = step_coefficients(lam[:, None], h_class[None, :])
+                if real:
+                    p, g0, g1 = p.real, g0.real, g1.real
+                    X = B_all[sel].real @ u
+                else:
+                    Bsel = B_all[sel]
+                    X = Bsel.real @ u + 1j * (Bsel.imag @ u)
+                f = g0[:, inv] * X[:, :-1] + g1[:, inv] * X[:, 1:]
+                Z = np.zeros((sel.size, n_t), dtype=f.dtype)
+                Z[:, 1:] = _affine_scan(p[:, inv], f)
+                out += _re_matmul(Cw[:, sel], Z)
         return out
 
 
-def _filter_run(Z, X, rs, re, p, g0, g1) -> None:
-    """Z[:, rs+1 .. re] from Z[:, rs] by lfilter: Z_{n+1} = p Z_n + g0 X_n + g1 X_{n+1}.
+#: Modes x samples per block of the recursive evaluation (memory: a few arrays of this size).
+SCAN_ELEMENTS = 1 << 20
 
-    ``X`` has one row per mode, or a single row shared by every mode.
+
+def _affine_scan(p: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """All ``z_1 .. z_n`` of ``z_{k+1} = p_k z_k + f_k`` from ``z_0 = 0`` (rows independent).
+
+    Blocked: the n steps are cut into ~sqrt(n) blocks of ~sqrt(n) steps; one pass steps every
+    block at once from zero (with the running products of p), a second pass carries the
+    block-end states forward, and each block adds ``(prod p) * carry``.  This is the same
+    recursion reordered (2 sqrt(n) vector steps instead of n scalar ones); |p| <= 1 for
+    stable modes, so nothing grows.
     """
-    from scipy.signal import lfilter
-
-    shared = X.shape[0] == 1
-    for j in range(p.size):
-        x = X[0 if shared else j, rs:re + 1]
-        zi = [Z[j, rs] - g1[j] * x[0]]
-        Z[j, rs:re + 1] = lfilter([g1[j], g0[j]], [1.0, -p[j]], x, zi=zi)[0]
+    m, n = f.shape
+    L = max(1, int(np.sqrt(n)))
+    nb = -(-n // L)
+    dtype = np.result_type(p, f)
+    P = np.ones((m, nb * L), dtype=dtype)
+    F = np.zeros((m, nb * L), dtype=dtype)
+    P[:, :n], F[:, :n] = p, f
+    # step-major layout (L, m, nb): every step of the first pass is one contiguous slice
+    P = np.ascontiguousarray(P.reshape(m, nb, L).transpose(2, 0, 1))
+    F = np.ascontiguousarray(F.reshape(m, nb, L).transpose(2, 0, 1))
+    for k in range(1, L):
+        F[k] += P[k] * F[k - 1]           # states from zero at each block's start
+        P[k] *= P[k - 1]                  # running products of p
+    c = np.zeros(m, dtype=dtype)
+    carry = np.zeros((m, nb), dtype=dtype)
+    for b in range(1, nb):
+        c = P[-1, :, b - 1] * c + F[-1, :, b - 1]
+        carry[:, b] = c
+    F += P * carry[None, :, :]
+    return F.transpose(1, 2, 0).reshape(m, nb * L)[:, :n]
 
 
 def cluster_nodes(lower: float, upper: float, count: int) -> tuple[np.ndarray, np.ndarray]:
