@@ -13,7 +13,6 @@ from pyactuator.cli.common import (
     instrument_from_args,
     model_from_args,
     positive_int,
-    read_records,
     write_params,
 )
 from pyactuator.io.jsonout import write_json
@@ -51,6 +50,9 @@ def register(sub) -> None:
     from pyactuator.cli.sweep import add_each_args
 
     add_each_args(p)                    # --each, --group-by, --table, --workers | --scheduler
+    from pyactuator.cli.fit import add_impedance_args
+
+    add_impedance_args(p, fit=True)     # impedance spectra: diagnosed by inference.diagnose.impedance
     p.set_defaults(func=run_diagnose)
 
 
@@ -75,13 +77,40 @@ class _Progress:
         self.stream.flush()
 
 
+def _diagnose_spectra(args: argparse.Namespace, model, inputs, effects: str) -> int:
+    """diagnose on impedance spectra (pyactuator.inference.diagnose.impedance); exit 0."""
+    from pyactuator.errors import ParameterError
+    from pyactuator.inference.diagnose.impedance import diagnose_impedance
+    from pyactuator.io.impedance import ImpedanceRecord
+
+    spectra = [m for m in inputs if isinstance(m, ImpedanceRecord)]
+    if len(spectra) != len(inputs) or args.each or args.report or args.plot_steps:
+        raise ParameterError("diagnose of impedance spectra takes spectra only (no time records in the same run) "
+                             "and no --each, --report or --plot-steps")
+    res = diagnose_impedance(spectra, model, effects=effects, cells=args.cells, steps=args.steps,
+                             layout=args.layout, impedance_noise=args.z_noise, max_nfev=min(args.max_nfev, 100))
+    print(res.summary())
+    if args.out:
+        write_params(res.final.model, args.out, args)
+        print(f"wrote {args.out} (model: {', '.join(res.final.model.effect_names) or 'no effects'})")
+    if args.json:
+        write_json(args.json, res.to_dict())
+        print(f"wrote {args.json}")
+    return 0
+
+
 def run_diagnose(args: argparse.Namespace) -> int:
     """Diagnose; print the summary; write JSON / HTML / plot when asked."""
     check_outputs(args, suffixes={"out": (".toml",)})
     from pyactuator.inference.diagnose import diagnose
     model = model_from_args(args)
-    meas = read_records(args.files)
+    from pyactuator.cli.fit import read_inputs
+    from pyactuator.io.impedance import ImpedanceRecord
+
+    meas = read_inputs(args.files, args.potentiostat)
     effects = args.effects.strip()
+    if any(isinstance(m, ImpedanceRecord) for m in meas):
+        return _diagnose_spectra(args, model, meas, effects)
     from pyactuator.cli.sweep import check_each_args, run_diagnose_each
 
     check_each_args(args)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from pyactuator import ActuatorModel
 from pyactuator.errors import FitError, MeasurementError, ParameterError
@@ -55,7 +56,8 @@ def test_closed_form_against_its_limits_and_the_other_independent_ladder():
     leaky = icf.CASES["tline_sheet_leak_contact"][0]
     truth = dict(corpus.NOMINAL, cells=240, effects={}, **leaky.whole_sample())
     fs = np.logspace(-3, 2, 11)
-    ladder = corpus.ladder_impedance(corpus.build_ladder(truth), 2 * np.pi * fs)
+    with threadpool_limits(1):                  # 240 x 240 solves: BLAS threads only slow them down
+        ladder = corpus.ladder_impedance(corpus.build_ladder(truth), 2 * np.pi * fs)
     closed = icf.impedance_ohm(leaky, fs)
     assert np.max(np.abs(ladder / closed - 1)) < 3e-4          # achieved 3.2e-5
     rt = icf.CASES["rc_leak_contact"][0].whole_sample()
@@ -167,3 +169,60 @@ def test_fit_and_compare_commands_read_impedance_files(tmp_path, capsys):
     assert nrmse == pytest.approx(result["nrmse"]["impedance"], rel=1e-6)     # same model, same data
     assert main(["fit", str(spectrum), *common, "--free", "capacitance_F", "--each"]) == 2
     assert "is an impedance spectrum" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- diagnosis
+def test_spectrum_signatures_of_independent_spectra():
+    """Model-free signatures: the 45-degree line of a transmission line (R_sq 100 ohm/sq, R_t
+    10 ohm: found 0.56-2.4 Hz with 0.5 % noise), the finite DC limit of a leaky sample, the
+    capacitive limit of one RC (C within 1 % of the sample's: 0.2 % achieved)."""
+    from pyactuator.inference.diagnose.impedance import spectrum_signatures
+
+    f = icf.log_frequencies(1e-3, 100.0, 8)
+
+    def names(sample):
+        rec = ImpedanceRecord(f, icf.with_noise(icf.impedance_ohm(sample, f), 0.005, 2))
+        return {s.name: s for s in spectrum_signatures(rec)}
+
+    rc = names(icf.sample_from_whole(9.375e-3, 2e-3, 645.0, 2.09e-3))
+    assert set(rc) == {"capacitive_limit"} and rc["capacitive_limit"].value == pytest.approx(2.09e-3, rel=0.01)
+    line = names(icf.sample_from_whole(9.375e-3, 2e-3, 10.0, 2.09e-3, sheet_resistance_ohm_sq=100.0))
+    assert set(line) == {"nyquist_45_degrees", "capacitive_limit"}
+    lo, hi = line["nyquist_45_degrees"].band_Hz
+    assert 1 / (2 * np.pi * 937.5 * 2.09e-3) < lo < hi < 1 / (2 * np.pi * 10.0 * 2.09e-3)   # between the corners
+    leaky = names(icf.CASES["rc_leak_contact"][0])
+    assert set(leaky) == {"dc_limit"} and "finite DC limit" in leaky["dc_limit"].text
+
+
+def test_diagnose_command_on_a_leaky_spectrum(tmp_path, capsys):
+    """diagnose Z.csv: leakage chosen (delta BIC -5e5), contact resistance not identifiable
+    beside a free through resistance without sheet resistance, sheet resistance not either;
+    the fitted model reproduces the spectrum (NRMSE 0.0033)."""
+    from pyactuator.cli import main
+
+    spectrum = INDEPENDENT / "impedance" / "rc_leak_contact.csv"
+    js = tmp_path / "d.json"
+    assert main(["diagnose", str(spectrum), "--preset", "paper-9375x2000x200", "--cells", "2", "--steps", "3",
+                 "--effects", "leakage,contact_resistance,surface_resistance", "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    d = json.loads(js.read_text())
+    assert d["chosen_effects"] == ["leakage"] and "finite DC limit" in out
+    contact = next(c for c in d["candidates"] if c["effect"] == "contact_resistance")
+    assert not contact["significant"] and any("not identifiable" in n for n in contact["notes"])
+    assert d["final"]["nrmse"]["impedance"] < 0.01
+    assert abs(d["relative_noise"] / 0.005 - 1) < 0.3                 # the generator's noise, from the full model
+
+
+def test_diagnose_finds_leakage_and_sheet_resistance_in_the_transmission_line():
+    """The stored transmission-line spectrum (sheet + leakage + contact): leakage then sheet
+    resistance chosen (delta BIC -7e5, -1.6e4); ion diffusion's second branch fits alike at step 2
+    (said in the notes, the simpler effect kept); contact resistance is not significant beside the
+    free through resistance (delta BIC -1 to -2)."""
+    from pyactuator.inference.diagnose.impedance import diagnose_impedance
+
+    d = diagnose_impedance(read_impedance(TLINE), preset("paper-9375x2000x200"), cells=10, steps=3,
+                           effects="leakage,surface_resistance,contact_resistance,ion_diffusion")
+    assert d.chosen == ["leakage", "surface_resistance"]
+    sheet = next(c for c in d.candidates if c.effect == "surface_resistance" and c.significant)
+    assert "45-degree" in sheet.signature and d.final.nrmse["impedance"] < 0.01
+    assert set(d.to_dict()) >= {"signatures", "candidates", "chosen_effects", "final"}
