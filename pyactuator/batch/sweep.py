@@ -155,6 +155,10 @@ def _check_keys(keys: Sequence[str], allowed: list[str]) -> None:
 
     seen = set()
     for key in keys:
+        effect = key.partition(".")[0]
+        if "." in key and key not in allowed and not any(k.startswith(effect + ".") for k in allowed):
+            raise ParameterError(f"sweep key {key!r}: effect {effect} is not active; add it with --add {effect} "
+                                 "(or an [effects.NAME] table in the parameter file)")
         if key not in allowed:
             close = difflib.get_close_matches(key, allowed, n=1)
             raise ParameterError(f"sweep key {key!r}: unknown{' (did you mean ' + close[0] + '?)' if close else ''}; "

@@ -48,6 +48,7 @@ def test_random_sample_on_the_command_line_is_the_api_one(tmp_path):
     (["--sample", "length_m=normal(1e-2,1e-3)"], "needs samples (--samples K)"),
     ([], "nothing to sweep"),
     (["--vary", "length_m=1e-3:2e-3:2", "--metrics", "tip_amplitude"], "metric 'tip_amplitude': unknown"),
+    (["--vary", "leakage.leakage_resistance_ohm=1e3:1e4:2"], "effect leakage is not active; add it with --add leakage"),
     (["--vary", "length_m=1e-3:2e-3:2", "--workers", "0"], "workers = 0: must be an integer >= 1"),
     (["--vary", "length_m=1e-3:2e-3:2", "--scheduler", "localhost"], "expected an address like tcp://HOST:PORT"),
 ])
