@@ -153,10 +153,12 @@ def sweep_keys(model: ActuatorModel, wave: Waveform) -> list[str]:
 def _check_keys(keys: Sequence[str], allowed: list[str]) -> None:
     import difflib
 
+    from pyactuator.model.effects import registry
+
     seen = set()
     for key in keys:
         effect = key.partition(".")[0]
-        if "." in key and key not in allowed and not any(k.startswith(effect + ".") for k in allowed):
+        if "." in key and effect in registry() and not any(k.startswith(effect + ".") for k in allowed):
             raise ParameterError(f"sweep key {key!r}: effect {effect} is not active; add it with --add {effect} "
                                  "(or an [effects.NAME] table in the parameter file)")
         if key not in allowed:
