@@ -33,23 +33,25 @@ class Simulation:
         Number of finite-difference cells N (default 10, as in the paper).
     solver : "native" (default: exact modal for linear models, the non-linear integrator
         otherwise), "nonlinear" or "ngspice" (co-simulation); see :data:`pyactuator.solvers.SOLVERS`.
-    effects : names of physical effects to add (see ``pyactuator.model.effects.registry()``).
+    effects : names of physical effects (see ``pyactuator.model.effects.registry()``); default
+        (None): the effects of the parameter set's ``[effects.NAME]`` tables, as on the command line.
     coupling : "curvature" (default, mesh independent) or "paper" (literal eq. 2.13).
     layout : "centred" (default, O(1/N^2)) or "forward" (the paper's forward difference).
     backend : ngspice backend for solver="ngspice": "pyspice" (default) or "subprocess".
     """
 
     def __init__(self, params: ActuatorParameters | ActuatorModel, cells: int = 10, solver: str = "native",
-                 effects=(), coupling: str = "curvature", layout: str = "centred",
+                 effects=None, coupling: str = "curvature", layout: str = "centred",
                  backend: str = "pyspice"):
         if solver not in SOLVERS:
             raise ParameterError(f"solver = {solver!r}: unknown; allowed: {', '.join(SOLVERS)}")
         if isinstance(params, ActuatorModel):
-            if tuple(effects) or coupling != "curvature":
+            if effects is not None or coupling != "curvature":
                 raise ParameterError("Simulation(model): effects and coupling belong to the ActuatorModel")
             self.model = params
         else:
-            self.model = ActuatorModel(params, tuple(effects), coupling)
+            self.model = (ActuatorModel.from_parameters(params, coupling) if effects is None
+                          else ActuatorModel(params, tuple(effects), coupling))
         self.cells = cells
         self.solver_name = solver
         self.layout = layout

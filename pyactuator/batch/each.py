@@ -272,7 +272,7 @@ def fit_each(samples, model, free: Sequence[str] | str, *, group_by: str | None 
     from pyactuator.model.actuator import ActuatorModel
 
     free = [s.strip() for s in free.split(",") if s.strip()] if isinstance(free, str) else list(free)
-    model = model if isinstance(model, ActuatorModel) else ActuatorModel(model)
+    model = model if isinstance(model, ActuatorModel) else ActuatorModel.from_parameters(model)
     fit_kwargs.pop("progress", None)
     return _run("fit", partial(_fit_task, model, free, fit_kwargs), samples, group_by, workers, scheduler,
                 progress, meta, free)
@@ -288,7 +288,7 @@ def diagnose_each(samples, model, *, group_by: str | None = None, workers: int |
     """
     from pyactuator.model.actuator import ActuatorModel
 
-    model = model if isinstance(model, ActuatorModel) else ActuatorModel(model)
+    model = model if isinstance(model, ActuatorModel) else ActuatorModel.from_parameters(model)
     diagnose_kwargs.pop("progress", None)
     return _run("diagnose", partial(_diagnose_task, model, diagnose_kwargs), samples, group_by, workers,
                 scheduler, progress, meta)

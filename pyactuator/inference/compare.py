@@ -95,7 +95,7 @@ def simplified_drive(t_s: np.ndarray, voltage_V: np.ndarray):
 
 def _as_model(model) -> ActuatorModel:
     if isinstance(model, ActuatorParameters):
-        return ActuatorModel(model)
+        return ActuatorModel.from_parameters(model)
     if not isinstance(model, ActuatorModel):
         raise ParameterError(f"model: expected an ActuatorModel or ActuatorParameters, got {type(model).__name__}")
     return model

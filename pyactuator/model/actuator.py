@@ -53,6 +53,15 @@ class ActuatorModel:
 
         object.__setattr__(self, "effects", tuple(resolve_effects(self.effects)))
 
+    @classmethod
+    def from_parameters(cls, params: ActuatorParameters, coupling: str = "curvature") -> "ActuatorModel":
+        """The model a parameter set describes: every ``[effects.NAME]`` table of ``params`` active
+        (in file order), as the command line reads a ``--params`` file (docs/formats.md).
+
+        ``ActuatorModel(params)`` instead takes its effects only from its ``effects`` argument.
+        """
+        return cls(params, tuple(params.effects), coupling)
+
     def with_params(self, params: ActuatorParameters) -> "ActuatorModel":
         """Same model with another parameter set."""
         return ActuatorModel(params, self.effects, self.coupling)

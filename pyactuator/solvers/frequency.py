@@ -160,7 +160,7 @@ def _as_model(model) -> ActuatorModel:
     if isinstance(model, ActuatorModel):
         return model
     if isinstance(model, ActuatorParameters):
-        return ActuatorModel(model)
+        return ActuatorModel.from_parameters(model)
     raise ParameterError(f"model: expected an ActuatorModel or ActuatorParameters, not {type(model).__name__}")
 
 

@@ -10,6 +10,8 @@ from pathlib import Path
 from pyactuator.cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[2]
+# the paths a file of the repository must not name (spelled in pieces, so this file does not name them)
+OUTSIDE = ("../" + "shared", "DESIGN" + ".md")
 
 
 def _all_parsers(parser, path=()):
@@ -40,6 +42,6 @@ def test_the_repository_refers_to_no_file_outside_itself_and_its_docs_exist():
              and "demo-output" not in p.parts and ".git" not in p.parts]
     for p in texts:
         text = p.read_text(encoding="utf-8", errors="replace")
-        assert "../shared" not in text and "DESIGN.md" not in text, p
+        assert not [o for o in OUTSIDE if o in text], p
         for doc in set(re.findall(r"\bdocs/([\w-]+\.md)", text)):
             assert (ROOT / "docs" / doc).is_file(), (p, doc)

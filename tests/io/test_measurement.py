@@ -237,7 +237,7 @@ def test_plot_draws_the_channels(solution):
 
     m = Measurement.from_solution(solution)
     axes = plot_measurement(m)
-    assert [a.get_ylabel() for a in axes] == ["voltage [V]", "clamp current [mA]", "tip displacement [um]"]
+    assert [a.get_ylabel() for a in axes] == ["voltage [V]", "clamp current [mA]", "tip displacement [µm]"]
     assert [len(a.get_lines()) for a in axes] == [1, 1, 1]
     assert np.array_equal(axes[0].get_lines()[0].get_ydata(), m.voltage_V)
     assert np.array_equal(axes[1].get_lines()[0].get_ydata(), m.current_A * 1e3)
@@ -245,7 +245,7 @@ def test_plot_draws_the_channels(solution):
     assert axes[1].get_lines()[0].get_label() == "measurement"
     mech = Measurement(m.t_s, None, None, m.tip_displacement_m)
     (ax,) = plot_measurement(mech, label="laser")
-    assert ax.get_ylabel() == "displacement [um]" and len(ax.figure.axes) == 1
+    assert ax.get_ylabel() == "displacement [µm]" and len(ax.figure.axes) == 1
     (line,) = ax.get_lines()
     assert line.get_label() == "laser"
     assert np.max(line.get_ydata()) == pytest.approx(np.max(m.tip_displacement_m) * 1e6, rel=1e-12)

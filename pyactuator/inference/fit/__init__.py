@@ -269,7 +269,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
     meas = [m for m in given if not isinstance(m, ImpedanceRecord)]
     spectra = [m for m in given if isinstance(m, ImpedanceRecord)]
     if isinstance(model, ActuatorParameters):
-        model = ActuatorModel(model)
+        model = ActuatorModel.from_parameters(model)
     if spectra:
         check_linear_model(model)
     time_channels = None if channels is None else [c for c in channels if c not in IMPEDANCE_CHANNELS]
