@@ -226,3 +226,24 @@ def test_diagnose_finds_leakage_and_sheet_resistance_in_the_transmission_line():
     sheet = next(c for c in d.candidates if c.effect == "surface_resistance" and c.significant)
     assert "45-degree" in sheet.signature and d.final.nrmse["impedance"] < 0.01
     assert set(d.to_dict()) >= {"signatures", "candidates", "chosen_effects", "final"}
+
+
+def test_tip_per_volt_channel_fits_alpha():
+    """A spectrum with the tip per volt (made by the model itself, 0.5 % proportional noise on both
+    channels: a self-consistency check of the tip channel and its exact alpha column): alpha,
+    C and R_t recovered within 4 sigma (achieved +0.58, +0.06, -0.37), each channel with its own
+    estimated noise (0.00499 and 0.00459 for 0.005)."""
+    from pyactuator.solvers.frequency import frequency_response
+
+    truth = preset("paper-9375x2000x200")
+    f = icf.log_frequencies(1e-2, 300.0, 6)
+    r = frequency_response(truth, f, cells=4)
+    rec = ImpedanceRecord(f, icf.with_noise(r.impedance_ohm, 0.005, 4), icf.with_noise(r.tip_per_volt_m_V, 0.005, 5))
+    free = ["through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"]
+    start = truth.replace(through_resistance_ohm=500.0, capacitance_F=3e-3, strain_to_charge_m3_C=3e-10)
+    res = fit_model(rec, start, free, cells=4)
+    assert res.success and set(res.nrmse) == {"impedance", "tip_per_volt"}
+    flat = truth.flat()
+    assert all(abs(res.values[k] - flat[k]) < 4 * res.uncertainties[k] for k in free)
+    noise = res.impedance[0].noise
+    assert all(abs(noise[c].relative / 0.005 - 1) < 0.35 for c in ("impedance_ohm", "tip_per_volt_m_V"))

@@ -344,7 +344,7 @@ def diagnose_impedance(records: ImpedanceRecord | Sequence[ImpedanceRecord], mod
     recs = [records] if isinstance(records, ImpedanceRecord) else list(records)
     if not recs:
         raise ParameterError("no impedance record given")
-    model = ActuatorModel(model) if isinstance(model, ActuatorParameters) else model
+    model = ActuatorModel.from_parameters(model) if isinstance(model, ActuatorParameters) else model
     check_linear_model(model)
     notes: list[str] = []
     free = [_R, _C] + ([_ALPHA] if any("tip_per_volt_m_V" in r.channels() for r in recs) else [])
