@@ -23,7 +23,9 @@ from pyactuator.inference.fit import fit_model
 from pyactuator.io.impedance import ImpedanceRecord, read_impedance
 from pyactuator.model.parameters import preset
 
-circuits = pytest.importorskip("impedance.models.circuits", reason="the peer check needs impedance.py")
+# impedance.models.circuits imports matplotlib, altair and pandas (the latter undeclared by impedance 1.7.1:
+# pyproject's eis extra adds it); with altair 6.4 and pandas 3.1 none of them warns, so no warning filter is needed
+circuits = pytest.importorskip("impedance.models.circuits", reason="the peer check needs impedance.py (and pandas)")
 
 INDEPENDENT = Path(__file__).resolve().parents[1] / "independent"
 sys.path.insert(0, str(INDEPENDENT))
