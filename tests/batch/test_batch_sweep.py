@@ -201,3 +201,13 @@ def test_chunks_keep_the_per_task_overhead_small_and_the_workers_busy():
     out, info = run_batch(math.sqrt, [4.0, -1.0, 9.0], workers=1, chunk=2)
     assert out[0] == 2.0 and out[2] == 3.0 and out[1].reason == "ValueError: math domain error"
     assert info.describe() == "in-process" and info.chunk == 2
+
+
+def test_dataframe_when_pandas_is_installed():
+    pd = pytest.importorskip("pandas")      # not a dependency: without it pa.sweep gives a structured array
+    from pyactuator.batch.sweep import as_table
+
+    t = run_sweep(vary={"frequency_Hz": [0.5]}, metrics="first_resonance_Hz", workers=1, **SHORT)
+    df = as_table(t)
+    assert isinstance(df, pd.DataFrame) and df.attrs["engine"] == "in-process" and df.attrs["keys"] == ["frequency_Hz"]
+    assert list(df.columns) == ["frequency_Hz", "first_resonance_Hz", "error"]
