@@ -71,6 +71,7 @@ def run_compare(args: argparse.Namespace) -> int:
         if cmp is not None:
             save_figure(comparison_plot(cmp).flat[0].figure, args.plot)
             print(f"wrote {args.plot}")
-        for path in write_impedance_plots(model, spectra, args.plot, args.cells, args.layout, alone=cmp is None):
+        for path in write_impedance_plots(model, zcmp.fits if zcmp else [], args.plot, args.cells, args.layout,
+                                          alone=cmp is None):
             print(f"wrote {path}")
     return 0

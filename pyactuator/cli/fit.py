@@ -92,28 +92,26 @@ def read_inputs(paths, potentiostat: str | None = None) -> list:
     return out
 
 
-def write_impedance_plots(model, records, path: str, cells: int, layout: str, alone: bool) -> list[str]:
-    """Nyquist and Bode of ``model`` (a line over each record's span) with each impedance record
-    (markers): to ``path`` when ``alone`` and there is one record, else beside it as
+def write_impedance_plots(model, fits, path: str, cells: int, layout: str, alone: bool) -> list[str]:
+    """Nyquist and Bode of ``model`` (a line over each spectrum's span) with each measured spectrum
+    (markers) and the relative residual (``fits``: :class:`~pyactuator.inference.fit.impedance.ImpedanceFit`
+    of a fit or comparison): to ``path`` when ``alone`` and there is one spectrum, else beside it as
     ``STEM-zK.SUFFIX``.  Returns the paths written."""
     from pathlib import Path
-    from types import SimpleNamespace
 
     import numpy as np
 
     from pyactuator.plotting import save_figure
-    from pyactuator.plotting.impedance import impedance_plot
+    from pyactuator.plotting.impedance_fit import impedance_residual_plot
     from pyactuator.solvers.frequency import frequency_response, log_frequencies
 
     out = []
-    for k, rec in enumerate(records, start=1):
-        f = rec.frequency_Hz
+    for k, fit in enumerate(fits, start=1):
+        f = fit.frequency_Hz
         resp = frequency_response(model, log_frequencies(float(np.min(f)), float(np.max(f)), 200), cells, layout)
-        if "tip_per_volt_m_V" not in rec.channels():        # draw what was measured: Z only
-            resp = SimpleNamespace(frequency_Hz=resp.frequency_Hz, impedance_ohm=resp.impedance_ohm, cells=cells)
-        target = path if (alone and len(records) == 1) else str(Path(path).with_name(
+        target = path if (alone and len(fits) == 1) else str(Path(path).with_name(
             f"{Path(path).stem}-z{k}{Path(path).suffix}"))
-        save_figure(impedance_plot(resp, measured=rec)[0].figure, target)
+        save_figure(impedance_residual_plot(fit, resp)[0].figure, target)
         out.append(target)
     return out
 
@@ -202,7 +200,7 @@ def run_fit(args: argparse.Namespace) -> int:
         if res.measurements:
             save_figure(fit_plot(res).flat[0].figure, args.plot)
             print(f"wrote {args.plot}")
-        for path in write_impedance_plots(res.model, res.impedance_records, args.plot, args.cells, args.layout,
+        for path in write_impedance_plots(res.model, res.impedance, args.plot, args.cells, args.layout,
                                           alone=not res.measurements):
             print(f"wrote {path}")
     if res.status == "interrupted":

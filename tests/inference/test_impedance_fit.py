@@ -247,3 +247,24 @@ def test_tip_per_volt_channel_fits_alpha():
     assert all(abs(res.values[k] - flat[k]) < 4 * res.uncertainties[k] for k in free)
     noise = res.impedance[0].noise
     assert all(abs(noise[c].relative / 0.005 - 1) < 0.35 for c in ("impedance_ohm", "tip_per_volt_m_V"))
+
+
+def test_residual_plot_draws_the_relative_residual(tline_fit):
+    """The residual panel shows 100 (model - data) / |data|, real and imaginary parts, in frequency
+    order, with the +/- 2 eps band of the estimated noise."""
+    from pyactuator.plotting.impedance_fit import impedance_residual_plot
+
+    rec, res = tline_fit
+    fit = res.impedance[0]
+    axes = impedance_residual_plot(fit)
+    assert len(axes) == 4
+    order = np.argsort(rec.frequency_Hz)
+    rel = 100 * fit.residual["impedance_ohm"][order] / np.abs(rec.impedance_ohm[order])
+    re_line, im_line = axes[-1].get_lines()[:2]
+    np.testing.assert_allclose(re_line.get_ydata(), rel.real, rtol=1e-12)
+    np.testing.assert_allclose(im_line.get_ydata(), rel.imag, rtol=1e-12)
+    band = axes[-1].patches[0]
+    assert band.get_y() + band.get_height() == pytest.approx(200 * fit.noise["impedance_ohm"].relative)
+    import matplotlib.pyplot as plt
+
+    plt.close(axes[0].figure)
