@@ -9,6 +9,9 @@ judged on the same likelihood and their BIC are comparable).
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
+import threading
 import time
 from typing import Any, Callable, Sequence
 
@@ -45,8 +48,9 @@ class DiagnosisEngine:
     """Fits and screens with fixed data, noise models, instrument and evaluation bookkeeping."""
 
     def __init__(self, meas, cells: int, layout: str, progress, max_nfev: int, channels,
-                 drive_hold: str | None, instrument: Instrument):
+                 drive_hold: str | None, instrument: Instrument, workers: int | str = 1):
         self.meas = meas
+        self.workers = workers
         self.cells = cells
         self.layout = layout
         self.progress = progress
@@ -278,15 +282,71 @@ def _candidate(engine, name, base_fit, base_model, free, base_r, base_verdict, d
     return _judge(engine, name, eff, res, base_fit, base_verdict, engine.nfev - nfev0, t0, dt)
 
 
+#: What a forked candidate process needs (set in the parent right before the pool forks).
+_JOB: tuple | None = None
+
+
+def _candidate_in_process(name: str) -> tuple[CandidateResult, int]:
+    """One candidate in a forked worker, and the model evaluations it took (progress goes
+    through the parent)."""
+    from pyactuator.solvers.threads import single_blas_thread
+
+    engine, args = _JOB
+    engine.progress = None
+    nfev0 = engine.nfev
+    with single_blas_thread():            # the processes share the cores: no BLAS threads on top
+        return _candidate(engine, name, *args), engine.nfev - nfev0
+
+
+def candidate_workers(workers: int | str, count: int) -> int:
+    """Processes for ``count`` candidates: ``workers`` ("auto": one per CPU not already busy,
+    from the 1-minute load average) capped by the candidates, and 1 unless the
+    diagnosis runs in a main process with a single Python thread where ``fork`` exists (a
+    diagnosis inside a worker pool or a threaded scheduler stays serial)."""
+    if workers == "auto":          # one per CPU that is not busy already (shared machines)
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        busy = os.getloadavg()[0] - 1.0 if hasattr(os, "getloadavg") else 0.0
+        workers = max(1, min(cpus, int(round(cpus - max(busy, 0.0)))))
+    workers = min(int(workers), count)
+    if workers <= 1 or multiprocessing.parent_process() is not None or threading.active_count() > 1:
+        return 1
+    return workers if "fork" in multiprocessing.get_all_start_methods() else 1
+
+
+def _expected_cost(name: str) -> int:
+    """Sort key: candidates with non-linear state equations (a stiff integration per
+    evaluation) first, so that the other processes fill up with the cheap ones."""
+    from pyactuator.model.effects import get_effect
+
+    return 0 if not get_effect(name).has_linear_dynamics else 1
+
+
 def _run_candidates(engine: DiagnosisEngine, base_fit, base_model: ActuatorModel, free: list[str],
                     names: list[str], step: int) -> list[CandidateResult]:
+    """Every candidate of one step; in ``engine.workers`` forked processes when that pays
+    (:func:`candidate_workers`).  The results do not depend on where they ran."""
+    global _JOB
     base_r = whitened_vector(base_fit)
     base_verdict = residual_verdict(base_fit)
     dt = min(m.sample_step_s for m in engine.meas)
-    out = []
+    args = (base_fit, base_model, free, base_r, base_verdict, dt)
+    workers = candidate_workers(engine.workers, len(names))
     for i, name in enumerate(names):
         engine.report(stage="candidate", effect=name, index=i + 1, total=len(names), step=step)
-        out.append(_candidate(engine, name, base_fit, base_model, free, base_r, base_verdict, dt))
+    if workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        _JOB = (engine, args)
+        try:
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+                order = sorted(names, key=_expected_cost)
+                done = dict(zip(order, pool.map(_candidate_in_process, order)))
+        finally:
+            _JOB = None
+        out = [done[n][0] for n in names]
+        engine.nfev += sum(done[n][1] for n in names)
+    else:
+        out = [_candidate(engine, name, *args) for name in names]
     out.sort(key=lambda c: (not math.isfinite(c.delta_bic), c.delta_bic if math.isfinite(c.delta_bic) else 0.0))
     return out
 
@@ -383,7 +443,7 @@ def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[st
 def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: int = 10, steps: int = 1,
              progress: Callable[[dict], Any] | None = None, *, layout: str = "centred",
              channels: Sequence[str] | None = None, max_nfev: int = 300, drive_hold: str | None = None,
-             instrument: Instrument | None = None) -> Diagnosis:
+             instrument: Instrument | None = None, workers: int | str = "auto") -> Diagnosis:
     """Which effect is the model missing?  (Procedure and thresholds: :mod:`pyactuator.inference.diagnose`.)
 
     Parameters
@@ -404,6 +464,9 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
         non-linear fit: one evaluation costs 20-50 times more).
     drive_hold : overrides the files' reading of the voltage column ("auto", "zoh", "linear").
     instrument : the recording's nuisances (default: offsets and drive delay fitted).
+    workers : processes for the candidates of a step ("auto": one per CPU; forked, and only
+        from a main process with one Python thread, else serial: :func:`candidate_workers`).
+        The result is the same for any value.
     """
     t_start = time.perf_counter()
     meas = _as_list(measurements)
@@ -415,7 +478,7 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
     names, notes = _candidate_names(model, effects)
     engine = DiagnosisEngine(meas, int(cells), layout, progress, int(max_nfev),
                              list(channels) if channels is not None else None, drive_hold,
-                             instrument if instrument is not None else Instrument())
+                             instrument if instrument is not None else Instrument(), workers)
     free = baseline_free(meas, model)
     start_model = model
     engine.report(stage="baseline", free=list(free))

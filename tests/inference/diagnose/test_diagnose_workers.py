@@ -1,0 +1,47 @@
+"""diagnose(workers=...): candidates fitted in forked processes give the serial result."""
+
+from __future__ import annotations
+
+import multiprocessing
+
+import pytest
+
+from pyactuator import ActuatorModel, preset
+from pyactuator.inference.diagnose import diagnose
+from pyactuator.inference.diagnose.engine import candidate_workers
+from pyactuator.inference.synthetic import make_measurement
+
+PAPER = preset("paper-9375x2000x200")
+
+
+def _child_workers(queue) -> None:
+    queue.put(candidate_workers(4, 8))
+
+
+def test_parallel_candidates_equal_serial():
+    if "fork" not in multiprocessing.get_all_start_methods():
+        pytest.skip("no fork start method on this platform")
+    m = make_measurement(PAPER, "strain_lag", seed=5, duration_s=8.0, sample_rate_Hz=25.0)
+    effects = "leakage,strain_lag,contact_resistance"
+    serial = diagnose(m, ActuatorModel(PAPER), effects=effects, steps=2, workers=1)
+    parallel = diagnose(m, ActuatorModel(PAPER), effects=effects, steps=2, workers=2)
+    assert parallel.nfev == serial.nfev
+    assert parallel.added_effects == serial.added_effects
+    assert parallel.chosen.values == serial.chosen.values
+    for a, b in zip(serial.candidates, parallel.candidates):
+        assert (a.effect, a.status, a.nfev, a.significant) == (b.effect, b.status, b.nfev, b.significant)
+        assert a.delta_bic == b.delta_bic and a.fitted == b.fitted and a.notes == b.notes
+
+
+def test_workers_rule():
+    assert candidate_workers(1, 8) == 1
+    assert candidate_workers(4, 1) == 1
+    assert 1 <= candidate_workers("auto", 8) <= 8
+    if "fork" in multiprocessing.get_all_start_methods():
+        assert candidate_workers(2, 8) == 2
+        ctx = multiprocessing.get_context("fork")
+        queue = ctx.Queue()
+        proc = ctx.Process(target=_child_workers, args=(queue,))
+        proc.start()
+        assert queue.get(timeout=30) == 1          # never nested inside a worker process
+        proc.join()
