@@ -318,9 +318,9 @@ def _model_of(params) -> ActuatorModel:
     if isinstance(params, ActuatorModel):
         return params
     if isinstance(params, str):
-        return ActuatorModel(preset(params))
+        return ActuatorModel.from_parameters(preset(params))
     if isinstance(params, ActuatorParameters):
-        return ActuatorModel(params)
+        return ActuatorModel.from_parameters(params)
     raise ParameterError(f"params = {params!r}: give a preset name, ActuatorParameters or an ActuatorModel")
 
 
