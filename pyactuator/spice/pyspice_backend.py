@@ -330,8 +330,12 @@ class PySpiceBackend(SpiceBackend):
         """ngspice's major version, e.g. 39."""
         return self._ngspice.ngspice_version
 
-    def run(self, deck: str, vectors: Iterable[str]) -> SpiceResult:
+    def run(self, deck: str, vectors: Iterable[str], consume=None) -> SpiceResult:
         """Simulate ``deck`` (see :meth:`SpiceBackend.run`) and return the requested vectors.
+
+        ``consume(name, values, scale)``, when given, is called with each vector as soon as it is
+        copied out of ngspice; a vector for which it returns True is not kept in the result
+        (a caller reducing 1000 node voltages on the fly never holds them all).
 
         Raises:
             ParameterError: malformed deck or vector name.
@@ -347,12 +351,12 @@ class PySpiceBackend(SpiceBackend):
             ng.pa_clear()  # in case an earlier run was interrupted
             ng._pa_output = []
             try:
-                return self._run_loaded(ng, lines, analysis, names)
+                return self._run_loaded(ng, lines, analysis, names, consume)
             finally:
                 if ng._pa_exit is None:
                     ng.pa_clear()
 
-    def _run_loaded(self, ng, lines: list[str], analysis: str, names: list[str]) -> SpiceResult:
+    def _run_loaded(self, ng, lines: list[str], analysis: str, names: list[str], consume=None) -> SpiceResult:
         rc = ng.pa_circuit(lines + save_lines(names) + [".end", ""])  # an empty line after .end
         self._check_exit(ng)
         errors = find_error_lines(ng._pa_output)
@@ -395,7 +399,8 @@ class PySpiceBackend(SpiceBackend):
                 raise simulation_error(
                     f"vector {name!r} has {values.size} points, the scale {scale.size}", output
                 )
-            data[name] = values
+            if consume is None or not consume(name, values, scale):
+                data[name] = values
         return SpiceResult(scale, scale_name, data, output)
 
     @staticmethod

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import needs_ngspice
 from scipy.linalg import eigh, solve_triangular
 
 from pyactuator.model.actuator import ActuatorModel
@@ -70,7 +71,8 @@ def test_stated_bounds_hold(sheet_models):
     lad, beam = reduced.ladder, reduced.beam_reduction
     R_current = lad.current[0]
     current_bound = float(lad.bound_per_volt(R_current)[0]) * float(np.max(np.abs(V)))
-    assert np.max(np.abs(out["current_A"] - ref["current_A"])) <= current_bound + 1e-13 * np.max(np.abs(ref["current_A"]))
+    current_err = np.max(np.abs(out["current_A"] - ref["current_A"]))
+    assert current_err <= current_bound + 1e-13 * np.max(np.abs(ref["current_A"]))
     # the beam's bound (plus the ladder's, carried through the tip's static gain, both tiny)
     tip_err = np.max(np.abs(out["tip_displacement_m"] - ref["tip_displacement_m"]))
     assert tip_err <= beam.tip_bound_per_volt * tv + 1e-13 * np.max(np.abs(ref["tip_displacement_m"]))
@@ -138,3 +140,25 @@ def test_cluster_interpolation_bound():
         worst = max(worst, float(np.sum(err) * (t[1] - t[0])))
     assert worst <= cluster_error_factor(lower, upper, count)
     assert worst >= 1e-3 * cluster_error_factor(lower, upper, count)   # the bound is not vacuous
+
+
+@needs_ngspice
+@pytest.mark.parametrize("effects", [(), ("strain_lag",)])
+def test_cosimulation_with_the_projected_beam(sheet_models, effects):
+    """From 64 cells the co-simulation drives only the kept beam modes (charges projected as
+    ngspice hands each vector over): it equals the every-mode co-simulation within that
+    path's own beam-eigenvalue error (7.5e-9 at 200 cells), and the native solver within
+    ngspice's tolerances."""
+    from pyactuator.solvers.cosim import CoSimulation
+
+    disc = sheet_models[effects].discretise(CELLS)
+    t = time_grid(12.0, 1e-3)
+    streamed = CoSimulation(disc).solve(WAVE, t, fields=False)
+    assert streamed.info.get("streamed") and streamed.info["beam_modes"] < CELLS / 2
+    every = CoSimulation(disc, truncate=False).solve(WAVE, t, fields=False)
+    native = accurate_full_solver(disc).response(WAVE, t, NAMES)
+    tip = np.ravel(native["tip_displacement_m"])
+    peak = np.max(np.abs(tip))
+    assert np.max(np.abs(streamed.tip_displacement_m - every.tip_displacement_m)) <= 1e-7 * peak
+    assert np.max(np.abs(streamed.tip_displacement_m - tip)) <= 1e-5 * peak          # achieved 8e-7
+    assert np.array_equal(streamed.current_A, every.current_A)
