@@ -19,8 +19,9 @@ For ``dz/dt = lam * z + x(t)`` with ``x`` linear on [t_n, t_{n+1}], the exact st
   input).  Slow modes (``|lam| T`` below SPLIT_MIN over the segment length ``T``, where
   the split would cancel) use the phi-function form instead.
 * **recursive** (any other input): the exact step over every grid interval, coefficients
-  once per class of equal steps, the recursion blocked over all steps (no scipy.signal);
-  modes are processed in blocks so that memory stays bounded.
+  once per class of equal steps; long runs of equal steps filtered with
+  :func:`scipy.signal.lfilter` (imported only then), irregular stretches by a blocked
+  recursion over all their steps and a block of modes at once; memory stays bounded.
 
 Error of the segment evaluation against the exact response of the first-order-hold input,
 besides rounding in each mode (a few eps of its amplitude, like the recursion): the input
@@ -436,9 +437,10 @@ class ModalSystem:
     def _simulate_recursive(self, t: np.ndarray, u: np.ndarray, C: np.ndarray, chunk: int) -> np.ndarray:
         """:meth:`simulate` by the exact step over every grid interval.
 
-        The step coefficients are computed once per class of equal steps (relative 1e-9)
-        and the recursion ``z_{n+1} = p_n z_n + f_n`` runs blocked over all steps and a block
-        of modes at once (:func:`_affine_scan`); blocks keep
+        Step coefficients once per class of equal steps (relative 1e-9).  Runs of at least
+        LFILTER_MIN_RUN equal steps are filtered per mode with :func:`scipy.signal.lfilter`
+        (imported only then); stretches of shorter runs (irregular grids such as ngspice's
+        points) go through :func:`_affine_scan` for a block of modes at once.  Blocks keep
         modes x samples near SCAN_ELEMENTS (``chunk`` caps the modes per block).
         """
         n_t = t.size
@@ -448,6 +450,8 @@ class ModalSystem:
         _, first, inv = np.unique(key, return_index=True, return_inverse=True)
         inv = inv.ravel()
         h_class = h[first]
+        change = np.flatnonzero(np.diff(inv)) + 1
+        pieces = _pieces(np.r_[0, change], np.r_[change, inv.size])
         keep, weight = self._pairs()
         Cw = C[:, keep] * weight[None, :]
         lam_all, B_all = self.lam[keep], self.B[keep]
@@ -458,17 +462,57 @@ class ModalSystem:
                 sel = group[a:a + size]
                 lam = lam_all[sel].real.astype(complex) if real else lam_all[sel]
                 p, g0, g1 = step_coefficients(lam[:, None], h_class[None, :])
+                Bsel = B_all[sel].real if real else B_all[sel]
                 if real:
                     p, g0, g1 = p.real, g0.real, g1.real
-                    X = B_all[sel].real @ u
+                if u.shape[0] == 1:     # scalar drive: the input gain folded into the coefficients
+                    X = u
+                    g0, g1 = g0 * Bsel[:, :1], g1 * Bsel[:, :1]
                 else:
-                    Bsel = B_all[sel]
-                    X = Bsel.real @ u + 1j * (Bsel.imag @ u)
-                f = g0[:, inv] * X[:, :-1] + g1[:, inv] * X[:, 1:]
-                Z = np.zeros((sel.size, n_t), dtype=f.dtype)
-                Z[:, 1:] = _affine_scan(p[:, inv], f)
+                    X = Bsel @ u if real else Bsel.real @ u + 1j * (Bsel.imag @ u)
+                Z = np.zeros((sel.size, n_t), dtype=np.result_type(g0, X))
+                for rs, re, filtered in pieces:
+                    c = inv[rs:re]
+                    if filtered:        # one class: a first-order filter per mode
+                        _filter_run(Z, X, rs, re, p[:, c[0]], g0[:, c[0]], g1[:, c[0]])
+                        continue
+                    f = g0[:, c] * X[:, rs:re] + g1[:, c] * X[:, rs + 1:re + 1]
+                    f[:, 0] += p[:, c[0]] * Z[:, rs]
+                    Z[:, rs + 1:re + 1] = _affine_scan(p[:, c], f)
                 out += _re_matmul(Cw[:, sel], Z)
         return out
+
+
+#: Runs of at least this many equal steps are filtered with lfilter (recursive evaluation).
+LFILTER_MIN_RUN = 24
+
+
+def _pieces(starts: np.ndarray, stops: np.ndarray) -> list[tuple[int, int, bool]]:
+    """Runs of equal steps ``[starts[k], stops[k])`` as (start, stop, filtered) pieces: a long
+    run alone (filtered), consecutive short runs merged into one scanned stretch."""
+    pieces: list[tuple[int, int, bool]] = []
+    for rs, re in zip(starts.tolist(), stops.tolist()):
+        if re - rs >= LFILTER_MIN_RUN:
+            pieces.append((rs, re, True))
+        elif pieces and not pieces[-1][2]:
+            pieces[-1] = (pieces[-1][0], re, False)
+        else:
+            pieces.append((rs, re, False))
+    return pieces
+
+
+def _filter_run(Z, X, rs, re, p, g0, g1) -> None:
+    """Z[:, rs+1 .. re] from Z[:, rs] by lfilter: Z_{n+1} = p Z_n + g0 X_n + g1 X_{n+1}.
+
+    ``X`` has one row per mode, or a single row shared by every mode.
+    """
+    from scipy.signal import lfilter
+
+    shared = X.shape[0] == 1
+    for j in range(p.size):
+        x = X[0 if shared else j, rs:re + 1]
+        zi = [Z[j, rs] - g1[j] * x[0]]
+        Z[j, rs:re + 1] = lfilter([g1[j], g0[j]], [1.0, -p[j]], x, zi=zi)[0]
 
 
 #: Modes x samples per block of the recursive evaluation (memory: a few arrays of this size).
