@@ -306,7 +306,7 @@ def candidate_workers(workers: int | str, count: int) -> int:
     if workers == "auto":          # one per CPU that is not busy already (shared machines)
         cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         busy = os.getloadavg()[0] - 1.0 if hasattr(os, "getloadavg") else 0.0
-        workers = max(1, min(cpus, int(round(cpus - max(busy, 0.0)))))
+        workers = max(1, min(cpus, math.ceil(cpus - max(busy, 0.0) - 1e-9)))
     workers = min(int(workers), count)
     if workers <= 1 or multiprocessing.parent_process() is not None or threading.active_count() > 1:
         return 1
