@@ -15,8 +15,11 @@ candidate and ``--steps 3``.  Scoring (issue "Diagnosis that holds on real bench
 
 Printed: per case the diagnosed effect sets with counts, the hit / explained rates, the
 false-alarm rate on the controls, the instrument nuisances recovered against the truth
-(offsets, switch instant), and the time per diagnosis.  ``--json FILE`` writes every row.
-Runs ``--workers`` processes in parallel (default 2, one per core).
+(offsets, switch instant), the time per diagnosis and per candidate fit (median, max,
+evaluations, ms per evaluation).  ``--json FILE`` writes every row.
+Runs ``--workers`` processes in parallel (default 2, one per core; the candidates of each
+record then run serially).  ``--single CSV PARAMS`` times one record in this process,
+serially and with candidate processes (diagnose's ``workers="auto"``).
 """
 
 from __future__ import annotations
@@ -43,18 +46,24 @@ def _diagnose_one(job: tuple[str, str, str, list[str]]) -> dict:
     from pyactuator.model.parameters import load_parameters
     from pyactuator.solvers.threads import single_blas_thread
 
-    case, csv, params, truth_effects = job
+    case, csv, params, truth_effects = job[:4]
+    workers = job[4] if len(job) > 4 else 1
+    steps = job[5] if len(job) > 5 else 3
     m = read_measurement(csv)
     t0 = time.perf_counter()
     with single_blas_thread():
-        d = diagnose(m, ActuatorModel(load_parameters(params)), steps=3)
+        d = diagnose(m, ActuatorModel(load_parameters(params)), steps=steps, workers=workers)
     inst = d.chosen.instrument[0]
+    per_candidate = {}
+    for step in d.steps:
+        for c in step.candidates or []:
+            per_candidate.setdefault(c.effect, []).append((c.elapsed_s, c.nfev))
     return {"case": case, "file": csv, "truth": truth_effects, "added": d.added_effects,
             "missing_effect": d.missing_effect, "explained": d.residual_explained,
             "elapsed_s": time.perf_counter() - t0, "model_evaluations": d.nfev,
             "current_offset_A": inst.offsets.get("current_A", math.nan),
             "displacement_offset_m": inst.offsets.get("tip_displacement_m", math.nan),
-            "drive_delay_s": inst.drive_delay_s, "fitted": d.chosen.values}
+            "drive_delay_s": inst.drive_delay_s, "fitted": d.chosen.values, "candidates": per_candidate}
 
 
 def _score(row: dict, outside: bool) -> bool:
@@ -63,12 +72,12 @@ def _score(row: dict, outside: bool) -> bool:
     return sorted(row["added"]) == sorted(row["truth"]) and row["explained"]
 
 
-def _jobs(folder: Path, manifest: dict) -> list[tuple]:
+def _jobs(folder: Path, manifest: dict, steps: int = 3) -> list[tuple]:
     jobs = []
     for case, entry in sorted(manifest.items()):
         for name in sorted(entry["records"]):
             jobs.append((case, str(folder / case / name), str(folder / case / entry["nominal_params"]),
-                         list(entry["effects"])))
+                         list(entry["effects"]), 1, steps))
     return jobs
 
 
@@ -111,7 +120,34 @@ def report(rows: list[dict], manifest: dict) -> str:
     times = [r["elapsed_s"] for r in rows]
     lines.append(f"time per diagnosis: median {statistics.median(times):.1f} s, max {max(times):.1f} s "
                  f"({len(times)} records)")
+    lines.append(candidate_table(rows))
     return "\n".join(lines)
+
+
+def candidate_table(rows: list[dict]) -> str:
+    """Time per candidate fit (every step of every record): median and max [s], evaluations."""
+    per: dict[str, list[tuple[float, int]]] = {}
+    for r in rows:
+        for name, runs in r.get("candidates", {}).items():
+            per.setdefault(name, []).extend(runs)
+    lines = [f"{'candidate':24s} {'fits':>5s} {'median s':>9s} {'max s':>7s} {'median nfev':>12s} {'ms/eval':>8s}"]
+    for name, runs in sorted(per.items(), key=lambda kv: -statistics.median(x[0] for x in kv[1])):
+        t = [x[0] for x in runs]
+        n = [x[1] for x in runs]
+        ms = 1e3 * sum(t) / max(sum(n), 1)
+        lines.append(f"{name:24s} {len(runs):5d} {statistics.median(t):9.2f} {max(t):7.2f} "
+                     f"{statistics.median(n):12.0f} {ms:8.1f}")
+    return "\n".join(lines)
+
+
+def single_record(csv: str, params: str, steps: int, workers) -> None:
+    """One record diagnosed in this process, serial and with candidate processes: times per
+    candidate and in total (issue 12: one 30 s record at 100 Hz, --effects all)."""
+    for w in (1, workers):
+        row = _diagnose_one(("single", csv, params, [], w, steps))
+        print(f"\nworkers = {w}: {row['elapsed_s']:.2f} s in total, {row['model_evaluations']} model evaluations, "
+              f"added {'+'.join(row['added']) or 'none'}")
+        print(candidate_table([row]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -123,7 +159,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", nargs="*", help="only these cases")
     ap.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
     ap.add_argument("--json", metavar="FILE", help="write every row as JSON")
+    ap.add_argument("--single", nargs=2, metavar=("CSV", "PARAMS"),
+                    help="time one record (serial and with candidate processes) instead of the corpus")
+    ap.add_argument("--steps", type=int, default=3, help="stepwise steps (default 3)")
     args = ap.parse_args(argv)
+    if args.single:
+        single_record(args.single[0], args.single[1], args.steps, "auto")
+        return 0
     if args.seeds:
         sys.path.insert(0, str(CORPUS))
         from generator import CASES, write_corpus
@@ -135,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     manifest = json.loads((folder / "manifest.json").read_text())
     if args.cases:
         manifest = {k: v for k, v in manifest.items() if k in args.cases}
-    jobs = _jobs(folder, manifest)
+    jobs = _jobs(folder, manifest, args.steps)
     print(f"{len(jobs)} records from {folder}", flush=True)
     rows = []
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:

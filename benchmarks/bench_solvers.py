@@ -1,9 +1,11 @@
 """Native solver vs co-simulation vs a straightforward scipy solve_ivp (BDF) of the same equations.
 
 The paper's case (+/-1.5 V, 0.1 Hz, 20 s, 1 ms output step; sheet resistance 20 ohm/sq) for
-N = 10, 100, 1000. Times are the best of 3 calls (1 when a call takes over 1 s). Native times include building the
-solver (eigendecompositions); "native
-outputs" computes only what a fit needs (clamp current, tip displacement). solve_ivp
+N = 10, 100, 1000, 3000. Times are the best of 3 calls (1 when a call takes over 1 s). Native times include building
+the solver (eigendecompositions); "outputs" computes only what a fit needs (clamp current, tip displacement),
+with the default truncation (issue 12 item 1: from 64 cells only the modes that matter), "all modes" with
+``truncate=False``; the errors of the truncated solver against it and against an accurate all-modes reference
+are printed in the same run, and the co-simulation's difference from the native outputs. solve_ivp
 integrates dx/dt = A x + B V(t) (``Discretisation.state_space``) piecewise between the drive's
 breakpoints with the constant Jacobian A, rtol 1e-6. BDF has to resolve the beam's lightly
 damped high modes (up to ~1e5 rad/s), so it is slow: it is timed on the first IVP_WINDOW_S of
@@ -24,7 +26,8 @@ of the peak (2e-7 with sheet resistance).
 
 ``bench_fit_response`` (issue 12, linear fits): a new NativeSolver plus one response per
 evaluation on the same record-like drive, N = 10, with the segment evaluation of
-ModalSystem.simulate against the per-step lfilter recursion in the same run.  Measured
+ModalSystem.simulate against the per-step recursion in the same run (lfilter when measured below,
+the blocked recursion since).  Measured
 against the previous code (a copy of the package before it, interleaved runs, best of
 150 calls each, loaded 2-core machine; the stored control record, N = 10): 4.9 -> 1.6 ms
 (3.1x) without effects, 5.5 -> 1.7 ms (3.3x) strain lag, 5.5 -> 1.7 ms (3.2x) ion
@@ -166,33 +169,70 @@ def bench_fit_response(repeat: int = 30) -> None:
               f"{t_seg * 1e3:8.2f}ms {t_rec / t_seg:8.1f}x {err:13.1e}", flush=True)
 
 
+def accurate_full_solver(disc) -> NativeSolver:
+    """Every mode, the beam's from the dense flexibility eigenproblem ``M^1/2 K^-1 M^1/2``
+    (K^-1 by triangular solves of the curvature operator): the reference for the truncated
+    solver (the eigenproblem of K itself loses ~cond(K) eps in the lowest modes)."""
+    from scipy.linalg import eigh, solve_triangular
+
+    beam = disc.beam
+    Dinv = solve_triangular(np.asarray(beam.curvature_operator), np.eye(beam.cells), lower=True)
+    sm = np.sqrt(beam.mass_diagonal)
+    flex = (sm[:, None] * Dinv / beam.weights[None, :]) @ (Dinv.T * sm[None, :])
+    flex /= beam.bending_stiffness_N_m2 * beam.dx_m
+    sigma, psi = eigh(0.5 * (flex + flex.T))
+    order = np.argsort(sigma)[::-1]
+    beam.__dict__["modes"] = (1.0 / np.sqrt(sigma[order]), psi[:, order] / sm[:, None])
+    return NativeSolver(disc, truncate=False)
+
+
+def _rel(a: dict, b: dict, names) -> float:
+    return max(float(np.max(np.abs(np.asarray(a[n]) - np.asarray(b[n]))) / np.max(np.abs(b[n]))) for n in names)
+
+
 def main() -> int:
     params = preset("paper-9375x2000x200").replace(sheet_resistance_ohm_sq=20.0)
     wave = SquareWave(1.5, 0.1)
     t = time_grid(20.0, 1e-3)
-    print(f"{'N':>5s} {'native':>9s} {'native outputs':>15s} {'cosim':>8s} {'ivp 0.2 s':>10s} "
-          f"{'cosim/native':>13s} {'ivp/native':>11s} {'us per N*step':>14s} {'peak MB':>8s}")
-    per = []
-    NativeSolver(ActuatorModel(params).discretise(10)).response(wave, t, ["current_A"])  # warm up imports
-    for n in (10, 100, 1000):
+    names = ["current_A", "tip_displacement_m"]
+    print(f"{'N':>5s} {'native':>9s} {'outputs':>9s} {'all modes':>10s} {'cosim':>8s} {'ivp 0.2 s':>10s} "
+          f"{'cosim/nat':>10s} {'ivp/nat':>8s} {'ns/(N*step)':>12s} {'peak MB':>8s} {'modes':>10s} "
+          f"{'trunc-full':>11s} {'trunc-ref':>10s} {'full-ref':>9s} {'cosim-nat':>10s}")
+    NativeSolver(ActuatorModel(params).discretise(10)).response(wave, t, names)  # warm up imports
+    for n in (10, 100, 1000, 3000):
         disc = ActuatorModel(params).discretise(n)
         t_native, _ = timed(lambda: NativeSolver(disc).solve(wave, t, fields=n <= 100))
-        t_out, _ = timed(lambda: NativeSolver(disc).response(wave, t, ["current_A", "tip_displacement_m"]))
+        t_out, out = timed(lambda: NativeSolver(disc).response(wave, t, names))
+        solver = NativeSolver(disc)
+        lad, beam = solver.ladder, solver.beam_reduction
+        modes = f"{lad.kept + lad.nodes}+{disc.beam.cells if beam is None else beam.omega.size}"
         tracemalloc.start()  # separate run: tracing slows allocation
-        NativeSolver(disc).response(wave, t, ["current_A", "tip_displacement_m"])
+        NativeSolver(disc).response(wave, t, names)
         peak = tracemalloc.get_traced_memory()[1] / 2**20
         tracemalloc.stop()
-        t_cosim, _ = timed(lambda: CoSimulation(disc).solve(wave, t, fields=False))
+        if n <= 1000:
+            t_full, full = timed(lambda: NativeSolver(disc, truncate=False).response(wave, t, names), repeat=1)
+            e_full = _rel(out, full, names)
+            ref = accurate_full_solver(ActuatorModel(params).discretise(n)).response(wave, t, names)
+            e_ref, e_full_ref = _rel(out, ref, names), _rel(full, ref, names)
+        else:
+            t_full = e_full = e_ref = e_full_ref = float("nan")
+        t_cosim, cos = timed(lambda: CoSimulation(disc).solve(wave, t, fields=False), repeat=1 if n >= 1000 else 3)
+        e_cos = _rel({"current_A": cos.current_A, "tip_displacement_m": cos.tip_displacement_m},
+                     {k: np.ravel(v) for k, v in out.items()}, names)
         tw = time_grid(IVP_WINDOW_S, 1e-3)
-        solver = NativeSolver(disc)
-        t_nat_w = timed(lambda: solver.response(wave, tw, ["current_A", "tip_displacement_m"]))[0]
+        t_nat_w = timed(lambda: solver.response(wave, tw, names))[0]
         t_ivp = timed(lambda: solve_ivp_reference(disc, wave, tw))[0] if n <= 10 else float("nan")
-        us = t_out / (n * t.size) * 1e6
-        per.append(us)
-        print(f"{n:5d} {t_native:8.3f}s {t_out:14.3f}s {t_cosim:7.2f}s {t_ivp:9.2f}s "
-              f"{t_cosim / t_out:13.1f} {t_ivp / t_nat_w:11.0f} {us:14.4f} {peak:8.1f}", flush=True)
-    print("cosim/native uses the native outputs-only time (what fits call); ivp/native compares both on the "
-          f"first {IVP_WINDOW_S} s; us per N*step should not grow with N")
+        ns = t_out / (n * t.size) * 1e9
+        print(f"{n:5d} {t_native:8.3f}s {t_out:8.4f}s {t_full:9.3f}s {t_cosim:7.2f}s {t_ivp:9.2f}s "
+              f"{t_cosim / t_out:10.0f} {t_ivp / t_nat_w:8.0f} {ns:12.2f} {peak:8.1f} {modes:>10s} "
+              f"{e_full:11.1e} {e_ref:10.1e} {e_full_ref:9.1e} {e_cos:10.1e}", flush=True)
+    print("native: solve (fields for N <= 100); outputs: current + tip only (what fits call), construction included;\n"
+          "all modes: NativeSolver(truncate=False); cosim/nat and ivp/nat use the outputs time (ivp on the first "
+          f"{IVP_WINDOW_S} s, N = 10 only); ns/(N*step) should not grow with N;\n"
+          "modes: electrical (kept + cluster nodes) + beam modes stepped; errors are max |difference| / peak over "
+          "current and tip: trunc = default solver, full = all modes, ref = all modes with accurately computed "
+          "beam modes (dense flexibility eigenproblem)")
     bench_fit_response()
     bench_nonlinear_fit()
     return 0
