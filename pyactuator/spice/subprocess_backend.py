@@ -74,8 +74,11 @@ class SubprocessBackend(SpiceBackend):
         self.executable = found
         self.timeout = timeout
 
-    def run(self, deck: str, vectors: Iterable[str]) -> SpiceResult:
+    def run(self, deck: str, vectors: Iterable[str], consume=None) -> SpiceResult:
         """Simulate ``deck`` (see :meth:`SpiceBackend.run`) and return the requested vectors.
+
+        ``consume(name, values, scale)``, when given, is called with each vector as it is read
+        (raw files one at a time); a vector for which it returns True is not kept in the result.
 
         Raises:
             ParameterError: malformed deck or vector name.
@@ -130,30 +133,30 @@ class SubprocessBackend(SpiceBackend):
                 raise simulation_error(
                     f"ngspice simulation failed (exit status {proc.returncode})", output, errors
                 )
-            parts = []
-            for k in range(0, len(names), _WRITE_CHUNK):
+            expected = SCALE_NAMES[analysis]
+            scale = None
+            vectors_out = {}
+            for k in range(0, len(names), _WRITE_CHUNK):      # one raw file at a time (memory)
                 raw_path = work / _chunk_name(k)
                 if not raw_path.exists():
                     raise simulation_error("ngspice wrote no results", output)
-                parts.append(read_raw(raw_path.read_bytes()))
-            scale_name = parts[0][0]
-            variables = parts[0][1] + [v for part in parts[1:] for v in part[1][1:]]
-            data = np.hstack([parts[0][2]] + [part[2][:, 1:] for part in parts[1:]])
-
-        expected = SCALE_NAMES[analysis]
-        if scale_name != expected:
-            raise simulation_error(f"ngspice produced a {scale_name} scale, not {expected}", output)
-        by_lower = {name.lower(): index for index, name in enumerate(variables)}
-        vectors_out = {}
-        for name in names:
-            index = by_lower.get(name.lower())
-            if index is None:
-                raise simulation_error(
-                    f"no vector {name!r} in the results; have {variables[1:]}", output
-                )
-            column = data[:, index]
-            vectors_out[name] = column.copy() if analysis == "ac" else column.real.copy()
-        scale = data[:, 0].real.astype(float)
+                scale_name, variables, data = read_raw(raw_path.read_bytes())
+                if scale_name != expected:
+                    raise simulation_error(f"ngspice produced a {scale_name} scale, not {expected}", output)
+                if scale is None:
+                    scale = data[:, 0].real.astype(float)
+                by_lower = {name.lower(): index for index, name in enumerate(variables)}
+                for name in names[k:k + _WRITE_CHUNK]:
+                    index = by_lower.get(name.lower())
+                    if index is None:
+                        raise simulation_error(
+                            f"no vector {name!r} in the results; have {variables[1:]}", output
+                        )
+                    column = data[:, index]
+                    values = column.copy() if analysis == "ac" else column.real.copy()
+                    if consume is None or not consume(name, values, scale):
+                        vectors_out[name] = values
+                del data
         return SpiceResult(scale, scale_name, vectors_out, output)
 
     def __repr__(self) -> str:  # noqa: D105
@@ -172,7 +175,8 @@ def read_raw(content: bytes) -> tuple[str, list[str], np.ndarray]:
 
     Returns:
         ``(scale_name, variable_names, data)``: ``data`` has one row per point and one column per
-        variable (column 0 is the scale); float64 for real plots, complex128 for complex ones.
+        variable (column 0 is the scale); float64 for real plots, complex128 for complex ones; a
+        read-only view of ``content`` (no copy) on little-endian machines.
 
     Raises:
         SimulationError: the file is not a binary raw file or is truncated.
@@ -217,5 +221,5 @@ def read_raw(content: bytes) -> tuple[str, list[str], np.ndarray]:
             f"ngspice raw file truncated: {len(content) - start} data bytes, need {size}"
         )
     data = np.frombuffer(content, dtype=dtype, count=n_points * n_vars, offset=start)
-    data = data.reshape(n_points, n_vars).astype(dtype.newbyteorder("="))
+    data = data.reshape(n_points, n_vars).astype(dtype.newbyteorder("="), copy=False)
     return variables[0].lower(), variables, data
