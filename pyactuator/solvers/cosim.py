@@ -205,10 +205,12 @@ class CoSimulation:
         if fields == "auto":
             fields = d.cells * t_s.size <= AUTO_FIELDS_LIMIT
         duration = float(t_s[-1])
-        # 10 significant digits: a step like 9.999999999998899e-05 (np.diff of a grid, or of a
-        # breakpoint row next to a grid row) makes ngspice 39 step over the PWL breakpoints,
-        # 1e-4 does not
-        step = float(f"{float(np.min(np.diff(t_s))):.10g}")
+        # the output grid's own step (median: breakpoint rows added to a uniform grid, e.g.
+        # 0.1 ms switching ramps, must not cap ngspice's step everywhere: at 1000 cells that
+        # stored 10x the points, 13 GB); ngspice lands on the PWL breakpoints by itself.
+        # 10 significant digits: a step like 9.999999999998899e-05 (np.diff of a grid) makes
+        # ngspice 39 step over the PWL breakpoints, 1e-4 does not
+        step = float(f"{float(np.median(np.diff(t_s))):.10g}")
         deck = transient_deck(d.circuit, wave, duration, step, self.options, max_step_s)
         mna = d.mna
         vectors = ["i(vdrive)"] + [f"v({n})" for n in mna.state_nodes]
