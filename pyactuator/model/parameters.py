@@ -121,6 +121,14 @@ class Geometry(_Section):
     width_m: float
     thickness_m: float
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for other in ("thickness_m", "width_m"):
+            if not self.length_m > getattr(self, other):
+                raise ParameterError(
+                    f"length_m = {self.length_m!r} and {other} = {getattr(self, other)!r}: the model is a beam, "
+                    f"so length_m must be larger than {other} (lengths in metres)")
+
     @property
     def electrode_area_m2(self) -> float:
         """Electrode (face) area L w [m^2]; capacitance scales with it."""
@@ -416,9 +424,12 @@ def load_parameters(path: str | Path) -> ActuatorParameters:
     """Read a parameter TOML file; raises ParameterError naming the file and key."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")
     except OSError as exc:
         raise ParameterError(f"{p}: cannot read parameter file: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{p}: not a UTF-8 text file ({exc.reason} at byte {exc.start}); save the parameter "
+                             "file as UTF-8 (docs/formats.md)") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
