@@ -100,6 +100,9 @@ def _params_and_tables(args):
         raise ParameterError("give the sample: --preset NAME or --params FILE")
     params = preset(args.preset) if args.preset else load_parameters(args.params)
     check_effect_tables(params, f"{args.params}: " if args.params else "")
+    if args.params:
+        _instrument_table(args.params)                   # every command refuses a bad [instrument] table
+        _check_effect_values(params, args.params)
     tables = list(params.effects)
     flat: dict[str, float] = {}
     effect_values: dict[str, dict[str, float]] = {}
@@ -134,6 +137,17 @@ def _params_and_tables(args):
     for eff, vals in effect_values.items():
         params = params.with_effect_parameters(eff, **vals)
     return params, tables
+
+
+def _check_effect_values(params, path) -> None:
+    """Each ``[effects.NAME]`` table of the file ``path`` within its effect's ranges (the error names the file)."""
+    from pyactuator.model.effects import get_effect
+
+    for eff in params.effects:
+        try:
+            get_effect(eff).values(params)
+        except ParameterError as exc:
+            raise ParameterError(f"{path}: {exc}") from None
 
 
 def active_effects(args, tables: list[str], params) -> list[str]:
@@ -210,8 +224,9 @@ def check_memory(cells: int, samples: int = 0, option: str = "--cells") -> None:
     if need > have:
         largest = next(n for n in (20000, 10000, 5000, 3000, 2000, 1000, 500, 200, 100, 50, 20, 10, 5, 2, 1)
                        if estimate_memory_bytes(n, samples) <= have)
-        raise ParameterError(f"{option} {cells}: the simulation would need about {need / 2**30:.3g} GiB "
-                             f"({samples} output samples), more than the {have / 2**30:.3g} GiB this machine "
+        what = f" ({samples} output samples)" if samples else ""
+        raise ParameterError(f"{option} {cells}: the simulation would need about {need / 2**30:.3g} GiB"
+                             f"{what}, more than the {have / 2**30:.3g} GiB this machine "
                              f"can give (80 % of the memory available); use {option} {largest} or fewer "
                              "(the model converges as 1/N^2: docs/model.md)")
 
@@ -280,6 +295,7 @@ def wave_from_args(args):
         from pyactuator.io.measurement import read_measurement
 
         meas = read_measurement(args.drive)
+        _check_drive_start(args.drive, meas)
         wave = PiecewiseLinear(meas.t_s, meas.voltage_V)
         if args.duration is None and args.step is None:
             return wave, meas.t_s
@@ -299,6 +315,19 @@ def wave_from_args(args):
     _check_samples(duration, step)
     wave = make_waveform(args.wave, args.amplitude, args.frequency, args.offset, args.rise_time)
     return wave, time_grid(duration, step)
+
+
+def _check_drive_start(path, meas) -> None:
+    """A ``--drive`` file must start at t = 0, where the model starts from rest (nothing is assumed
+    before the first sample)."""
+    t0, v0 = float(meas.t_s[0]), float(meas.voltage_V[0])
+    if t0 < 0:
+        raise ParameterError(f"--drive {path}: the time starts at t = {t0:.6g} s; the model starts from rest at "
+                             "t = 0: shift the time axis so that the first row is at t = 0")
+    if t0 > 0:
+        raise ParameterError(f"--drive {path}: the first sample is at t = {t0:.6g} s ({v0:.4g} V), not at t = 0 "
+                             "where the model starts from rest; add a row at t = 0 with the voltage applied "
+                             "then (e.g. 0,0) or shift the time axis")
 
 
 #: Largest drive voltage accepted from the command line [V] (the trilayers work at 0.5-3 V).
@@ -350,10 +379,13 @@ def _instrument_table(path) -> dict:
     from pyactuator.inference.fit.instrument import INSTRUMENT_KEYS
 
     try:
-        with open(path, "rb") as fh:
-            table = tomllib.load(fh).get("instrument", {})
-    except (OSError, tomllib.TOMLDecodeError):
+        with open(path, encoding="utf-8-sig") as fh:
+            table = tomllib.loads(fh.read()).get("instrument", {})
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return {}                        # load_parameters reports an unreadable file
+    if not isinstance(table, dict):
+        raise ParameterError(f"{path}: instrument = {table!r}: must be a table [instrument] with keys "
+                             f"{', '.join(INSTRUMENT_KEYS)} (docs/formats.md)")
     out = {}
     for key, value in table.items():
         if key not in INSTRUMENT_KEYS:
@@ -365,6 +397,9 @@ def _instrument_table(path) -> dict:
                                  f"allowed: {', '.join(INSTRUMENT_KEYS)}")
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise ParameterError(f"{path}: [instrument] {key} = {value!r}: expected a number (SI units)")
+        if not math.isfinite(value) or (key == "sensor_time_s" and value < 0):
+            raise ParameterError(f"{path}: [instrument] {key} = {value!r}: must be a finite number"
+                                 + (" >= 0 [s]" if key == "sensor_time_s" else " (SI units)"))
         out[key] = float(value)
     return out
 
@@ -410,6 +445,9 @@ def check_outputs(args, names: tuple[str, ...] = ("out", "json", "plot", "report
         _check_writable_folder(option, value, path.parent)
         if path.is_dir():
             raise ParameterError(f"{option} {value}: is a folder; give a file name")
+        if path.exists() and _write_protected(path):
+            raise ParameterError(f"{option} {value}: the file exists and is write-protected; remove it or "
+                                 "give another name (it is not replaced)")
         ok = allowed.get(name)
         if ok and path.suffix.lower() not in ok:
             raise ParameterError(f"{option} {value}: unsupported file type {path.suffix or '(none)'!r}; "
@@ -418,6 +456,15 @@ def check_outputs(args, names: tuple[str, ...] = ("out", "json", "plot", "report
             raise ParameterError(f"{option} {value}: the same file as {seen[path]}")
         seen[path] = option
     _check_not_an_input(args, seen)
+
+
+def _write_protected(path) -> bool:
+    """True for a file the user may not write, or one without any write permission bit (``chmod 444``:
+    refused even for root, who may write anything, since the protection says "keep this file")."""
+    import os
+    import stat
+
+    return not os.access(path, os.W_OK) or not (path.stat().st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
 
 
 def _check_writable_folder(option: str, value: str, folder) -> None:
