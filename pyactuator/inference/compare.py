@@ -343,6 +343,8 @@ class Comparison:
     channels: dict[str, ChannelComparison]
     #: Instrument nuisances fitted with the physics fixed (empty when outputs were given).
     instrument: list = field(default_factory=list)
+    #: Notes of the nuisance fit (how the noise was estimated, e.g. at its floor for noise-free data).
+    notes: list = field(default_factory=list)
 
     @property
     def nrmse(self) -> dict[str, float]:
@@ -364,6 +366,7 @@ class Comparison:
             "band_sigma": self.band_sigma,
             "nrmse": self.nrmse,
             "instrument": {(f.source or f"measurement {k}"): f.to_dict() for k, f in enumerate(self.instrument)},
+            "notes": list(self.notes),
             "channels": {channel_label(c): v.to_dict() for c, v in self.channels.items()},
             "files": [{"source": f.source, "samples": int(f.t_s.size), "after_switch_s": f.phases.after_switch_s,
                        "decay_time_s": f.phases.decay_time_s, "smoothing_samples": f.window,
@@ -382,6 +385,7 @@ class Comparison:
                          f"{v.max_abs_error * rs:8.4g} {ru:2s} {f'{v.time_of_max_s:.3f} s ({v.phase_of_max})':>22s} "
                          f"{v.noise_sigma * rs:7.3g} {ru}")
         lines += ["  instrument: " + inst.describe() for inst in self.instrument]
+        lines += ["  note: " + n for n in self.notes]
         regs = self.regions
         if not regs:
             lines.append(f"  the residual stays within the noise band (+/-{self.band_sigma:g} sigma, smoothed) "
@@ -509,7 +513,7 @@ def compare(measurements, model, cells: int = 10, *, layout: str = "centred", ba
     model = _as_model(model)
     if not (math.isfinite(band_sigma) and band_sigma > 0):
         raise ParameterError(f"band_sigma = {band_sigma!r}: must be a finite number > 0")
-    fitted_instrument = []
+    fitted_instrument, notes = [], []
     if outputs is None:
         from pyactuator.inference.fit import fit_model
 
@@ -518,6 +522,7 @@ def compare(measurements, model, cells: int = 10, *, layout: str = "centred", ba
         outs = [dict(o) for o in nuisance.model_outputs]
         _add_model_current(meas, model, cells, layout, outs, drive_hold)
         noise, fitted_instrument = nuisance.noise, nuisance.instrument
+        notes = [w for w in nuisance.warnings if "noise" in w]
     else:
         outs = outputs
     if len(outs) != len(meas):
@@ -569,7 +574,7 @@ def compare(measurements, model, cells: int = 10, *, layout: str = "centred", ba
         cc = _metrics(c, pl["r"], pl["y"], pl["t"], pl["ph"], pooled_sigma)
         cc.regions = list(pl["regions"])
         channels[c] = cc
-    return Comparison(model, int(cells), float(band_sigma), files, channels, fitted_instrument)
+    return Comparison(model, int(cells), float(band_sigma), files, channels, fitted_instrument, notes)
 
 
 def _add_model_current(meas, model, cells, layout, outs, drive_hold) -> None:

@@ -28,8 +28,8 @@ from functools import cached_property
 
 import numpy as np
 
-__all__ = ["ARNoise", "fit_ar", "robust_white_noise", "estimate_noise", "ljung_box", "MAX_ORDER", "LJUNG_BOX_LAGS",
-           "VERDICT_ALPHA", "white_noise", "chi2_dist"]
+__all__ = ["ARNoise", "fit_ar", "robust_white_noise", "noise_floor", "NOISE_FLOOR_SOURCE", "estimate_noise",
+           "ljung_box", "MAX_ORDER", "LJUNG_BOX_LAGS", "VERDICT_ALPHA", "white_noise", "chi2_dist"]
 
 #: Largest autoregressive order tried.
 MAX_ORDER = 8
@@ -145,9 +145,26 @@ def robust_white_noise(y: np.ndarray) -> ARNoise:
     from pyactuator.inference.identify import noise_sigma
 
     s = noise_sigma(y)
-    span = float(np.nanmax(y) - np.nanmin(y))
-    floor = 1e-9 * span if span > 0 else 1e-30
-    return white_noise(max(s, floor) if math.isfinite(s) else max(floor, 1e-30), "second differences")
+    floor = noise_floor(y)
+    return white_noise(max(s, floor) if math.isfinite(s) else floor, "second differences")
+
+
+#: Relative floor of every noise estimate: 1e-9 of the data's range (solver tolerances and the
+#: digits of a CSV), never below 4 float64 epsilons of the data's magnitude.
+NOISE_FLOOR_RELATIVE = 1e-9
+
+
+def noise_floor(y: np.ndarray) -> float:
+    """Smallest noise sigma an estimate from ``y`` reports [unit of y]:
+    :data:`NOISE_FLOOR_RELATIVE` of its range, at least the round-off of its magnitude
+    (4 eps max|y|), at least 1e-30; noise-free (simulated) data then stay usable."""
+    y = np.asarray(y, dtype=float)
+    y = y[np.isfinite(y)]
+    if not y.size:
+        return 1e-30
+    span = float(np.max(y) - np.min(y))
+    roundoff = 4.0 * float(np.finfo(float).eps) * float(np.max(np.abs(y)))
+    return max(NOISE_FLOOR_RELATIVE * span, roundoff, 1e-30)
 
 
 def white_noise(sigma: float, source: str = "given") -> ARNoise:
@@ -252,7 +269,9 @@ def estimate_noise(t_s: np.ndarray, y: np.ndarray, steps: np.ndarray, max_order:
     :data:`SKIP_AFTER_SWITCH` samples after each switch); what is left is the noise, of
     which an AR(p) model is fitted (:func:`fit_ar`, with the variance scaled by n / (n - k)
     for the k basis functions per segment).  Independent of any actuator model, so a
-    model's residual can be judged against it.  Raises ValueError without enough samples.
+    model's residual can be judged against it.  Noise-free data (what is left is below
+    :func:`noise_floor`) give white noise of the floor (source "noise floor ..."), never a
+    failed estimate.  Raises ValueError without enough samples.
     """
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -267,9 +286,23 @@ def estimate_noise(t_s: np.ndarray, y: np.ndarray, steps: np.ndarray, max_order:
     used = sum(p.size for p in pieces)
     if used < MIN_SAMPLES:
         raise ValueError(f"{used} usable samples between the switches: too few for a noise model")
-    order = _fit_ar_pieces(pieces, max_order).order
-    model = _debiased_ar(pieces, projectors, order)
+    floor = noise_floor(y)
+    rms = math.sqrt(sum(float(p @ p) for p in pieces) / used)
+    if not rms > floor:
+        return ARNoise((), floor, used, NOISE_FLOOR_SOURCE)
+    plain = _fit_ar_pieces(pieces, max_order)
+    try:
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
+            model = _debiased_ar(pieces, projectors, plain.order)
+    except (OverflowError, FloatingPointError, ValueError, np.linalg.LinAlgError):
+        model = plain                                 # the moment matching diverged: the plain estimate
+    if not (math.isfinite(model.sigma_w) and model.sigma >= floor):
+        return ARNoise((), floor, used, NOISE_FLOOR_SOURCE)
     return ARNoise(model.phi, model.sigma_w, used, "smooth fit between switches")
+
+
+#: ``source`` of a noise model at :func:`noise_floor` (the data are noise-free to that level).
+NOISE_FLOOR_SOURCE = "noise floor (the data are noise-free to 1e-9 of their range)"
 
 
 def _lag_products(pieces: list[np.ndarray], lags: int) -> np.ndarray:
@@ -291,7 +324,7 @@ def _debiased_ar(pieces: list[np.ndarray], bases: list[np.ndarray], order: int) 
     observed = _lag_products(pieces, order)
 
     def expected(theta):
-        noise = ARNoise(tuple(theta[:-1]), float(math.exp(theta[-1])))
+        noise = ARNoise(tuple(theta[:-1]), float(math.exp(min(theta[-1], 700.0))))
         g = noise.autocovariance(max(u.shape[0] for u in bases))
         out = np.zeros(order + 1)
         for U in bases:

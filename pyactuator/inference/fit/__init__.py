@@ -110,7 +110,14 @@ from pyactuator.inference.fit.uncertainty import (
     bound_flags,
     fit_uncertainties,
 )
-from pyactuator.inference.noise import ARNoise, estimate_noise, fit_ar, robust_white_noise, white_noise
+from pyactuator.inference.noise import (
+    NOISE_FLOOR_SOURCE,
+    ARNoise,
+    estimate_noise,
+    fit_ar,
+    robust_white_noise,
+    white_noise,
+)
 from pyactuator.io.impedance import ImpedanceRecord
 from pyactuator.io.measurement import Measurement
 from pyactuator.model.actuator import ActuatorModel
@@ -142,7 +149,11 @@ def _noise_of(meas: Measurement, drive, y: np.ndarray, given, channel: str, mode
     if given is None and mode == "auto":
         if drive.hold == "auto" and drive.steps.size:
             try:
-                return estimate_noise(meas.t_s, y, drive.steps)
+                est = estimate_noise(meas.t_s, y, drive.steps)
+                if est.source == NOISE_FLOOR_SOURCE:
+                    notes.append(f"{where} {channel}: the data are noise-free between the switches (to 1e-9 of their "
+                                 f"range): noise sigma set to that floor, {est.sigma_w:.3g}")
+                return est
             except ValueError as exc:
                 notes.append(f"{where} {channel}: {exc}; noise estimated from the residual of a first fit instead "
                              "(it absorbs any misfit of the model)")
