@@ -10,6 +10,11 @@ makes it diagonal, and :class:`pyactuator.solvers.modal.ModalSystem` steps it ex
 piecewise-linear drives (first-order hold on a grid that contains every breakpoint of
 the waveform).
 
+From TRUNCATE_MIN_CELLS cells on (``truncate="auto"``) only the modes that matter are
+stepped (issue 12): the ladder's slowest modes plus interpolation nodes for the cluster of
+the others (:func:`reduced_ladder`), the beam's slowest modes plus the others' residual
+static response (:func:`reduced_beam`); both docstrings state the error bound.
+
 Build one :class:`NativeSolver` per discretisation (eigendecompositions happen once) and
 call :meth:`NativeSolver.solve` for as many drives and time grids as needed.  The drive on
 its grid (:func:`drive_on_grid`) is kept for the next solvers: a fit builds a new solver
@@ -45,7 +50,8 @@ from pyactuator.solvers.solution import Solution
 from pyactuator.solvers.threads import single_blas_thread
 
 __all__ = ["NativeSolver", "merged_grid", "time_grid", "mechanical_blocks",
-           "deflection_readout_plan", "DEFLECTION_OUTPUTS"]
+           "deflection_readout_plan", "DEFLECTION_OUTPUTS", "LadderModes", "full_ladder",
+           "reduced_ladder", "BeamReduction", "reduced_beam", "TRUNCATE_MIN_CELLS"]
 
 #: Field arrays are computed by default when cells x time samples is at most this.
 AUTO_FIELDS_LIMIT = 4_000_000
@@ -417,7 +423,7 @@ class LadderModes:
     """Electrical modal coordinates of a discretisation: ``v_s = phi z``, ``dz/dt = -rates z + b V``.
 
     ``phi`` (states x modes) [V per unit z], ``rates`` [1/s], ``b`` (modes) [unit z per V s],
-    ``charge_map`` (cells x states) [F], ``current`` the clamp current readout (row over the
+    ``charge_map`` (cells x states, dense or sparse) [F], ``current`` the clamp current readout (row over the
     states, coefficient of V) or None (then ``Discretisation.electrical_readouts`` is used).
     ``kept`` true modes come first; the rest (``nodes``) are interpolation nodes of the
     cluster of fast modes (:func:`reduced_ladder`); ``bound_per_volt(R)`` bounds the error of
@@ -526,6 +532,7 @@ def reduced_ladder(disc: Discretisation) -> LadderModes | None:
     cluster's own DC gain ``||P C^-1/2 R^T|| ||P beta|| / a``.  None: the structure does not
     apply or the cluster would need more than half the modes (use :func:`full_ladder`).
     """
+    import scipy.sparse as sp
     from scipy.sparse.linalg import LinearOperator, eigsh, splu
 
     parts = _nodal_blocks(disc.circuit)
@@ -546,10 +553,9 @@ def reduced_ladder(disc: Discretisation) -> LadderModes | None:
     b_eff = b_s - (G_sa @ solve_aa(b_a) if na else 0.0)
     sc = 1.0 / np.sqrt(C)
     beta = sc * b_eff
-    charge_map = np.zeros((disc.cells, ns))
-    for cap in disc.circuit.capacitors:
-        if cap.strain and cap.cell is not None:
-            charge_map[cap.cell, idx[cap.node]] += cap.C_F
+    strain = [cap for cap in disc.circuit.capacitors if cap.strain and cap.cell is not None]
+    charge_map = sp.csr_matrix(([cap.C_F for cap in strain], ([cap.cell for cap in strain],
+                                [idx[cap.node] for cap in strain])), shape=(disc.cells, ns))
     current = _clamp_current(disc.circuit, idx, ns, solve_aa, G_sa, b_a)
 
     def compact(x):
@@ -697,12 +703,13 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
         return None
     n = beam.cells
     Dd = np.asarray(beam.curvature_operator)
-    if np.any(np.triu(Dd, 1)) or np.any(np.tril(Dd, -3)):
+    bands = [np.diagonal(Dd, -k) for k in range(3)]
+    if np.count_nonzero(Dd) != sum(np.count_nonzero(b) for b in bands):     # lower-banded, 2 sub-diagonals
         return None
     abL = np.zeros((3, n), order="F")
     for k in range(3):
-        abL[k, :n - k] = np.diagonal(Dd, -k)
-    D = sp.diags([np.diagonal(Dd, -k) for k in range(3)], [0, -1, -2], format="csr")
+        abL[k, :n - k] = bands[k]
+    D = sp.diags(bands, [0, -1, -2], format="csr")
 
     def solve_L(x):          # D^-1 x (LAPACK triangular band solve, no copies of D)
         y = dtbtrs(abL, x.reshape(n, -1), uplo="L")[0]
@@ -724,9 +731,12 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     c = disc.curvature_per_charge
     U = c * (ladder.charge_map @ ladder.phi)                           # (cells, electrical modes)
     flex_modes = a * np.sum((WPbm @ U) * (Pbm @ U), axis=0)            # u_e^T F^T K^-1 F u_e
-    static_tip = Pbm.T @ solve_T(np.eye(n)[-1])                      # tip per unit cell curvature
+    e_tip = np.zeros(n)
+    e_tip[-1] = 1.0
+    y_tip = solve_T(e_tip)                                             # D^-T e_N
+    static_tip = Pbm.T @ y_tip                                         # tip per unit cell curvature
     dc_tip = abs(float(c * static_tip @ (ladder.charge_map @ (ladder.phi @ (ladder.b / ladder.rates)))))
-    flex_tip = float(np.sum(solve_T(np.eye(n)[-1]) ** 2 / w) / a)
+    flex_tip = float(np.sum(y_tip**2 / w) / a)
     gamma = beam.decay_rate_1_s
     v0 = sm * solve_L(Pbm @ np.ones(Pbm.shape[1]))
     J = min(FIRST_KEPT_MODES, n)
