@@ -533,7 +533,7 @@ def reduced_ladder(disc: Discretisation) -> LadderModes | None:
     apply or the cluster would need more than half the modes (use :func:`full_ladder`).
     """
     import scipy.sparse as sp
-    from scipy.sparse.linalg import LinearOperator, eigsh, splu
+    from scipy.sparse.linalg import ArpackError, LinearOperator, eigsh, splu
 
     parts = _nodal_blocks(disc.circuit)
     if parts is None:
@@ -567,7 +567,10 @@ def reduced_ladder(disc: Discretisation) -> LadderModes | None:
         if 2 * (J + 1) > ns:
             return None
         op = LinearOperator((ns, ns), matvec=compact, dtype=float)
-        vals, vecs = eigsh(op, k=J + 1, which="LA", v0=beta / np.linalg.norm(beta), tol=0)
+        try:
+            vals, vecs = eigsh(op, k=J + 1, which="LA", v0=beta / np.linalg.norm(beta), tol=0)
+        except ArpackError:             # (no convergence: every mode instead)
+            return None
         order = np.argsort(vals)[::-1]
         nu, psi = np.maximum(vals[order], 0.0), vecs[:, order[:J]]
         count = _cluster_count(rho, nu[J])
@@ -694,7 +697,7 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     """
     import scipy.sparse as sp
     from scipy.linalg.lapack import dtbtrs
-    from scipy.sparse.linalg import LinearOperator, eigsh
+    from scipy.sparse.linalg import ArpackError, LinearOperator, eigsh
 
     from pyactuator.model.beam import Beam, fd_slope_matrix
 
@@ -744,7 +747,10 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
         if 2 * (J + 1) > n:
             return None
         op = LinearOperator((n, n), matvec=flex, dtype=float)
-        vals, vecs = eigsh(op, k=J + 1, which="LA", v0=v0 / np.linalg.norm(v0), tol=0)
+        try:
+            vals, vecs = eigsh(op, k=J + 1, which="LA", v0=v0 / np.linalg.norm(v0), tol=0)
+        except ArpackError:             # (no convergence: every mode instead)
+            return None
         order = np.argsort(vals)[::-1]
         omega_all = 1.0 / np.sqrt(vals[order])
         omega, phi = omega_all[:J], vecs[:, order[:J]] / sm[:, None]

@@ -162,3 +162,15 @@ def test_cosimulation_with_the_projected_beam(sheet_models, effects):
     assert np.max(np.abs(streamed.tip_displacement_m - every.tip_displacement_m)) <= 1e-7 * peak
     assert np.max(np.abs(streamed.tip_displacement_m - tip)) <= 1e-5 * peak          # achieved 8e-7
     assert np.array_equal(streamed.current_A, every.current_A)
+
+
+@pytest.mark.parametrize("sheet, effects", [(0.0, ("contact_resistance",)), (0.0, ()), (20.0, ("leakage",))])
+def test_ladder_reduction_from_the_threshold(paper, sheet, effects):
+    """64 cells (the threshold): the ladder is reduced, the beam keeps every mode; without
+    sheet resistance the compact part has rank 1 (one rail node) or 0 (the rail is the clamp)."""
+    disc = ActuatorModel(paper.replace(sheet_resistance_ohm_sq=sheet), list(effects)).discretise(64)
+    reduced = NativeSolver(disc)
+    assert reduced.ladder.kept + reduced.ladder.nodes < 64 and reduced.beam_reduction is None
+    out = reduced.response(WAVE, T, NAMES)
+    ref = NativeSolver(disc, truncate=False).response(WAVE, T, NAMES)
+    assert rel_error(out, ref) <= TOL
