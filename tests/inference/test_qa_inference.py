@@ -53,3 +53,31 @@ def test_compare_of_a_noise_free_record_without_metadata_reports(qa, capsys, nam
     assert code == 0, out.err
     assert "Traceback" not in out.err and "OverflowError" not in out.err
     assert "NRMSE" in out.out and "noise-free between the switches" in out.out
+
+
+# --- B9: a -Im Z export (Im Z > 0 everywhere) ----------------------------------------------------------
+
+def _flipped(qa):
+    lines = (qa / "zd.csv").read_text(encoding="utf-8").splitlines()
+    body = [i for i, line in enumerate(lines) if not line.startswith("#")]
+    header = lines[body[0]].split(",")
+    k = header.index("z_imag_ohm")
+    for i in body[1:]:
+        cells = lines[i].split(",")
+        cells[k] = repr(-float(cells[k]))
+        lines[i] = ",".join(cells)
+    path = qa / "z_posimag.csv"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize("command", [["fit", "--free", "capacitance_F"], ["diagnose"], ["compare"]])
+def test_positive_imaginary_part_everywhere_is_refused(qa, capsys, tmp_path, command):
+    flipped = _flipped(qa)
+    old = tmp_path / "old.json"
+    old.write_bytes(b'{"keep": 1}')
+    code = main([command[0], str(flipped), "--params", str(qa / "p.toml"), *command[1:], "--json", str(old)])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert "z_posimag.csv" in err and "Im Z > 0 at every frequency" in err and "flip" in err
+    assert old.read_bytes() == b'{"keep": 1}'

@@ -110,6 +110,24 @@ def _relative(given, where: str) -> float | None:
     return g
 
 
+def check_sign_convention(record: ImpedanceRecord, where: str, notes: list[str]) -> None:
+    """Refuse a spectrum whose Im Z is > 0 at every frequency (an export of -Im Z: a capacitive
+    sample has Im Z < 0 in the convention V / I with I into the actuator); note it when most
+    of the points are > 0."""
+    im = np.imag(np.asarray(record.impedance_ohm))
+    im = im[np.isfinite(im)]
+    if not im.size:
+        return
+    positive = int(np.sum(im > 0))
+    if positive == im.size:
+        raise MeasurementError(f"{where}: Im Z > 0 at every frequency ({im.size} points): the sign convention looks "
+                               "flipped (a -Im Z export?); pyactuator expects Im Z < 0 for a capacitive sample "
+                               "(Z = V / I, I into the actuator): flip the sign of the imaginary column (z_imag_ohm)")
+    if positive > im.size / 2:
+        notes.append(f"{where}: Im Z > 0 at {positive} of {im.size} frequencies: a capacitive sample has Im Z < 0; "
+                     "check the sign of the imaginary column")
+
+
 def impedance_data(records: Sequence[ImpedanceRecord], channels: Sequence[str] | None,
                    relative_noise: float | dict | None, notes: list[str]) -> list[ImpedanceData]:
     """The fixed per-record data: channels (all present, or those of ``channels``), masks and
@@ -118,6 +136,7 @@ def impedance_data(records: Sequence[ImpedanceRecord], channels: Sequence[str] |
     out = []
     for j, rec in enumerate(records):
         where = rec.source or f"impedance record {j}"
+        check_sign_convention(rec, where, notes)
         avail = rec.channels()
         use = list(avail) if channels is None else [c for c in channels if c in avail]
         if channels is not None and not use:
