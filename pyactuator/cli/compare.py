@@ -49,6 +49,11 @@ def run_compare(args: argparse.Namespace) -> int:
     inputs = read_inputs(args.files, args.potentiostat)
     meas = [m for m in inputs if not isinstance(m, ImpedanceRecord)]
     spectra = [m for m in inputs if isinstance(m, ImpedanceRecord)]
+    if args.drive_hold is not None and not meas:
+        from pyactuator.errors import ParameterError
+
+        raise ParameterError(f"--drive-hold {args.drive_hold}: reads the voltage of time records, and every file is an "
+                             "impedance spectrum (drop --drive-hold)")
     cmp = zcmp = None
     if meas:
         cmp = compare(meas, model, args.cells, layout=args.layout, band_sigma=args.band_sigma,

@@ -87,6 +87,9 @@ def _diagnose_spectra(args: argparse.Namespace, model, inputs, effects: str) -> 
     if len(spectra) != len(inputs) or args.each or args.report or args.plot_steps:
         raise ParameterError("diagnose of impedance spectra takes spectra only (no time records in the same run) "
                              "and no --each, --report or --plot-steps")
+    if args.drive_hold is not None:
+        raise ParameterError(f"--drive-hold {args.drive_hold}: reads the voltage of time records, and every file is "
+                             "an impedance spectrum (drop --drive-hold)")
     res = diagnose_impedance(spectra, model, effects=effects, cells=args.cells, steps=args.steps,
                              layout=args.layout, impedance_noise=args.z_noise, max_nfev=min(args.max_nfev, 100))
     print(res.summary())
@@ -100,7 +103,17 @@ def _diagnose_spectra(args: argparse.Namespace, model, inputs, effects: str) -> 
 
 
 def run_diagnose(args: argparse.Namespace) -> int:
-    """Diagnose; print the summary; write JSON / HTML / plot when asked."""
+    """Diagnose; print the summary; write JSON / HTML / plot when asked.  Ctrl-C stops the
+    whole diagnosis (exit 130) before any output is written."""
+    try:
+        return _run_diagnose(args)
+    except KeyboardInterrupt:
+        print("pyactuator diagnose: interrupted (Ctrl-C): the diagnosis stopped; no output file was written",
+              file=sys.stderr)
+        return 130
+
+
+def _run_diagnose(args: argparse.Namespace) -> int:
     check_outputs(args, suffixes={"out": (".toml",)})
     from pyactuator.inference.diagnose import diagnose
     model = model_from_args(args)
@@ -109,8 +122,19 @@ def run_diagnose(args: argparse.Namespace) -> int:
 
     meas = read_inputs(args.files, args.potentiostat)
     effects = args.effects.strip()
+    if not [e for e in effects.split(",") if e.strip()]:
+        from pyactuator.errors import ParameterError
+        from pyactuator.model.effects import registry
+
+        raise ParameterError(f"--effects {args.effects!r}: names no candidate effect; allowed: all (the default) or a "
+                             "comma-separated list of " + ", ".join(sorted(registry())))
     if any(isinstance(m, ImpedanceRecord) for m in meas):
         return _diagnose_spectra(args, model, meas, effects)
+    if args.z_noise is not None:
+        from pyactuator.errors import ParameterError
+
+        raise ParameterError(f"--z-noise {args.z_noise:g}: weights impedance spectra, and none of the files is one "
+                             "(time records get their noise from the data; drop --z-noise)")
     from pyactuator.cli.sweep import check_each_args, run_diagnose_each
 
     check_each_args(args)

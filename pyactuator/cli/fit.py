@@ -32,7 +32,8 @@ def register(sub) -> None:
         "channel's noise (estimated from the data); parameters are fitted in log space within "
         "[1e-3, 1e3] x their start. Prints values with standard uncertainties, correlations, NRMSE and "
         "identifiability warnings; progress goes to stderr. Exit codes: 0 converged, 1 not converged "
-        "(the best point is still written), 2 bad input, 130 interrupted (Ctrl-C; best point written). "
+        "(the best point is still written), 2 bad input, 130 interrupted (Ctrl-C; best point printed, no file "
+        "written). "
         "Impedance spectra (frequency_Hz, z_real_ohm, z_imag_ohm CSV or potentiostat exports) join the same "
         "least-squares problem: real and imaginary parts weighted by a proportional noise (--z-noise).")
     p.add_argument("files", nargs="+", metavar="DATA.csv", help="measurement CSV file(s) and impedance spectra, "
@@ -124,9 +125,13 @@ def _parse_bounds(items: list[str]) -> dict[str, tuple[float, float]]:
         if not (eq and colon):
             raise ParameterError(f"--bounds {item!r}: expected KEY=LO:HI, e.g. capacitance_F=1e-3:5e-3")
         try:
-            out[key.strip()] = (float(lo), float(hi))
+            lo_v, hi_v = float(lo), float(hi)
         except ValueError:
             raise ParameterError(f"--bounds {item!r}: LO and HI must be numbers") from None
+        if not lo_v < hi_v:
+            raise ParameterError(f"--bounds {item!r}: LO must be < HI (e.g. --bounds {key.strip()}="
+                                 f"{min(lo_v, hi_v):g}:{max(lo_v, hi_v):g})")
+        out[key.strip()] = (lo_v, hi_v)
     return out
 
 
@@ -163,6 +168,10 @@ def run_fit(args: argparse.Namespace) -> int:
     model = model_from_args(args)
     meas = read_inputs(args.files, args.potentiostat)
     free = [s.strip() for s in args.free.split(",") if s.strip()]
+    if not free:
+        raise ParameterError(f"--free {args.free!r}: names no parameter; give comma-separated flat parameter keys "
+                             "(e.g. --free capacitance_F,through_resistance_ohm; `pyactuator presets --show NAME` "
+                             "lists them) or EFFECT.PARAM of an --add'ed effect")
     channels = [s.strip() for s in args.channels.split(",")] if args.channels else None
     from pyactuator.cli.sweep import check_each_args, run_fit_each
 
@@ -170,6 +179,9 @@ def run_fit(args: argparse.Namespace) -> int:
     from pyactuator.io.impedance import ImpedanceRecord
 
     spectra = [m for m in meas if isinstance(m, ImpedanceRecord)]
+    if args.z_noise is not None and not spectra:
+        raise ParameterError(f"--z-noise {args.z_noise:g}: weights impedance spectra, and none of the files is one "
+                             "(time records get their noise from the data; drop --z-noise)")
     if args.each and spectra:
         raise ParameterError(f"--each fits time records one sample at a time; {spectra[0].source} is an impedance "
                              "spectrum (fit it without --each)")
@@ -187,6 +199,12 @@ def run_fit(args: argparse.Namespace) -> int:
         if progress is not None:
             progress.close()
     print(res.summary())
+    if res.status == "interrupted":
+        asked = [o for o in (args.out, args.json, args.plot) if o]
+        print("fit interrupted (Ctrl-C): the best point so far is printed above, unconverged; "
+              + ("no file was written (" + ", ".join(asked) + " left as they were)" if asked else "no file written"),
+              file=sys.stderr)
+        return 130
     if args.out:
         write_params(res.model, args.out, args)
         print(f"wrote {args.out}")
@@ -203,7 +221,5 @@ def run_fit(args: argparse.Namespace) -> int:
         for path in write_impedance_plots(res.model, res.impedance, args.plot, args.cells, args.layout,
                                           alone=not res.measurements):
             print(f"wrote {path}")
-    if res.status == "interrupted":
-        return 130
     return 0 if res.success else 1
 

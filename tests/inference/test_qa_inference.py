@@ -81,3 +81,103 @@ def test_positive_imaginary_part_everywhere_is_refused(qa, capsys, tmp_path, com
     assert code == 2 and "Traceback" not in err
     assert "z_posimag.csv" in err and "Im Z > 0 at every frequency" in err and "flip" in err
     assert old.read_bytes() == b'{"keep": 1}'
+
+
+# --- B10 / B11: Ctrl-C stops diagnose and fit without writing outputs --------------------------------------
+
+def _outputs(tmp_path, names):
+    paths = {n: tmp_path / n for n in names}
+    for n, p in paths.items():
+        p.write_bytes(f"old {n}\n".encode())
+    return paths
+
+
+def _unchanged(paths):
+    return all(p.read_bytes() == f"old {n}\n".encode() for n, p in paths.items())
+
+
+def test_ctrl_c_at_the_second_candidate_stops_diagnose(qa, capsys, tmp_path, monkeypatch):
+    import pyactuator.cli.diagnose as cli_diagnose
+    import pyactuator.inference.diagnose.engine as engine
+
+    seen = []
+
+    class Interrupting:                      # Ctrl-C while the 2nd candidate is being fitted
+        def __init__(self, *a, **k):
+            pass
+
+        def __call__(self, info):
+            seen.append((info.get("stage"), info.get("label")))
+            if info.get("stage") == "fit" and info.get("label") == "contact_resistance":
+                raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli_diagnose, "_Progress", Interrupting)
+    monkeypatch.setattr(engine, "candidate_workers", lambda workers, count: 1)   # in-process candidates
+    paths = _outputs(tmp_path, ["d.json", "d.toml", "d.html"])
+    code = main(["diagnose", str(qa / "t.csv"), "--params", str(qa / "p.toml"), "--cells", "6",
+                 "--effects", "leakage,contact_resistance", "--json", str(paths["d.json"]),
+                 "--out", str(paths["d.toml"]), "--report", str(paths["d.html"])])
+    out = capsys.readouterr()
+    assert ("fit", "leakage") in seen                 # the first candidate was fitted before the interrupt
+    assert code == 130 and "Traceback" not in out.err
+    assert "interrupted" in out.err and "no output file was written" in out.err
+    assert "missing effect" not in out.out.lower() and "next:" not in out.out
+    assert _unchanged(paths)
+
+
+def test_ctrl_c_during_fit_prints_the_best_point_and_writes_nothing(qa, capsys, tmp_path, monkeypatch):
+    import pyactuator.cli.fit as cli_fit
+
+    class Interrupting:
+        def __init__(self, *a, **k):
+            self.calls = 0
+
+        def __call__(self, info):
+            self.calls += 1
+            if self.calls >= 3:
+                raise KeyboardInterrupt
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(cli_fit, "_Progress", Interrupting)
+    paths = _outputs(tmp_path, ["f.toml", "f.json"])
+    code = main(["fit", str(qa / "zd.csv"), "--params", str(qa / "p.toml"), "--free", "capacitance_F",
+                 "--set", "capacitance_F=3e-3", "--out", str(paths["f.toml"]), "--json", str(paths["f.json"])])
+    out = capsys.readouterr()
+    assert code == 130 and "Traceback" not in out.err
+    assert "capacitance_F" in out.out                    # the best point so far is printed
+    assert "interrupted" in out.err and "no file was written" in out.err and "f.toml" in out.err
+    assert "wrote" not in out.out
+    assert _unchanged(paths)
+
+
+# --- B16, C18, D25, D28: option values that name nothing or cannot be used -> exit 2 with the CLI option ----
+
+@pytest.mark.parametrize("argv, expected", [
+    (["diagnose", "{zd}", "--effects", ""], ["--effects ''", "allowed: all", "leakage"]),
+    (["diagnose", "{t}", "--effects", " , "], ["--effects ' , '", "allowed: all"]),
+    (["fit", "{zd}", "--free", ""], ["--free ''", "capacitance_F"]),
+    (["fit", "{zd}", "--free", "capacitance_F,sheet_resistance_ohm_sq"],
+     ["'sheet_resistance_ohm_sq' starts at 0", "--set sheet_resistance_ohm_sq=VALUE",
+      "--bounds sheet_resistance_ohm_sq=LO:HI"]),
+    (["fit", "{zd}", "--free", "capacitance_F", "--bounds", "capacitance_F=3e-3:5e-3"],
+     ["outside its bounds [0.003, 0.005]", "--set capacitance_F=VALUE"]),
+    (["fit", "{zd}", "--free", "capacitance_F", "--bounds", "capacitance_F=5e-3:1e-3"],
+     ["--bounds 'capacitance_F=5e-3:1e-3': LO must be < HI", "--bounds capacitance_F=0.001:0.005"]),
+    (["fit", "{t}", "--free", "capacitance_F", "--z-noise", "0.01"], ["--z-noise 0.01", "none of the files"]),
+    (["diagnose", "{t}", "--z-noise", "0.01"], ["--z-noise 0.01", "none of the files"]),
+    (["compare", "{zd}", "--drive-hold", "linear"], ["--drive-hold linear", "impedance spectrum"]),
+    (["diagnose", "{zd}", "--drive-hold", "linear"], ["--drive-hold linear", "impedance spectrum"]),
+])
+def test_unusable_option_values_exit_2(qa, capsys, tmp_path, argv, expected):
+    argv = [a.format(zd=qa / "zd.csv", t=qa / "t.csv") for a in argv]
+    old = tmp_path / "old.json"
+    old.write_bytes(b"keep")
+    code = main([*argv, "--params", str(qa / "p.toml"), "--json", str(old)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "Traceback" not in err and "np.float64" not in err
+    for text in expected:
+        assert text in err
+    assert old.read_bytes() == b"keep"

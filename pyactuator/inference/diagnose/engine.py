@@ -44,6 +44,14 @@ __all__ = ["diagnose", "baseline_free", "DiagnosisEngine"]
 _FIT_ERRORS = (FitError, SimulationError, ParameterError, np.linalg.LinAlgError, ValueError)
 
 
+def _not_interrupted(res):
+    """``res``, unless its fit was interrupted (Ctrl-C): then the whole diagnosis stops
+    (KeyboardInterrupt), since a ranking with one fit cut short is wrong."""
+    if res.status == "interrupted":
+        raise KeyboardInterrupt("diagnosis interrupted during a fit")
+    return res
+
+
 class DiagnosisEngine:
     """Fits and screens with fixed data, noise models, instrument and evaluation bookkeeping."""
 
@@ -90,7 +98,7 @@ class DiagnosisEngine:
                           self.instrument.fixed, self.instrument.fixed_delays, self.delays)
         res = fit_model(self.meas, model, free, instrument=inst, **self._options(model, label))
         self.nfev += res.nfev
-        return res
+        return _not_interrupted(res)
 
     def at(self, model: ActuatorModel):
         """``model`` evaluated (no physics fitted; offsets profiled, delays at the baseline's)."""
@@ -100,7 +108,7 @@ class DiagnosisEngine:
         opts["max_nfev"] = 1
         res = fit_model(self.meas, model, [], instrument=inst, **opts)
         self.nfev += res.nfev
-        return res
+        return _not_interrupted(res)
 
     def remember(self, fit) -> None:
         """Keep the noise models and drive delays of ``fit`` for the next fits."""

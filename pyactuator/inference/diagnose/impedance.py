@@ -289,8 +289,11 @@ class _Engine:
 
     def fit(self, model: ActuatorModel, free: list[str]):
         # the BIC needs chi^2 to ~0.01, not 1e-10 (as the time-domain diagnosis's LINEAR_FTOL)
-        return fit_model(self.records, model, free, cells=self.cells, layout=self.layout, max_nfev=self.max_nfev,
-                         impedance_noise=self.noise, ftol=LINEAR_FTOL, xtol=LINEAR_FTOL)
+        res = fit_model(self.records, model, free, cells=self.cells, layout=self.layout, max_nfev=self.max_nfev,
+                        impedance_noise=self.noise, ftol=LINEAR_FTOL, xtol=LINEAR_FTOL)
+        if res.status == "interrupted":         # Ctrl-C: the whole diagnosis stops, no cut-short ranking
+            raise KeyboardInterrupt("diagnosis interrupted during a fit")
+        return res
 
     def residual(self, model: ActuatorModel) -> np.ndarray:
         data = impedance_data(self.records, None, self.noise, [])

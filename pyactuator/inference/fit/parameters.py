@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
-from pyactuator.errors import FitError, ParameterError
+from pyactuator.errors import ParameterError
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import _RULES, ActuatorParameters
 
@@ -51,7 +51,7 @@ class FreeParameter:
 def resolve_free(model: ActuatorModel, free: Sequence[str], bounds: Mapping | None,
                   start: Mapping | None) -> list[FreeParameter]:
     """The :class:`FreeParameter` of each name in ``free`` (flat key or ``effect.param``),
-    with user ``bounds`` / ``start`` values applied; raises ParameterError / FitError with
+    with user ``bounds`` / ``start`` values applied; raises ParameterError with
     the allowed names or the reason a start cannot be used."""
     bounds = dict(bounds or {})
     start = dict(start or {})
@@ -99,7 +99,8 @@ def resolve_free(model: ActuatorModel, free: Sequence[str], bounds: Mapping | No
             except (TypeError, ValueError):
                 raise ParameterError(f"bounds[{name!r}] = {user!r}: expected (lower, upper)") from None
             if not lo < hi:
-                raise ParameterError(f"bounds[{name!r}] = {user!r}: lower must be < upper")
+                raise ParameterError(f"bounds[{name!r}] = ({lo:g}, {hi:g}): lower must be < upper "
+                                     f"(CLI: --bounds {name}={min(lo, hi):g}:{max(lo, hi):g})")
         else:
             lo, hi = None, None
         if log and (lo is not None and lo <= 0):
@@ -108,10 +109,12 @@ def resolve_free(model: ActuatorModel, free: Sequence[str], bounds: Mapping | No
             if lo is not None and 0 < lo and hi < math.inf:
                 value = math.sqrt(lo * hi)
             else:
-                raise FitError(f"free parameter {name!r} starts at {value!r}, which log-space fitting cannot use: "
-                               "give a finite positive start (start={...}, or --set KEY=VALUE) or finite bounds > 0")
+                raise ParameterError(f"free parameter {name!r} starts at {value:g}, which log-space fitting cannot "
+                                     f"use: give a finite positive start (CLI: --set {name}=VALUE; Python: start=) "
+                                     f"or finite bounds > 0 (CLI: --bounds {name}=LO:HI)")
         if not math.isfinite(value):
-            raise FitError(f"free parameter {name!r} starts at {value!r}: give a finite start")
+            raise ParameterError(f"free parameter {name!r} starts at {value:g}: give a finite start (CLI: "
+                                 f"--set {name}=VALUE; Python: start=)")
         if lo is None:
             if log:
                 lo, hi = value / DEFAULT_BOUND_FACTOR, value * DEFAULT_BOUND_FACTOR
@@ -122,7 +125,9 @@ def resolve_free(model: ActuatorModel, free: Sequence[str], bounds: Mapping | No
             if log and lo <= 0:
                 lo = value / DEFAULT_BOUND_FACTOR
         if not (lo <= value <= hi):
-            raise FitError(f"free parameter {name!r}: start {value!r} is outside its bounds [{lo!r}, {hi!r}]")
+            raise ParameterError(f"free parameter {name!r}: start {value:g} is outside its bounds [{lo:g}, {hi:g}]: "
+                                 f"give a start inside (CLI: --set {name}=VALUE; Python: start=) or bounds that "
+                                 f"contain {value:g} (CLI: --bounds {name}=LO:HI)")
         if value in (lo, hi) and user is not None:
             # a start on a bound (e.g. a sheet resistance of 0 with bounds (0, 200)) gives the
             # optimiser a one-sided, often degenerate Jacobian: start in the middle instead

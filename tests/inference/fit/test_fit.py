@@ -10,7 +10,7 @@ import pytest
 
 from pyactuator import ActuatorModel, PiecewiseLinear, Simulation, SquareWave
 from pyactuator.cli import main
-from pyactuator.errors import FitError, MeasurementError, ParameterError
+from pyactuator.errors import MeasurementError, ParameterError
 from pyactuator.inference.fit import fit_model
 from pyactuator.io.measurement import Measurement, with_noise
 from pyactuator.model.effects import Effect, EffectParameter
@@ -227,11 +227,11 @@ def test_bad_free_parameters(data):
         fit_model(data, START, ["capacitance_f"])
     with pytest.raises(ParameterError, match="effect 'strain_lag' is not in the model"):
         fit_model(data, START, ["strain_lag.strain_lag_time_s"])
-    with pytest.raises(FitError, match="starts at inf"):
+    with pytest.raises(ParameterError, match="starts at inf"):
         fit_model(data, START, ["leakage_resistance_ohm"])
     with pytest.raises(ParameterError, match="not free"):
         fit_model(data, START, ["capacitance_F"], bounds={"through_resistance_ohm": (1, 2)})
-    with pytest.raises(FitError, match="outside its bounds"):
+    with pytest.raises(ParameterError, match="outside its bounds"):
         fit_model(data, START, ["capacitance_F"], bounds={"capacitance_F": (1e-6, 1e-5)})
     shifted = Measurement(data.t_s - 1.0, data.voltage_V, data.current_A)
     with pytest.raises(MeasurementError, match="rest state is at t = 0"):
