@@ -181,3 +181,15 @@ def test_unusable_option_values_exit_2(qa, capsys, tmp_path, argv, expected):
     for text in expected:
         assert text in err
     assert old.read_bytes() == b"keep"
+
+
+def test_damping_start_after_the_record_names_the_option_and_plain_numbers(tmp_path, capsys):
+    t = np.arange(1000) * 1e-4
+    y = 1e-4 * np.exp(-t / 0.02) * np.cos(2 * np.pi * 200 * t)
+    path = tmp_path / "decay.csv"
+    rows = "".join(f"{a:.17g},{b:.17g}\n" for a, b in zip(t, y))
+    path.write_text("time_s,tip_displacement_m\n" + rows, encoding="utf-8")
+    code = main(["identify", "damping", str(path), "--start", "10"])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert "--start 10" in err and "(0.0999 s)" in err and "np.float64" not in err

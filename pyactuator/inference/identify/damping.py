@@ -261,7 +261,9 @@ def _release_index(t: np.ndarray, y: np.ndarray, sigma: float, start_s: float | 
     if start_s is not None:
         k0 = int(np.searchsorted(t, float(start_s)))
         if k0 >= t.size - 10:
-            raise ParameterError(f"start_s = {start_s!r}: too close to the end of the record ({t[-1]!r} s)")
+            raise ParameterError(f"start_s = {float(start_s):g} s (CLI: --start {float(start_s):g}): too close to the "
+                                 f"end of the record ({float(t[-1]):g} s); the free decay must start at least 10 "
+                                 f"samples before it")
         return k0
     k_max = int(np.argmax(np.abs(y)))
     sign = math.copysign(1.0, y[k_max])
