@@ -193,3 +193,20 @@ def test_damping_start_after_the_record_names_the_option_and_plain_numbers(tmp_p
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err
     assert "--start 10" in err and "(0.0999 s)" in err and "np.float64" not in err
+
+
+# --- B8: a noise-free spectrum of baseline + sheet resistance ----------------------------------------------
+
+def test_noise_free_spectrum_chooses_the_candidate_it_is_consistent_with(qa, capsys, tmp_path):
+    out_json = tmp_path / "dz.json"
+    code = main(["diagnose", str(qa / "zd.csv"), "--params", str(qa / "p.toml"), "--json", str(out_json)])
+    out = capsys.readouterr().out
+    assert code == 0
+    import json
+
+    d = json.loads(out_json.read_text(encoding="utf-8"))
+    assert d["chosen_effects"] == ["surface_resistance"] and d["missing_effect"] == "surface_resistance"
+    assert "chosen: surface_resistance" in out
+    # the noise is not larger than what the baseline fit itself leaves (its NRMSE is 4.8e-4)
+    assert d["relative_noise"] <= 1e-6
+    assert "smallest residual of the fitted models" in out and "baseline + surface_resistance" in out

@@ -23,10 +23,12 @@ what :func:`pyactuator.inference.diagnose.diagnose` does for time records, in tw
    residual must move by ``SCREEN_MIN_CHI2``) is fitted on top with its parameters free;
    stepwise, the candidate with the lowest BIC joins while delta BIC < ``DELTA_BIC_THRESHOLD``
    (-10, as for time records), at most ``steps`` times.  Noise: proportional, ``impedance_noise``
-   or, when not given, estimated once from the residual of the *full* model (the baseline with
-   every visible candidate at once: the most flexible model, whose residual is the closest to
-   the noise, as Mallows' C_p takes sigma from the full regression) and then the same for
-   every fit, so the BIC compare (delta BIC = delta chi^2 + delta k ln n).
+   or, when not given, estimated once from the smallest residual per degree of freedom among
+   the *full* model (the baseline with every visible candidate at once: the most flexible model,
+   whose residual is the closest to the noise, as Mallows' C_p takes sigma from the full
+   regression), the baseline and each candidate alone (a full model that its many parameters
+   kept the optimiser from fitting must not claim more noise than a simpler fit leaves), and
+   then the same for every fit, so the BIC compare (delta BIC = delta chi^2 + delta k ln n).
    Candidates within |DELTA_BIC_THRESHOLD| of the best are indistinguishable on the data: the
    one with the fewest parameters is chosen (said in ``notes``; e.g. ion diffusion's second RC
    branch mimics a transmission line over a few decades).  A candidate whose fitted parameters
@@ -60,6 +62,7 @@ from pyactuator.inference.fit.impedance import (
     impedance_residual,
     model_spectra,
 )
+from pyactuator.inference.noise import NOISE_FLOOR_RELATIVE
 from pyactuator.io.impedance import ImpedanceRecord
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import ActuatorParameters
@@ -374,7 +377,7 @@ def diagnose_impedance(records: ImpedanceRecord | Sequence[ImpedanceRecord], mod
             break
         chosen.append(best[0].effect)
         current = best[1][0]
-    source = "given" if impedance_noise is not None else "residual of the full model"
+    source = "given" if impedance_noise is not None else "smallest residual of the fitted models"
     return ImpedanceDiagnosis({r.source or f"impedance record {k}": spectrum_signatures(r) for k, r in enumerate(recs)},
                               base, candidates, chosen, current, engine.noise, source, notes)
 
@@ -394,19 +397,38 @@ def _best(tried, notes: list[str]):
     return best
 
 
+def _relative_noise_of(engine: _Engine, fit) -> float:
+    """Relative noise that makes ``fit``'s reduced chi^2 one (its residual per degree of freedom)."""
+    return engine.noise * math.sqrt(2.0 * fit.cost / max(fit.n_residuals - len(fit.free), 1))
+
+
 def _noise_from_full_model(engine: _Engine, probe, free: list[str], names: list[str], notes: list[str]) -> _Engine:
-    """The engine with the relative noise of the full model's residual (module docstring)."""
+    """The engine with the relative noise of the smallest residual (per degree of freedom) among
+    the full model, the baseline and each visible candidate alone (module docstring): a full
+    model that the optimiser could not fit (many parameters at once) must not set a noise
+    larger than what a simpler model already achieves."""
     full_model = probe.model.with_effects(*names) if names else probe.model
     full_free = free + [f"{e.name}.{p.name}" for e in full_model.effects[len(probe.model.effects):]
                         for p in e.parameters]
+    label = f"the full model (baseline + {', '.join(names) or 'nothing'})"
+    estimates = [(_relative_noise_of(engine, probe), "the baseline")]
     try:
-        full = engine.fit(full_model, full_free)
+        estimates.append((_relative_noise_of(engine, engine.fit(full_model, full_free)), label))
     except _FIT_ERRORS as exc:
-        notes.append(f"the full model could not be fitted ({exc}): noise from the baseline's residual")
-        full = probe
-    k = len(full.free)
-    eps = engine.noise * math.sqrt(2.0 * full.cost / max(full.n_residuals - k, 1))
-    notes.append(f"noise {eps:.3g} |Z| per component, from the residual of the full model (baseline + "
-                 f"{', '.join(names) or 'nothing'}); give impedance_noise to fix it")
-    return _Engine(engine.records, engine.cells, engine.layout, max(eps, 1e-12), engine.max_nfev)
-
+        notes.append(f"the full model could not be fitted ({exc})")
+    if len(names) > 1:
+        for name in names:
+            trial = probe.model.with_effects(name)
+            try:
+                res = engine.fit(trial, free + [f"{name}.{p.name}" for p in trial.effects[-1].parameters])
+            except _FIT_ERRORS:
+                continue
+            estimates.append((_relative_noise_of(engine, res), f"the baseline + {name}"))
+    eps, where = min(estimates, key=lambda e: e[0])
+    full_eps = next((e for e, w in estimates if w == label), math.nan)
+    used = max(eps, NOISE_FLOOR_RELATIVE)
+    floor = (f" (floored at {NOISE_FLOOR_RELATIVE:g}: the spectra are fitted to round-off, {eps:.3g})"
+             if used > eps else "")
+    notes.append(f"noise {used:.3g} |Z| per component{floor}, from the smallest residual of the fitted models: that "
+                 f"of {where} (the full model's: {full_eps:.3g}); give impedance_noise (--z-noise) to fix it")
+    return _Engine(engine.records, engine.cells, engine.layout, used, engine.max_nfev)
