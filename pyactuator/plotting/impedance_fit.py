@@ -52,7 +52,10 @@ def impedance_residual_plot(fit, response=None, axes=None):
     for c, marker in (("impedance_ohm", "o"), ("tip_per_volt_m_V", "s")):
         if c not in fit.residual:
             continue
-        rel = 100.0 * fit.residual[c][order] / np.abs(fit.data[c][order])
+        res, mag = np.asarray(fit.residual[c][order]), np.abs(np.asarray(fit.data[c][order]))
+        ok = np.isfinite(mag) & (mag > 0) & np.isfinite(res)      # missing points (NaN) stay gaps
+        rel = np.full(res.shape, np.nan + 1j * np.nan)
+        rel[ok] = 100.0 * res[ok] / mag[ok]
         name = "Z" if c == "impedance_ohm" else "tip/V"
         ax.semilogx(f[order], rel.real, marker=marker, ms=3, lw=0.8, color="C0", label=f"Re, {name}")
         ax.semilogx(f[order], rel.imag, marker=marker, ms=3, lw=0.8, color="C1", label=f"Im, {name}")

@@ -210,3 +210,25 @@ def test_noise_free_spectrum_chooses_the_candidate_it_is_consistent_with(qa, cap
     # the noise is not larger than what the baseline fit itself leaves (its NRMSE is 4.8e-4)
     assert d["relative_noise"] <= 1e-6
     assert "smallest residual of the fitted models" in out and "baseline + surface_resistance" in out
+
+
+# --- D31: a spectrum fitted exactly, with missing tip points, plotted --------------------------------------
+
+def test_exact_fit_with_gaps_plots_without_warnings_and_says_uncertainty_undetermined(qa, capsys, tmp_path):
+    z = tmp_path / "z.csv"
+    with_gap = tmp_path / "z_gap.csv"
+    assert main(["impedance", "--params", str(qa / "p.toml"), "--points", "21", "--out", str(z)]) == 0
+    lines = z.read_text(encoding="utf-8").splitlines()
+    body = [i for i, line in enumerate(lines) if not line.startswith("#")]
+    cells = lines[body[4]].split(",")
+    lines[body[4]] = ",".join(cells[:3] + ["", ""])                # one point without the tip channel
+    with_gap.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    png = tmp_path / "fit.png"
+    capsys.readouterr()
+    code = main(["fit", str(with_gap), "--params", str(qa / "p.toml"), "--free",
+                 "capacitance_F,through_resistance_ohm", "--plot", str(png), "--quiet"])
+    out = capsys.readouterr()
+    assert code == 0 and "RuntimeWarning" not in out.err
+    assert png.stat().st_size > 10_000
+    assert "undetermined" in out.out and "0 (0 %)" not in out.out and "nan" not in out.out
+    assert "fitted exactly" in out.out

@@ -369,7 +369,7 @@ def _instrument(problem: FitProblem, ev: Evaluation, unc: Uncertainties | None, 
         for c in f.channels:
             one = f.white_constant[c]
             fitted = problem.instrument.fits_offset(c)
-            offset_u[c] = float(math.sqrt(chi2_red / float(one @ one))) if fitted else math.nan
+            offset_u[c] = float(math.sqrt(chi2_red / float(one @ one))) if fitted and chi2_red > 0 else math.nan
         delay_u = math.nan
         if f.fits_delay and unc is not None:
             delay_u = float(unc.sigma_x[problem.delay_slot[id(f)]])

@@ -144,7 +144,8 @@ class FitResult:
             v, u = self.values[n], self.uncertainties[n]
             rel = f"({100 * u / abs(v):.2g} %)" if v and math.isfinite(u) else ""
             flag = f"  at {self.at_bound[n]} bound" if n in self.at_bound else ""
-            lines.append(f"  {n:34s} {self.start[n]:12.5g} {v:14.6g} {u:12.3g} {rel}{flag}")
+            shown = f"{u:12.3g}" if not math.isnan(u) else f"{'undetermined':>12s}"
+            lines.append(f"  {n:34s} {self.start[n]:12.5g} {v:14.6g} {shown} {rel}{flag}")
         if len(self.free) > 1:
             lines.append("  correlation: " + "; ".join(
                 f"{a}/{b} {self.correlation[i, j]:+.3f}" for i, a in enumerate(self.free)

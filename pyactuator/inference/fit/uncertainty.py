@@ -49,13 +49,18 @@ def fit_uncertainties(J: np.ndarray, chi2_reduced: float, names: list[str], valu
                       scales: list[float]) -> Uncertainties:
     """Uncertainties of the coordinates x from the Jacobian ``J`` (n x k) at the best point.
 
+    The covariance is (J^T J)^-1 scaled by ``chi2_reduced``; with ``chi2_reduced`` = 0 (the
+    data fitted exactly) the uncertainties are NaN (not determined, with a warning) and the
+    correlations those of (J^T J)^-1.
+
     ``values`` are the parameters' SI values and ``scales`` |d value / d x| (to judge the
     relative uncertainty); both in the order of ``names`` (the columns of J).
     """
     k = J.shape[1]
     if k == 0:
         return Uncertainties(np.zeros(0), np.zeros((0, 0)), math.nan)
-    cov, Vt, good, cond = _covariance(J, chi2_reduced)
+    exact = chi2_reduced == 0                # residual 0: the scatter sets no scale (correlations still do)
+    cov, Vt, good, cond = _covariance(J, 1.0 if exact else chi2_reduced)
     sx = np.sqrt(np.maximum(np.diag(cov), 0.0))
     null = Vt[~good]
     unidentified = [i for i in range(k) if null.size and np.any(np.abs(null[:, i]) > 1e-3)]
@@ -78,6 +83,10 @@ def fit_uncertainties(J: np.ndarray, chi2_reduced: float, names: list[str], valu
         if math.isfinite(sx[i]) and rel > RELATIVE_UNCERTAINTY_WARNING:
             warnings.append(f"{n} is not identifiable from these data: relative uncertainty {100 * rel:.3g} % "
                             "(the data barely depend on it)")
+    if exact:
+        sx = np.where(np.isfinite(sx), math.nan, sx)
+        warnings.append("the data are fitted exactly (residual 0, to round-off): the uncertainties are not "
+                        "determined (the data show no noise to scale them); give the noise to get them")
     for i in range(k):
         for j in range(i + 1, k):
             if abs(corr[i, j]) > CORRELATION_WARNING:
