@@ -231,13 +231,14 @@ def check_memory(cells: int, samples: int = 0, option: str = "--cells") -> None:
                              "(the model converges as 1/N^2: docs/model.md)")
 
 
-def model_from_args(args):
+def model_from_args(args, memory: bool = True):
     """ActuatorModel from the model options: the parameter set, its effect tables + --add - --drop.
 
-    Refuses (exit 2) a cell count whose state matrices would not fit in memory (:func:`check_memory`)."""
+    Refuses (exit 2) a cell count whose state matrices would not fit in memory (:func:`check_memory`;
+    ``memory=False`` for a command that builds no state matrices, e.g. the netlist text)."""
     from pyactuator.model.actuator import ActuatorModel
 
-    if getattr(args, "cells", None):
+    if memory and getattr(args, "cells", None):
         check_memory(args.cells)
 
     params, tables = _params_and_tables(args)
@@ -306,12 +307,16 @@ def wave_from_args(args):
                                  f"{float(meas.t_s[-1]):.6g} or a longer drive")
         duration = args.duration or float(meas.t_s[-1])
         step = args.step or float(np.median(np.diff(meas.t_s)))
+        if step > duration:
+            raise ParameterError(f"--step {step:g} is longer than the drive's {duration:g} s: give a shorter --step")
         _check_samples(duration, step)
         return wave, time_grid(duration, step)
     for option, value in (("--amplitude", args.amplitude), ("--offset", args.offset)):
         if abs(value) > MAX_DRIVE_V:
             raise ParameterError(f"{option} {value:g}: beyond the plausible drive +/-{MAX_DRIVE_V:g} V")
     duration, step = args.duration or 20.0, args.step or 1e-3
+    if step > duration:
+        raise ParameterError(f"--step {step:g} is longer than --duration {duration:g} s: give --step <= --duration")
     _check_samples(duration, step)
     wave = make_waveform(args.wave, args.amplitude, args.frequency, args.offset, args.rise_time)
     return wave, time_grid(duration, step)

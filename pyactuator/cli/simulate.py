@@ -123,34 +123,101 @@ def paper_netlist(filename: str) -> str:
     return standalone_netlist(ckt, SquareWave(1.5, 0.1), 20.0, 1e-3, Path(filename).stem + ".out.txt")
 
 
-def run_netlist(args: argparse.Namespace) -> int:
-    """Run ``pyactuator netlist``: write a standalone netlist (or refresh netlists/); returns the exit code."""
-    from pyactuator.spice.netlist import standalone_netlist
+#: Text of a standalone netlist per cell [bytes] (measured 100-120 B; 100000 cells: 10 MB in 1.4 s).
+NETLIST_BYTES_PER_CELL = 130
+#: Largest standalone netlist written [bytes] (about 8 million cells).
+MAX_NETLIST_BYTES = 1 << 30
+#: The wave options and their defaults (a value other than the default means the option was given).
+WAVE_DEFAULTS = {"wave": "square", "amplitude": 1.5, "frequency": 0.1, "offset": 0.0, "rise_time": 1e-4,
+                 "drive": None, "duration": None, "step": None}
+#: The model options and their defaults.
+MODEL_DEFAULTS = {"preset": None, "params": None, "set": [], "cells": 10, "layout": "centred",
+                  "coupling": "curvature", "add": [], "drop": []}
 
-    if args.refresh_paper:
-        out = Path(args.refresh_paper)
-        out.mkdir(parents=True, exist_ok=True)
-        for name in PAPER_NETLISTS:
-            (out / name).write_text(paper_netlist(name), encoding="utf-8")
-            print(f"wrote {out / name}")
-        return 0
-    from pyactuator.errors import ParameterError
-    from pyactuator.spice.netlist import write_netlist
 
+def _given(args, defaults: dict) -> list[str]:
+    """The options of ``defaults`` that ``args`` sets to something else, as the user types them."""
+    return ["--" + k.replace("_", "-") for k, v in defaults.items() if getattr(args, k, v) != v]
+
+
+def _check_netlist_options(args) -> None:
+    """Refuse option combinations of ``netlist`` where one option would be silently ignored (exit 2)."""
+    if args.refresh_paper is not None:
+        extra = _given(args, {**MODEL_DEFAULTS, **WAVE_DEFAULTS, "out": None, "subckt": None, "dialect": "ngspice",
+                              "modes": None, "mode_cutoff": None})
+        if extra:
+            raise ParameterError(f"--refresh-paper writes the two paper netlists (N = 10, +/-1.5 V 0.1 Hz square) "
+                                 f"and takes no other option; drop {', '.join(extra)}")
+        return
     if not args.out:
         raise ParameterError("--out FILE.cir is required (or --refresh-paper DIR)")
-    if not args.subckt and (args.modes is not None or args.mode_cutoff is not None):
-        raise ParameterError("--modes / --mode-cutoff apply to the library element only (give --subckt NAME)")
+    if args.subckt is None:
+        if args.modes is not None or args.mode_cutoff is not None:
+            raise ParameterError("--modes / --mode-cutoff apply to the library element only (give --subckt NAME)")
+        return
+    if args.modes is not None and args.mode_cutoff is not None:
+        raise ParameterError(f"--modes {args.modes} and --mode-cutoff {args.mode_cutoff:g}: give one of them")
+    if args.modes is not None and args.modes < 0:
+        raise ParameterError(f"--modes {args.modes}: must be an integer >= 0 (beam modes kept dynamically)")
+    if args.mode_cutoff is not None and not (math.isfinite(args.mode_cutoff) and args.mode_cutoff > 0):
+        raise ParameterError(f"--mode-cutoff {args.mode_cutoff:g}: must be a finite frequency > 0 Hz")
+    extra = _given(args, {**WAVE_DEFAULTS, "dialect": "ngspice"})
+    if extra:
+        raise ParameterError(f"--subckt {args.subckt} writes a library element without a drive or analysis; "
+                             f"{', '.join(extra)} would be ignored: drop {'it' if len(extra) == 1 else 'them'}")
+
+
+def _refresh_paper(args) -> int:
+    check_outputs(args, names=("refresh_paper",), folders=("refresh_paper",))
+    from pyactuator.atomic import write_text_atomic
+
+    out = Path(args.refresh_paper)
+    out.mkdir(exist_ok=True)
+    for name in PAPER_NETLISTS:
+        write_text_atomic(out / name, paper_netlist(name))
+        print(f"wrote {out / name}")
+    return 0
+
+
+def _library(args, disc, out: Path) -> int:
+    from pyactuator.spice.library import library_text
+    from pyactuator.spice.netlist import write_netlist
+
+    try:
+        text = library_text(disc, args.subckt, modes=args.modes, cutoff_Hz=args.mode_cutoff)
+    except ParameterError as exc:
+        msg = str(exc)
+        for prefix, option in (("modes = ", "--modes "), ("subckt name ", "--subckt ")):
+            if msg.startswith(prefix):
+                msg = option + msg[len(prefix):]
+        raise ParameterError(msg) from None
+    write_netlist(out, text)
+    print(f"wrote {out}: .subckt {args.subckt} clamp ret tip ({args.cells} cells; V(tip) in um)")
+    return 0
+
+
+def run_netlist(args: argparse.Namespace) -> int:
+    """Run ``pyactuator netlist``: write a standalone netlist (or refresh netlists/); returns the exit code."""
+    from pyactuator.spice.library import check_subckt_name
+    from pyactuator.spice.netlist import standalone_netlist, write_netlist
+
+    _check_netlist_options(args)
+    if args.refresh_paper is not None:
+        return _refresh_paper(args)
+    if args.subckt is not None:
+        check_subckt_name(args.subckt, "--subckt ")
     check_outputs(args, names=("out",))
-    model = model_from_args(args)
+    size = NETLIST_BYTES_PER_CELL * args.cells
+    if args.subckt is None and size > MAX_NETLIST_BYTES:
+        raise ParameterError(f"--cells {args.cells}: the netlist would be about {size / 2**30:.3g} GiB of text, more "
+                             f"than the {MAX_NETLIST_BYTES / 2**30:g} GiB written at most; use --cells "
+                             f"{MAX_NETLIST_BYTES // NETLIST_BYTES_PER_CELL} or fewer (the model converges as 1/N^2: "
+                             "docs/model.md)")
+    model = model_from_args(args, memory=args.subckt is not None)   # the library element diagonalises the beam
     disc = model.discretise(args.cells, args.layout)
     out = Path(args.out)
-    if args.subckt:
-        from pyactuator.spice.library import library_text
-
-        write_netlist(out, library_text(disc, args.subckt, modes=args.modes, cutoff_Hz=args.mode_cutoff))
-        print(f"wrote {out}: .subckt {args.subckt} clamp ret tip ({args.cells} cells; V(tip) in um)")
-        return 0
+    if args.subckt is not None:
+        return _library(args, disc, out)
     wave, t_s = wave_from_args(args)
     text = standalone_netlist(disc.circuit, wave, float(t_s[-1]), float(t_s[1] - t_s[0]), out.stem + ".out.txt",
                               dialect=args.dialect)

@@ -55,7 +55,8 @@ from pyactuator.model.actuator import Discretisation
 from pyactuator.model.circuit import CLAMP, GROUND
 from pyactuator.spice.netlist import _num, check_dialect, element_lines
 
-__all__ = ["DEFAULT_CUTOFF_FACTOR", "PINS", "UM_PER_M", "ModalAnalogue", "modal_analogue", "library_text",
+__all__ = ["DEFAULT_CUTOFF_FACTOR", "check_subckt_name", "PINS", "UM_PER_M", "ModalAnalogue", "modal_analogue",
+           "library_text",
            "PulseSource", "library_deck", "ELEMENT_LETTERS", "LIBRARY_DECK_OPTIONS"]
 
 #: Modes below this multiple of the first natural frequency are kept by default.
@@ -189,11 +190,17 @@ def _as_discretisation(obj, cells: int, layout: str) -> Discretisation:
     return obj.discretise(cells, layout)
 
 
-def _check_name(name: str) -> str:
+def check_subckt_name(name: str, where: str = "subckt name ") -> str:
+    """Return ``name`` if it is a SPICE identifier (letters, digits, _; not starting with a digit,
+    not empty), else raise ParameterError starting with ``where`` (e.g. the CLI option)."""
     if not isinstance(name, str) or not _NAME_RE.match(name):
-        raise ParameterError(f"subckt name {name!r}: must be a SPICE identifier (letters, digits, _; "
-                             "not starting with a digit)")
+        raise ParameterError(f"{where}{name!r}: must be a SPICE identifier (letters, digits, _; "
+                             "not empty, not starting with a digit)")
     return name
+
+
+def _check_name(name: str) -> str:
+    return check_subckt_name(name)
 
 
 def _weighted_sum(prefix: str, node: str, analogue: ModalAnalogue, weights: np.ndarray) -> list[str]:

@@ -80,11 +80,11 @@ def check_dialect(dialect: str) -> str:
 
 def charge_expressions(ckt: Circuit) -> list[str]:
     """ngspice vector expression of each cell's charge q_k [C] (strain capacitors only)."""
-    out = []
-    for k in range(ckt.cells):
-        terms = [_charge_expression(c) for c in ckt.capacitors if c.cell == k and c.strain]
-        out.append(" + ".join(terms) if terms else "0")
-    return out
+    terms: list[list[str]] = [[] for _ in range(ckt.cells)]
+    for c in ckt.capacitors:                  # one pass (a scan per cell was quadratic in N)
+        if c.strain and 0 <= c.cell < ckt.cells:
+            terms[c.cell].append(_charge_expression(c))
+    return [" + ".join(t) if t else "0" for t in terms]
 
 
 def _charge_expression(c) -> str:
