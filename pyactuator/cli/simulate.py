@@ -7,6 +7,8 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from pyactuator.cli.common import (
     Progress,
     add_model_args,
@@ -39,7 +41,8 @@ def register(sub) -> None:
     add_wave_args(p)
     p.add_argument("--solver", choices=SOLVERS, default="native",
                    help="native (default: exact modal, the non-linear integrator when an effect needs it), "
-                   "nonlinear (force the integrator) or ngspice co-simulation")
+                   "nonlinear (force the integrator, also for a linear model: the result's solver is "
+                   "nonlinear-radau) or ngspice co-simulation")
     p.add_argument("--backend", choices=sorted(BACKENDS), default="pyspice",
                    help="ngspice backend (default pyspice shared library)")
     p.add_argument("--out", "-o", required=True, metavar="FILE.csv", help="result CSV")
@@ -94,8 +97,14 @@ def run_simulate(args: argparse.Namespace) -> int:
     fields = True if (args.at or args.fields) else "auto"
     t_out = output_grid_with_breakpoints(wave, t_s)
     check_memory(args.cells, t_out.size if fields is True else 0)
+    solver = sim.solver
+    if args.solver == "nonlinear":              # really integrate, even when the modal solver would be exact
+        from pyactuator.solvers import make_solver
+
+        solver = make_solver(sim.discretisation, solver="nonlinear", options={"method": "ivp"})
     with Progress(f"simulating with {args.solver}, {args.cells} cells, {t_out.size} output samples"):
-        sol = sim.solve(wave, t_s=t_out, fields=fields)
+        sol = solver.solve(wave, t_out, fields=fields)
+    _warn_large_deflection(sol, model)
     sol.meta["drive_hold"] = "linear"
     sol.to_csv(args.out, displacement_at_m=args.at)
     print(f"wrote {args.out}: {sol.t_s.size} samples, peak current {abs(sol.current_A).max() * 1e3:.4g} mA, "
@@ -110,6 +119,22 @@ def run_simulate(args: argparse.Namespace) -> int:
         save_figure(plot_signals(sol)[0].figure, args.plot)
         print(f"wrote {args.plot}")
     return 0
+
+
+#: Largest tip deflection, as a share of the length, inside the small-deflection beam model.
+SMALL_DEFLECTION_SHARE = 0.1
+
+
+def _warn_large_deflection(sol, model) -> None:
+    """Warn (stderr) when the tip moves more than 10 % of the length without the large_deflection effect."""
+    if "large_deflection" in [getattr(e, "name", e) for e in model.effects]:
+        return
+    length_m = model.params.geometry.length_m
+    tip = float(np.nanmax(np.abs(sol.tip_displacement_m)))
+    if tip > SMALL_DEFLECTION_SHARE * length_m:
+        print(f"pyactuator simulate: warning: the tip moves up to {tip * 1e3:.3g} mm on a {length_m * 1e3:.3g} mm "
+              f"beam ({tip / length_m:.0%} of the length), beyond the small-deflection beam model (valid to about "
+              f"{SMALL_DEFLECTION_SHARE:.0%}); add --add large_deflection", file=sys.stderr)
 
 
 def paper_netlist(filename: str) -> str:
