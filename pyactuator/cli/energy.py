@@ -7,6 +7,7 @@ from pathlib import Path
 
 from pyactuator.analysis.energy import INTEGRATIONS
 from pyactuator.cli.common import (
+    PLOT_SUFFIXES,
     Progress,
     add_model_args,
     add_wave_args,
@@ -16,6 +17,10 @@ from pyactuator.cli.common import (
 )
 from pyactuator.solvers import PORTS, SOLVERS
 from pyactuator.spice import BACKENDS
+
+#: Most cells for --integration exact (measured on a 2-core machine, 20 s square drive: analysis 0.8 s at
+#: 65 cells, 2.2 s at 130, 24 s and 1.7 GB at 260; 2000 cells would take hours).
+MAX_EXACT_CELLS = 300
 
 
 def register(sub) -> None:
@@ -37,10 +42,12 @@ def register(sub) -> None:
                    help="coupling port: the paper's modulated effort source (default) or the "
                    "energy-consistent transformer (pyactuator.solvers.transformer)")
     p.add_argument("--integration", choices=INTEGRATIONS, default="auto",
-                   help="time integration of the powers (default auto: exact up to 200 states, else mixed)")
+                   help="time integration of the powers (default auto: exact up to 200 states, else mixed); "
+                   f"exact is refused above {MAX_EXACT_CELLS} cells (its cost grows about as N^3.4: "
+                   "260 cells took 24 s and 1.7 GB here)")
     p.add_argument("--json", metavar="FILE", help="write the summary and balance residuals as JSON")
     p.add_argument("--plot", metavar="DIR", help="write fig13_power_maps.png, fig14_total_power.png, "
-                   "fig15_efficiency.png into DIR")
+                   "fig15_efficiency.png into the folder DIR (created inside an existing folder)")
     p.add_argument("--compare-paper", action="store_true",
                    help="also print this run's numbers beside the paper's section 4.2 values")
     p.set_defaults(func=run_energy)
@@ -54,8 +61,19 @@ def run_energy(args: argparse.Namespace) -> int:
     from pyactuator.errors import ParameterError
     from pyactuator.solvers import make_solver
 
+    if args.plot and Path(args.plot).suffix.lower() in PLOT_SUFFIXES:
+        raise ParameterError(f"--plot {args.plot}: --plot takes a folder; it writes fig13_power_maps.png, "
+                             "fig14_total_power.png and fig15_efficiency.png in it (give e.g. --plot figs)")
+    if args.integration == "exact" and args.cells > MAX_EXACT_CELLS:
+        raise ParameterError(f"--integration exact --cells {args.cells}: at most {MAX_EXACT_CELLS} cells (its cost "
+                             "grows about as N^3.4: 260 cells took 24 s and 1.7 GB; this run would take hours); "
+                             "use --integration mixed or auto")
     check_outputs(args, ("json", "plot"), folders=("plot",))
     model = model_from_args(args)
+    nonlinear = [e.name for e in model.effects if not (e.linear and e.has_linear_dynamics)]
+    if nonlinear:
+        raise ParameterError(f"effect(s) {', '.join(nonlinear)}: the energy bookkeeping needs a linear model "
+                             "(linear state equations and readout); drop the non-linear effect(s)")
     wave, t_out = wave_from_args(args)
     if args.port == "tf" and args.solver == "ngspice":
         raise ParameterError("--port tf is one linear system solved natively; use --solver native")
