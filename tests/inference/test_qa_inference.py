@@ -232,3 +232,27 @@ def test_exact_fit_with_gaps_plots_without_warnings_and_says_uncertainty_undeter
     assert png.stat().st_size > 10_000
     assert "undetermined" in out.out and "0 (0 %)" not in out.out and "nan" not in out.out
     assert "fitted exactly" in out.out
+
+
+# --- B12: two records of different samples at the same amplitude, diagnosed jointly --------------------------
+
+def test_equal_amplitudes_are_no_amplitude_dependence():
+    from pyactuator.inference.diagnose.features import _amplitude
+
+    same = [(1.49998, 3.342e-3, 3.1e-3, 1e-6, "a"), (1.50001, 3.058e-3, 3.1e-3, 1e-6, "b")]
+    assert _amplitude(same, "charge", 1e3, "mC/V") is None
+    apart = [(1.0, 3.342e-3, 3.1e-3, 1e-6, "a"), (1.5, 3.058e-3, 3.1e-3, 1e-6, "b")]
+    change = _amplitude(apart, "charge", 1e3, "mC/V")
+    assert change is not None and change.low_V == 1.0 and change.high_V == 1.5
+
+
+def test_joint_diagnosis_of_two_control_samples_reports_no_false_features(capsys):
+    from pathlib import Path
+
+    records = Path(__file__).resolve().parents[1] / "independent" / "records" / "control"
+    code = main(["diagnose", str(records / "seed0.csv"), str(records / "seed1.csv"), "--params",
+                 str(records / "params.toml"), "--effects", "leakage", "--quiet"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "shape depends on amplitude" not in out and "nonlinear_capacitance" not in out
+    assert "periodic component" not in out

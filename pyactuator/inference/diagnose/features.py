@@ -458,12 +458,20 @@ def _lag(rows: _Rows) -> DisplacementLag | None:
     return DisplacementLag(mean, se, mean / se, float(np.nanmean(L[:, 1])), dtm, L)
 
 
+#: Amplitude dependence needs drive amplitudes at least this factor apart (files at the same
+#: amplitude differ by sample-to-sample scatter, not by the voltage).
+AMPLITUDE_MIN_RATIO = 1.1
+
+
 def _amplitude(rows: list, quantity: str, unit_scale: float, unit: str) -> AmplitudeChange | None:
+    """Per-volt quantity at the lowest against the highest drive amplitude; None without two
+    amplitudes :data:`AMPLITUDE_MIN_RATIO` apart."""
     amps = sorted({round(r[0], 6) for r in rows})
-    if len(amps) < 2:
+    if len(amps) < 2 or not amps[-1] >= AMPLITUDE_MIN_RATIO * amps[0]:
         return None
-    lo = [r for r in rows if round(r[0], 6) == amps[0]]
-    hi = [r for r in rows if round(r[0], 6) == amps[-1]]
+    # files within 2 % of the extreme amplitudes count as at it (amplitudes read from noisy voltages)
+    lo = [r for r in rows if r[0] <= 1.02 * amps[0]]
+    hi = [r for r in rows if r[0] >= amps[-1] / 1.02]
     low, high = np.mean([r[1] for r in lo]), np.mean([r[1] for r in hi])
     vd = high - low
     vm = np.mean([r[2] for r in hi]) - np.mean([r[2] for r in lo])
@@ -710,9 +718,10 @@ def _periodic_features(meas: list[Measurement], fit, prefix: str = "") -> list[F
     """A spectral line in the residual that is not locked to the drive.
 
     The drive-synchronous part of the residual (its average over the drive periods: what a
-    wrong model of the actuator leaves) is removed first; the periodogram of the rest,
-    normalised by the noise, is searched above 3 / T for a bin that stands out from the
-    noise floor (white noise: P / mean ~ Exp(1), so the largest of M bins exceeds
+    wrong model of the actuator leaves) is removed first; the periodogram of the rest (each
+    file on its own, on the stretch the removal keeps), normalised by the noise, is searched
+    above 3 / T, away from the drive's harmonics (which the removal empties), for a bin that
+    stands out from the noise floor (white noise: P / mean ~ Exp(1), so the largest of M bins exceeds
     ln M + 12 with probability ~6e-6) and from its neighbours (a line, not a hump).
     """
     from pyactuator.inference.identify import find_switches
@@ -728,13 +737,20 @@ def _periodic_features(meas: list[Measurement], fit, prefix: str = "") -> list[F
             if sw and math.isfinite(half):
                 z = _drive_synchronous(m.t_s, z, sw[0].time_s, 2 * half)
             okz = np.isfinite(z)
-            n = z.size
             if okz.sum() < 64:
                 continue
+            # the stretch used (after the start-up the drive-synchronous removal drops): no zero padding
+            first, last = np.flatnonzero(okz)[[0, -1]]
+            z, okz, tt_all = z[first:last + 1], okz[first:last + 1], m.t_s[first:last + 1]
+            n = z.size
             z = np.where(okz, z - np.mean(z[okz]), 0.0)
             P = np.abs(np.fft.rfft(z)) ** 2 / okz.sum()
             f = np.fft.rfftfreq(n, dt)
             mask = f > 3.0 / (okz.sum() * dt)
+            if math.isfinite(f_drive) and sw:
+                # removing the drive-synchronous average empties the bins at the drive's harmonics:
+                # they would bias the noise floor (a median) low, and a line there is locked to the drive
+                mask &= np.abs(f - np.round(f / f_drive) * f_drive) >= 0.5 / (n * dt)
             if mask.sum() < 16:
                 continue
             floor = float(np.median(P[mask])) / math.log(2)       # exponential: median = mean ln 2
@@ -752,7 +768,7 @@ def _periodic_features(meas: list[Measurement], fit, prefix: str = "") -> list[F
                 a0, a1 = math.sqrt(P[k]), math.sqrt(max(left, right))
                 f_line = float(f[k] + side * (f[1] - f[0]) * a1 / (a0 + a1)) if a0 + a1 > 0 else float(f[k])
                 # amplitude: least-squares sine at that frequency on the samples used
-                tt = m.t_s[okz]
+                tt = tt_all[okz]
                 X = np.column_stack([np.sin(2 * math.pi * f_line * tt), np.cos(2 * math.pi * f_line * tt)])
                 coef = np.linalg.lstsq(X, z[okz], rcond=None)[0]
                 amp = float(math.hypot(*coef)) * _unwhitening_gain(fit.noise[j][c], f_line, dt)

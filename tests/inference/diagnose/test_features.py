@@ -108,6 +108,11 @@ def _old_function():
         exec(compile(text, f"{BEFORE}:features.py", "exec"), module.__dict__)
     finally:
         sys.modules.pop(name, None)
+    # the periodic-disturbance search changed on purpose since (QA B12: the drive's harmonics, which
+    # the drive-synchronous removal empties, biased its noise floor low): both sides use today's
+    from pyactuator.inference.diagnose import features
+
+    module._periodic_features = features._periodic_features
     return module.residual_features
 
 
