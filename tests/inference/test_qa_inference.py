@@ -256,3 +256,4 @@ def test_joint_diagnosis_of_two_control_samples_reports_no_false_features(capsys
     assert code == 0
     assert "shape depends on amplitude" not in out and "nonlinear_capacitance" not in out
     assert "periodic component" not in out
+    assert "2 files fitted with one parameter set" in out and "--each" in out

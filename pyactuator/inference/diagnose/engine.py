@@ -504,6 +504,10 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
     verdict = residual_verdict(chosen)
     base_verdict = residual_verdict(base) if chosen is not base else verdict
     feats = residual_features(meas, base, chosen, outside=not verdict.explained)
+    if len(meas) > 1 and not verdict.explained:
+        notes.append(f"{len(meas)} files fitted with one parameter set: if they are different samples, their "
+                     "sample-to-sample differences show as structure in the residual features; diagnose each file "
+                     "on its own (--each) to tell them apart")
     engine.report(stage="done")
     return Diagnosis(model=model, cells=int(cells), free=list(free), baseline=base, candidates=first_round,
                      missing_effect=missing, residual_explained=verdict.explained, chosen=chosen,
