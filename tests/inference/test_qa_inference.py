@@ -257,3 +257,19 @@ def test_joint_diagnosis_of_two_control_samples_reports_no_false_features(capsys
     assert "shape depends on amplitude" not in out and "nonlinear_capacitance" not in out
     assert "periodic component" not in out
     assert "2 files fitted with one parameter set" in out and "--each" in out
+
+
+def test_mostly_positive_imaginary_part_is_noted(qa, capsys):
+    lines = (qa / "zd.csv").read_text(encoding="utf-8").splitlines()
+    body = [i for i, line in enumerate(lines) if not line.startswith("#")]
+    k = lines[body[0]].split(",").index("z_imag_ohm")
+    for i in body[1:25]:                                    # 24 of 31 points flipped
+        cells = lines[i].split(",")
+        cells[k] = repr(-float(cells[k]))
+        lines[i] = ",".join(cells)
+    path = qa / "z_most.csv"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    code = main(["fit", str(path), "--params", str(qa / "p.toml"), "--free", "capacitance_F", "--quiet"])
+    out = capsys.readouterr().out
+    assert code in (0, 1)
+    assert "Im Z > 0 at 24 of 31 frequencies" in out

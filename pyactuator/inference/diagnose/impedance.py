@@ -58,6 +58,7 @@ from pyactuator.inference.fit import fit_model
 from pyactuator.inference.fit.impedance import (
     PROVISIONAL_RELATIVE_NOISE,
     check_linear_model,
+    check_sign_convention,
     impedance_data,
     impedance_residual,
     model_spectra,
@@ -353,6 +354,8 @@ def diagnose_impedance(records: ImpedanceRecord | Sequence[ImpedanceRecord], mod
     model = ActuatorModel.from_parameters(model) if isinstance(model, ActuatorParameters) else model
     check_linear_model(model)
     notes: list[str] = []
+    for k, rec in enumerate(recs):
+        check_sign_convention(rec, rec.source or f"impedance record {k}", notes)
     free = [_R, _C] + ([_ALPHA] if any("tip_per_volt_m_V" in r.channels() for r in recs) else [])
     engine = _Engine(recs, cells, layout, impedance_noise or PROVISIONAL_RELATIVE_NOISE, max_nfev)
     n = sum(2 * len(r.channels()) * r.size for r in recs)
