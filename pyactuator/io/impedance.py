@@ -177,7 +177,16 @@ def read_impedance(path: str | Path, potentiostat: str | None = None) -> Impedan
 
 def _reader_of(path: str | Path, potentiostat: str | None) -> str:
     if potentiostat is None:
-        return POTENTIOSTAT_SUFFIXES.get(Path(path).suffix.lower(), "csv")
+        kind = POTENTIOSTAT_SUFFIXES.get(Path(path).suffix.lower(), "csv")
+        if kind != "csv":                  # the header wins over the suffix (a package CSV named *.mpt)
+            cells = _header_cells(path)
+            time_cols = [c for c in cells if c.startswith("time_")]
+            if _is_time_header(cells):
+                raise MeasurementError(f"{path}: a time record (column {time_cols[0]}), not an impedance spectrum, "
+                                       "although the suffix is a potentiostat export's; read it as a measurement CSV")
+            if any(c.startswith("frequency_") for c in cells):
+                return "csv"
+        return kind
     key = str(potentiostat).strip().lower()
     if key != "csv" and key not in POTENTIOSTATS:
         raise MeasurementError(f"{path}: potentiostat {potentiostat!r} is not supported; allowed: csv, "
@@ -233,18 +242,38 @@ def _read_export(path: str | Path, kind: str) -> ImpedanceRecord:
 
 
 def is_impedance_file(path: str | Path, potentiostat: str | None = None) -> bool:
-    """True when ``path`` is an impedance spectrum rather than a time record: its suffix is a
-    potentiostat export's (:data:`POTENTIOSTAT_SUFFIXES`), its CSV header (the first line that is
-    neither blank nor ``#``) has a ``frequency_`` column, or ``potentiostat`` is given and the
-    header is not a time record's (no ``time_`` column).  Unreadable files give False (unless a
-    suffix or ``potentiostat`` says otherwise: the reader then reports why)."""
+    """True when ``path`` is an impedance spectrum rather than a time record.
+
+    The header (the first line that is neither blank nor ``#``) decides first: a ``time_``
+    column without a ``z_real_`` / ``z_imag_`` column makes it a time record (whatever the suffix,
+    and even with a ``frequency_`` column);
+    a ``frequency_`` column, or a column name close to an impedance column (a typo such as
+    ``frequncy_Hz``, which the impedance reader then reports), makes it a spectrum.  Otherwise
+    the suffix of a potentiostat export (:data:`POTENTIOSTAT_SUFFIXES`) or ``potentiostat``
+    (not ``"csv"``) makes it a spectrum.  Unreadable files give False (unless a suffix or
+    ``potentiostat`` says otherwise: the reader then reports why)."""
+    cells = _header_cells(path)
+    if _is_time_header(cells):
+        return False
     if Path(path).suffix.lower() in POTENTIOSTAT_SUFFIXES:
         return True
-    cells = _header_cells(path)
-    if any(c.startswith("frequency_") for c in cells):
+    if any(c.startswith("frequency_") or _close_to_impedance(c) for c in cells):
         return True
     return potentiostat is not None and str(potentiostat).lower() != "csv" and not any(
         c.startswith("time_") for c in cells)
+
+
+def _is_time_header(cells: list[str]) -> bool:
+    """A time record's header: a ``time_`` column and no impedance (``z_real_``, ``z_imag_``) column."""
+    return any(c.startswith("time_") for c in cells) and not any(c.startswith(("z_real_", "z_imag_")) for c in cells)
+
+
+def _close_to_impedance(cell: str) -> bool:
+    """True for a header cell that looks like a misspelt impedance column (``frequncy_Hz``)."""
+    import difflib
+
+    names = [f"{q}_{u}" for q, (_, units, _) in _IMPEDANCE_QUANTITIES.items() for u in units]
+    return bool(difflib.get_close_matches(cell, names, n=1, cutoff=0.8))
 
 
 def _header_cells(path: str | Path) -> list[str]:

@@ -431,8 +431,11 @@ def _read_table(path: str | Path, quantities: dict, required: Sequence[str], ign
             continue
         header_line = n
         break
+    if not text.strip():
+        raise MeasurementError(f"{where}: the file has no text (empty, or only blanks or a byte-order mark); "
+                               f"expected a header row such as {','.join(_allowed_headers(quantities)[:2])},...")
     if header_line == 0:
-        raise MeasurementError(f"{where}: no header row found (expected e.g. "
+        raise MeasurementError(f"{where}: no header row found, only # metadata lines (expected e.g. "
                                f"{','.join(_allowed_headers(quantities)[:1] + ['...'])} after the # metadata lines)")
     header = lines[header_line - 1]
     delim = "," if "," in header else ("\t" if "\t" in header else (";" if ";" in header else ","))
