@@ -282,7 +282,7 @@ def add_wave_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rise-time", type=positive_float, default=1e-4, metavar="S",
                    help="rise time of each switch [s] (default 1e-4)")
     p.add_argument("--drive", metavar="CSV", help="measured drive: use the time_s, voltage_V columns of this CSV "
-                   "(overrides --wave; duration and step default to the file's)")
+                   "(overrides --wave; must start at t = 0; duration and step default to the file's)")
     p.add_argument("--duration", type=positive_float, metavar="S", help="simulated time [s] (default 20)")
     p.add_argument("--step", type=positive_float, default=None, metavar="S", help="output step [s] (default 1e-3)")
 
@@ -430,7 +430,8 @@ def check_outputs(args, names: tuple[str, ...] = ("out", "json", "plot", "report
     Every output's folder must exist and be writable (no command creates missing folders, except
     an option in ``folders``, which names a directory that is created inside an existing one);
     the suffix must be one the option writes (:data:`OUTPUT_SUFFIXES`, updated by ``suffixes``,
-    e.g. ``{"out": (".toml",)}``); an output may not be an input or another output of the command.
+    e.g. ``{"out": (".toml",)}``); an output may not be an input or another output of the command;
+    an existing output file that is write-protected (:func:`_write_protected`) is refused, not replaced.
     """
     from pathlib import Path
 
