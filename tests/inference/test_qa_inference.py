@@ -251,7 +251,7 @@ def test_joint_diagnosis_of_two_control_samples_reports_no_false_features(capsys
 
     records = Path(__file__).resolve().parents[1] / "independent" / "records" / "control"
     code = main(["diagnose", str(records / "seed0.csv"), str(records / "seed1.csv"), "--params",
-                 str(records / "params.toml"), "--effects", "leakage", "--quiet"])
+                 str(records / "params.toml"), "--effects", "leakage", "--cells", "6", "--quiet"])
     out = capsys.readouterr().out
     assert code == 0
     assert "shape depends on amplitude" not in out and "nonlinear_capacitance" not in out
