@@ -122,7 +122,8 @@ def check_sign_convention(record: ImpedanceRecord, where: str, notes: list[str])
     if positive == im.size:
         raise MeasurementError(f"{where}: Im Z > 0 at every frequency ({im.size} points): the sign convention looks "
                                "flipped (a -Im Z export?); pyactuator expects Im Z < 0 for a capacitive sample "
-                               "(Z = V / I, I into the actuator): flip the sign of the imaginary column (z_imag_ohm)")
+                               "(Z = V / I, I into the actuator): flip the sign of the imaginary column "
+                               "(z_imag_ohm in a pyactuator CSV; export Im Z, not -Im Z, from the potentiostat)")
     if positive > im.size / 2:
         notes.append(f"{where}: Im Z > 0 at {positive} of {im.size} frequencies: a capacitive sample has Im Z < 0; "
                      "check the sign of the imaginary column")
