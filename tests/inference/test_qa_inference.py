@@ -55,6 +55,19 @@ def test_compare_of_a_noise_free_record_without_metadata_reports(qa, capsys, nam
     assert "NRMSE" in out.out and "noise-free between the switches" in out.out
 
 
+def test_fit_and_diagnose_of_a_noise_free_record_without_metadata_report_the_floor(qa, capsys):
+    code = main(["fit", str(qa / "t_nometa.csv"), "--params", str(qa / "p.toml"), "--cells", "6", "--free",
+                 "capacitance_F", "--quiet"])
+    out = capsys.readouterr()
+    assert code in (0, 1) and "Traceback" not in out.err
+    assert "noise-free between the switches" in out.out
+    code = main(["diagnose", str(qa / "t_nometa.csv"), "--params", str(qa / "p.toml"), "--cells", "6",
+                 "--effects", "surface_resistance", "--quiet"])
+    out = capsys.readouterr()
+    assert code == 0 and "Traceback" not in out.err
+    assert "noise-free between the switches" in out.out and "surface_resistance" in out.out
+
+
 # --- B9: a -Im Z export (Im Z > 0 everywhere) ----------------------------------------------------------
 
 def _flipped(qa):

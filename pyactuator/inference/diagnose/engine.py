@@ -494,6 +494,7 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
         model = _free_model_effects(engine, model, free, notes)
     base = engine.fit(model, free, label="baseline")
     engine.remember(base)
+    notes += [w for w in base.warnings if "noise-free" in w]     # noise at its floor (e.g. simulated data)
     nominal = engine.at(start_model)                # the start parameters, nuisances fitted
     if base.status != "converged":
         notes.append(f"the baseline fit ended with status {base.status!r}: {base.message}")
