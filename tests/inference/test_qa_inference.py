@@ -286,3 +286,25 @@ def test_mostly_positive_imaginary_part_is_noted(qa, capsys):
     out = capsys.readouterr().out
     assert code in (0, 1)
     assert "Im Z > 0 at 24 of 31 frequencies" in out
+
+
+def test_ctrl_c_in_a_candidate_fit_stops_the_spectrum_diagnosis(qa, capsys, tmp_path, monkeypatch):
+    import dataclasses
+
+    import pyactuator.inference.diagnose.impedance as zdiag
+
+    real, calls = zdiag.fit_model, []
+
+    def interrupted_at_the_third(*args, **kwargs):      # the optimiser turns Ctrl-C into this status
+        res = real(*args, **kwargs)
+        calls.append(res)
+        return dataclasses.replace(res, status="interrupted") if len(calls) == 3 else res
+
+    monkeypatch.setattr(zdiag, "fit_model", interrupted_at_the_third)
+    paths = _outputs(tmp_path, ["z.json", "z.toml"])
+    code = main(["diagnose", str(qa / "zd.csv"), "--params", str(qa / "p.toml"), "--z-noise", "0.001",
+                 "--json", str(paths["z.json"]), "--out", str(paths["z.toml"])])
+    out = capsys.readouterr()
+    assert len(calls) == 3 and code == 130 and "Traceback" not in out.err
+    assert "no output file was written" in out.err and "chosen:" not in out.out
+    assert _unchanged(paths)
