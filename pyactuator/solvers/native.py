@@ -258,9 +258,25 @@ class NativeSolver:
         names = solution_outputs(self.disc, t_s, fields)
         t0 = time.perf_counter()
         out = self.response(wave, t_s, names)
-        return Solution.from_arrays(
-            self.disc, t_s, out, wave=wave, solver="native",
-            info={"setup_time_s": self.setup_time_s, "solve_time_s": time.perf_counter() - t0})
+        info = {"setup_time_s": self.setup_time_s, "solve_time_s": time.perf_counter() - t0}
+        info.update(self.truncation_info(wave, t_s))
+        return Solution.from_arrays(self.disc, t_s, out, wave=wave, solver="native", info=info)
+
+    def truncation_info(self, wave: Waveform, t_s: np.ndarray) -> dict:
+        """Modes stepped and the stated bounds for this drive (empty when every mode is kept):
+        ``tip_truncation_bound_m`` (:func:`reduced_beam`, with the drive's total variation on its
+        grid) and ``current_cluster_bound_A`` (:meth:`LadderModes.bound_per_volt`)."""
+        lad, beam = self.ladder, self.beam_reduction
+        if beam is None and lad.nodes == 0:
+            return {}
+        V = drive_on_grid(wave, t_s).V
+        info = {"electrical_modes": int(lad.kept + lad.nodes)}
+        if lad.current is not None:
+            info["current_cluster_bound_A"] = float(lad.bound_per_volt(lad.current[0])[0] * np.max(np.abs(V)))
+        if beam is not None:
+            tv = abs(float(V[0])) + float(np.sum(np.abs(np.diff(V))))
+            info.update(beam_modes=int(beam.omega.size), tip_truncation_bound_m=float(beam.tip_bound_per_volt * tv))
+        return info
 
 
 def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | None, first: int,

@@ -76,6 +76,9 @@ def test_stated_bounds_hold(sheet_models):
     # the beam's bound (plus the ladder's, carried through the tip's static gain, both tiny)
     tip_err = np.max(np.abs(out["tip_displacement_m"] - ref["tip_displacement_m"]))
     assert tip_err <= beam.tip_bound_per_volt * tv + 1e-13 * np.max(np.abs(ref["tip_displacement_m"]))
+    info = reduced.solve(WAVE, T, fields=False).info                 # the same bounds, reported
+    assert info["tip_truncation_bound_m"] == pytest.approx(beam.tip_bound_per_volt * tv, rel=1e-12)
+    assert info["current_cluster_bound_A"] == pytest.approx(current_bound, rel=1e-12)
 
 
 def test_kept_modes_do_not_grow_with_the_cell_count(paper_sheet):
