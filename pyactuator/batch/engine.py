@@ -21,6 +21,7 @@ items, whatever order the chunks finish in.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from dataclasses import dataclass
@@ -28,7 +29,8 @@ from typing import Any, Callable, Sequence
 
 from pyactuator.errors import ParameterError, SimulationError
 
-__all__ = ["Failure", "EngineInfo", "run_batch", "chunk_size", "default_workers", "MAX_CHUNK"]
+__all__ = ["Failure", "EngineInfo", "run_batch", "chunk_size", "default_workers", "MAX_CHUNK",
+           "check_scheduler_address", "scheduler_schemes"]
 
 #: Largest chunk of items sent as one Dask task.
 MAX_CHUNK = 32
@@ -97,9 +99,50 @@ def _check_engine(workers: int | None, scheduler: str | None) -> int:
     if scheduler is not None:
         if workers is not None:
             raise ParameterError("give workers (a local engine) or scheduler (an existing cluster), not both")
-        if not isinstance(scheduler, str) or "://" not in scheduler:
-            raise ParameterError(f"scheduler = {scheduler!r}: expected an address like tcp://HOST:PORT")
+        check_scheduler_address(scheduler)
     return default_workers() if workers is None else workers
+
+
+#: Address schemes that take ``HOST:PORT`` (the others, ``inproc`` and plug-ins, are Dask's own).
+HOST_PORT_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+
+
+def scheduler_schemes() -> list[str]:
+    """The address schemes this Dask installation knows (``distributed.comm.registry``: tcp, tls, ws,
+    wss, inproc, ucx, and any plug-in)."""
+    import distributed.comm  # noqa: F401  (registers the built-in backends)
+    from distributed.comm import registry
+
+    return sorted(registry.backends)
+
+
+def check_scheduler_address(address, label: str | None = None) -> str:
+    """``address`` if it is a scheduler address Dask can use (``SCHEME://HOST:PORT``, a scheme of
+    :func:`scheduler_schemes`), else a ParameterError naming it (``label``, default
+    ``scheduler = 'ADDRESS'``) and the allowed schemes.  Nothing is connected to."""
+    label = label or f"scheduler = {address!r}"
+    example = "expected an address like tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786"
+    if not isinstance(address, str) or "://" not in address:
+        raise ParameterError(f"{label}: {example}")
+    scheme, _, location = address.partition("://")
+    from distributed.comm import registry
+
+    known = scheduler_schemes()
+    try:
+        registry.get_backend(scheme)
+    except (ValueError, ImportError):
+        raise ParameterError(f"{label}: unknown address scheme {scheme!r}; allowed: "
+                             f"{', '.join(known)} ({example})") from None
+    if scheme in HOST_PORT_SCHEMES:
+        from distributed.comm.addressing import parse_host_port
+
+        try:
+            host, port = parse_host_port(location)
+        except ValueError:
+            host, port = "", 0
+        if not host or not 1 <= port <= 65535 or "/" in location:
+            raise ParameterError(f"{label}: {scheme}:// needs HOST:PORT with a port 1-65535 ({example})")
+    return address
 
 
 def run_batch(func: Callable[[Any], Any], items: Sequence[Any], workers: int | None = None,
@@ -134,7 +177,7 @@ def _run_dask(func, items, n_workers, scheduler, chunk, progress) -> tuple[list[
     import logging
     import time
 
-    from distributed import Client, LocalCluster
+    from distributed import LocalCluster
 
     cluster = None
     t0 = time.perf_counter()
@@ -142,7 +185,7 @@ def _run_dask(func, items, n_workers, scheduler, chunk, progress) -> tuple[list[
         if scheduler is None:
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.ERROR)
-            client = Client(cluster, set_as_default=False)
+            client = _client(cluster)
         else:
             client = _connect(scheduler)
         with client:
@@ -157,6 +200,31 @@ def _run_dask(func, items, n_workers, scheduler, chunk, progress) -> tuple[list[
             cluster.close()
 
 
+def _client(target, timeout: float = CONNECT_TIMEOUT_S):
+    """``distributed.Client(target)``; when the constructor fails, the half-made client it leaves
+    is closed here and its event-loop thread stopped (left to the garbage collector at exit, its
+    ``__del__`` can wait twice the timeout: the "hang" after a bad address)."""
+    from distributed import Client
+
+    try:
+        return Client(target, timeout=timeout, set_as_default=False)
+    except BaseException as exc:
+        tb = exc.__traceback__
+        while tb is not None:
+            obj = tb.tb_frame.f_locals.get("self")
+            if isinstance(obj, Client):
+                with contextlib.suppress(Exception):
+                    obj.close(timeout=2)
+                runner = getattr(obj, "_loop_runner", None)      # a failed start leaves its loop thread
+                with contextlib.suppress(Exception):
+                    if runner is not None:
+                        runner.stop()
+                break
+            tb = tb.tb_next
+        del tb
+        raise
+
+
 def _warm_up(module: str | None) -> None:
     """Import the task's module (and the solvers, scipy.linalg) on a worker before the batch's clock starts."""
     import importlib
@@ -167,11 +235,16 @@ def _warm_up(module: str | None) -> None:
 
 
 def _connect(address: str):
-    """A client of the scheduler at ``address`` with at least one worker."""
-    from distributed import Client
+    """A client of the scheduler at ``address`` with at least one worker.
 
+    The address is first asked who it is (:func:`_probe`, bounded by :data:`CONNECT_TIMEOUT_S`):
+    a Client's own handshake waits forever on a server that accepts the connection but does not
+    speak Dask (an HTTP server, say).  Every failure closes what was opened and raises
+    SimulationError naming the address."""
+    check_scheduler_address(address)
+    _probe(address, CONNECT_TIMEOUT_S)
     try:
-        client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        client = _client(address)
     except (OSError, TimeoutError) as exc:
         raise SimulationError(f"scheduler {address}: cannot connect ({exc})") from None
     try:
@@ -179,7 +252,45 @@ def _connect(address: str):
     except TimeoutError:
         client.close()
         raise SimulationError(f"scheduler {address}: no worker joined within {CONNECT_TIMEOUT_S:g} s") from None
+    except BaseException:
+        client.close()
+        raise
     return client
+
+
+def _probe(address: str, timeout_s: float) -> None:
+    """Connect to ``address`` in a private event loop and ask its identity; SimulationError unless a
+    Dask scheduler answers (connection within ``timeout_s`` [s], then at most ``min(timeout_s, 5)``
+    more for the answer; ``inproc`` addresses are not probed)."""
+    import asyncio
+
+    if address.startswith("inproc://"):
+        return
+    whole_s = timeout_s + min(timeout_s, 5.0)      # connecting may take timeout_s, then the handshake
+    try:
+        kind = asyncio.run(asyncio.wait_for(_identity(address, timeout_s), whole_s))
+    except (asyncio.TimeoutError, TimeoutError):
+        raise SimulationError(f"scheduler {address}: no Dask scheduler answered within {whole_s:g} s "
+                              "(is it the scheduler's address and port?)") from None
+    except Exception as exc:            # refused, reset, not Dask (a web server on a ws:// address), ...
+        raise SimulationError(f"scheduler {address}: cannot connect ({type(exc).__name__}: {exc})") from None
+    if kind != "Scheduler":
+        raise SimulationError(f"scheduler {address}: answered as a Dask {kind}, not a scheduler "
+                              "(give the scheduler's address, e.g. tcp://HOST:8786)")
+
+
+async def _identity(address: str, timeout_s: float) -> str:
+    """The ``type`` a Dask server at ``address`` gives for itself ("Scheduler", "Worker", ...)."""
+    from distributed.comm import connect
+    from distributed.security import Security
+
+    comm = await connect(address, timeout=timeout_s, **Security().get_connection_args("client"))
+    try:
+        await comm.write({"op": "identity", "reply": True})
+        reply = await comm.read()
+    finally:
+        await comm.close()
+    return str(reply.get("type", "?")) if isinstance(reply, dict) else "?"
 
 
 def _map_chunks(client, func, items, size, progress) -> list[Any]:

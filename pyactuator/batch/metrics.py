@@ -62,13 +62,16 @@ ENERGY_METRICS = ("efficiency_electrochemical_max", "efficiency_mechanical_max",
 DEFAULT_METRICS = tuple(m for m in METRICS if m not in ENERGY_METRICS)
 
 
-def check_metrics(names) -> tuple[str, ...]:
+def check_metrics(names, option: str | None = None) -> tuple[str, ...]:
     """The metric names as a tuple: ``"default"``, ``"all"``, a comma-separated string or a list;
-    an unknown name is a ParameterError listing the allowed ones."""
+    an unknown name, or none at all (``""``), is a ParameterError listing the allowed ones
+    (``option``, e.g. ``"--metrics"``, names where the list came from)."""
     from pyactuator.errors import ParameterError
 
+    allowed = f"allowed: {', '.join(METRICS)}, or default / all"
+    given = names
     if isinstance(names, str):
-        if names.strip() in ("default", ""):
+        if names.strip() == "default":
             return DEFAULT_METRICS
         if names.strip() == "all":
             return tuple(METRICS)
@@ -80,9 +83,10 @@ def check_metrics(names) -> tuple[str, ...]:
 
         close = difflib.get_close_matches(bad[0], list(METRICS), n=1)
         raise ParameterError(f"metric {bad[0]!r}: unknown{' (did you mean ' + close[0] + '?)' if close else ''}; "
-                             f"allowed: {', '.join(METRICS)}, or default / all")
+                             f"{allowed}")
     if not out:
-        raise ParameterError(f"no metric given; allowed: {', '.join(METRICS)}, or default / all")
+        where = f"{option} {given!r}" if option else f"metrics = {given!r}"
+        raise ParameterError(f"{where}: no metric given; {allowed}")
     return out
 
 

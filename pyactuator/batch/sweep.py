@@ -49,11 +49,14 @@ from pyactuator.model.parameters import ActuatorParameters
 from pyactuator.model.waveforms import SquareWave, Waveform
 
 __all__ = ["Axis", "Distribution", "SweepSetup", "SweepTable", "METRICS", "DRIVE_KEYS", "parse_axis",
-           "parse_distribution", "sweep_keys", "grid_points", "sample_points", "evaluate_point", "run_sweep",
-           "sweep", "read_sweep_csv", "as_table"]
+           "parse_distribution", "sweep_keys", "grid_size", "check_grid_size", "grid_points", "MAX_POINTS",
+           "sample_points", "evaluate_point", "run_sweep", "sweep", "read_sweep_csv", "as_table"]
 
 #: Drive numbers a sweep may vary (when the waveform has them).
 DRIVE_KEYS = ("amplitude_V", "frequency_Hz", "offset_V", "rise_time_s")
+#: Most points one sweep may have (grid product or random sample): a point is one native run of
+#: about 10-100 ms, so 1e6 points are already 3-30 hours on one core (and the table ~100 MB).
+MAX_POINTS = 1_000_000
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _DIST = re.compile(rf"^(normal|uniform)\(\s*({_NUMBER})\s*,\s*({_NUMBER})\s*\)$")
 
@@ -113,6 +116,9 @@ def parse_axis(text: str) -> Axis:
         raise ParameterError(f"--vary {text!r}: N = {parts[2]!r} must be an integer >= 1; {usage}") from None
     if n < 1:
         raise ParameterError(f"--vary {text!r}: N = {n} must be an integer >= 1")
+    if n > MAX_POINTS:
+        raise ParameterError(f"--vary {text!r}: N = {n} values; a sweep may have at most {MAX_POINTS} points "
+                             "(one native run of ~10-100 ms each)")
     if not (math.isfinite(start) and math.isfinite(stop)):
         raise ParameterError(f"--vary {text!r}: START and STOP must be finite")
     if len(parts) == 4:
@@ -170,17 +176,40 @@ def _check_keys(keys: Sequence[str], allowed: list[str]) -> None:
         seen.add(key)
 
 
+def grid_size(axes: Sequence[Axis]) -> int:
+    """Number of points of the grid (the product of the axes' lengths)."""
+    return math.prod(len(a.values) for a in axes)
+
+
+def check_grid_size(axes: Sequence[Axis]) -> None:
+    """Refuse a grid of more than :data:`MAX_POINTS` points, naming the product and the axes."""
+    n = grid_size(axes)
+    if n > MAX_POINTS:
+        product = " x ".join(f"{len(a.values)} ({a.key})" for a in axes)
+        raise ParameterError(f"the grid of the --vary axes has {product} = {n} points; at most {MAX_POINTS} "
+                             "are allowed (one native run of ~10-100 ms each): use fewer values per axis or a "
+                             "random sample (--sample, --samples K)")
+
+
 def grid_points(axes: Sequence[Axis]) -> list[dict[str, float]]:
-    """The product of the axes (first axis slowest), one ``{key: value}`` per point."""
+    """The product of the axes (first axis slowest), one ``{key: value}`` per point
+    (at most :data:`MAX_POINTS`, :func:`check_grid_size`)."""
+    check_grid_size(axes)
     return [dict(zip([a.key for a in axes], combo)) for combo in itertools.product(*(a.values for a in axes))]
 
 
 def sample_points(dists: Sequence[Distribution], samples: int, seed: int | None) -> list[dict[str, float]]:
-    """``samples`` random points: each distribution draws its ``samples`` values in turn from one
-    :func:`numpy.random.default_rng` (``seed``)."""
+    """``samples`` random points (1 to :data:`MAX_POINTS`): each distribution draws its ``samples``
+    values in turn from one :func:`numpy.random.default_rng` (``seed``: an integer >= 0, or None for
+    fresh entropy)."""
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
         raise ParameterError(f"samples = {samples!r}: must be an integer >= 1")
-    rng = np.random.default_rng(seed)
+    if samples > MAX_POINTS:
+        raise ParameterError(f"samples = {samples} (--samples): at most {MAX_POINTS} points are allowed "
+                             "(one native run of ~10-100 ms each)")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise ParameterError(f"seed = {seed!r} (--seed): must be an integer >= 0, or None")
+    rng = np.random.default_rng(None if seed is None else int(seed))
     cols = {d.key: d.draw(rng, int(samples)) for d in dists}
     return [{k: float(v[j]) for k, v in cols.items()} for j in range(int(samples))]
 

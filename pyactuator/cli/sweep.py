@@ -23,8 +23,28 @@ def add_engine_args(p: argparse.ArgumentParser) -> None:
                    help="local Dask cluster of K single-threaded worker processes (default: one per core); "
                    "1 runs in this process without Dask")
     g.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on an existing Dask cluster, e.g. tcp://10.0.0.5:8786 (start one with "
+                   help="run on an existing Dask cluster at SCHEME://HOST:PORT, e.g. tcp://10.0.0.5:8786 "
+                   "(schemes: tcp, as `dask scheduler` prints, tls, ws, wss, ucx; start one with "
                    "`dask scheduler` and `dask worker ADDRESS --nthreads 1`)")
+
+
+def nonneg_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (>= 0)") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 0")
+    return v
+
+
+def check_engine_args(args) -> None:
+    """Refuse a --scheduler address Dask cannot use (scheme, HOST:PORT) before any work or connection."""
+    if getattr(args, "scheduler", None) is not None:
+        from pyactuator.batch.engine import check_scheduler_address
+
+        check_scheduler_address(args.scheduler, f"--scheduler {args.scheduler}")
 
 
 class Progress:
@@ -64,7 +84,8 @@ def register(sub) -> None:
     p.add_argument("--sample", metavar="KEY=normal(MEAN,SD)|uniform(LO,HI)", action="append", default=[],
                    help="random key (repeatable): draws --samples values from this distribution")
     p.add_argument("--samples", type=int, metavar="K", help="number of random points (with --sample)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the random sample (default 0)")
+    p.add_argument("--seed", type=nonneg_int, default=0, metavar="S",
+                   help="seed of the random sample, an integer >= 0 (default 0)")
     p.add_argument("--metrics", default="default", metavar="LIST",
                    help="comma-separated metrics, `default` (all but the efficiencies, which need the energy "
                    "analysis: about 3x slower) or `all`")
@@ -96,13 +117,14 @@ def run_sweep(args: argparse.Namespace) -> int:
     """Run ``pyactuator sweep``: compute the table, write the CSV (and plot); returns the exit code."""
     check_outputs(args, ("out", "plot"))
     _check_csv("--out", args.out)
+    check_engine_args(args)
     from pyactuator.batch.metrics import check_metrics
     from pyactuator.batch.sweep import run_sweep as sweep_table
 
     model = model_from_args(args)
     wave, t_s = wave_from_args(args)
     duration, step = _run_of(args, t_s)
-    metrics = check_metrics(args.metrics)
+    metrics = check_metrics(args.metrics, option="--metrics")
     if args.plot_metric and args.plot_metric not in metrics:
         raise ParameterError(f"--plot-metric {args.plot_metric}: not among the metrics computed "
                              f"({', '.join(metrics)})")
@@ -156,6 +178,7 @@ def check_each_args(args) -> None:
                              "(and --plot FILE.png for the spread)")
     check_outputs(args, ("table",))
     _check_csv("--table", args.table)
+    check_engine_args(args)
 
 
 def _finish_each(args, table) -> int:
