@@ -93,3 +93,65 @@ def test_output_paths_checked_before_work(tmp_path, capsys):
                  "--plot", str(tmp_path / "z.doc")]) == 2
     assert main(["impedance", "--preset", PRESET, "--out", str(tmp_path / "missing" / "z.csv")]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+OLD = b"# an earlier spectrum\nfrequency_Hz,z_real_ohm,z_imag_ohm\n"
+
+
+def test_too_many_points_refused_with_the_limit(tmp_path, capsys):
+    from pyactuator.cli.impedance import MAX_POINTS
+
+    out = tmp_path / "z.csv"
+    out.write_bytes(OLD)
+    assert main(["impedance", "--preset", PRESET, "--points", "1000000000", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--points 1000000000: at most {MAX_POINTS} frequencies" in err and "Traceback" not in err
+    assert out.read_bytes() == OLD
+
+
+def test_too_many_cells_names_cells_and_frequencies(tmp_path, capsys):
+    out = tmp_path / "z.csv"
+    out.write_bytes(OLD)
+    assert main(["impedance", "--preset", PRESET, "--cells", "1000000", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--cells 1000000 with --points 61: the spectrum would need about" in err
+    assert "(1000000 cells x 61 frequencies" in err and "output samples" not in err and "Traceback" not in err
+    assert out.read_bytes() == OLD
+
+
+def test_memory_estimate_is_above_the_arrays_it_counts():
+    """The estimate covers the four complex (points x cells) arrays and the state matrices."""
+    from pyactuator.cli.common import estimate_memory_bytes
+    from pyactuator.cli.impedance import spectrum_memory_bytes
+
+    assert spectrum_memory_bytes(300, 20000) >= estimate_memory_bytes(300) + 4 * 16 * 20000 * 300
+    assert spectrum_memory_bytes(30, 200, "tf") > spectrum_memory_bytes(30, 200)
+
+
+def test_parameter_file_sensor_time_applies_and_the_option_overrides(tmp_path, paper):
+    params = tmp_path / "p.toml"
+    params.write_text(paper.to_toml() + "\n[instrument]\nsensor_time_s = 0.002\n", encoding="utf-8")
+    common = ["impedance", "--params", str(params), "--cells", "4", "--fmin", "1", "--fmax", "100", "--points", "3"]
+    f = log_frequencies(1.0, 100.0, 3)
+    for extra, tau in (([], 0.002), (["--sensor-time", "0.005"], 0.005), (["--sensor-time", "0"], 0.0)):
+        out = tmp_path / f"z{tau}.csv"
+        assert main(common + extra + ["--out", str(out)]) == 0
+        meta, _, data = read(out)
+        assert meta.get("sensor_time_s") == (repr(tau) if tau else None)
+        api = frequency_response(paper, f, 4, sensor_time_s=tau)
+        assert np.array_equal(data[:, 3] + 1j * data[:, 4], api.tip_per_volt_m_V)
+        assert np.array_equal(data[:, 1] + 1j * data[:, 2], api.impedance_ohm)      # Z has no sensor
+    lagged, plain = read(tmp_path / "z0.002.csv")[2], read(tmp_path / "z0.0.csv")[2]
+    tip_l, tip_p = lagged[:, 3] + 1j * lagged[:, 4], plain[:, 3] + 1j * plain[:, 4]
+    assert np.allclose(tip_l * (1 + 2j * np.pi * f * 0.002), tip_p, rtol=1e-12)      # first-order lag
+
+
+def test_bad_instrument_sensor_time_in_the_file_exits_2(tmp_path, capsys, paper):
+    params = tmp_path / "p.toml"
+    params.write_text(paper.to_toml() + "\n[instrument]\nsensor_time_s = -1\n", encoding="utf-8")
+    out = tmp_path / "z.csv"
+    out.write_bytes(OLD)
+    assert main(["impedance", "--params", str(params), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "[instrument] sensor_time_s = -1: must be a finite number >= 0" in err and "Traceback" not in err
+    assert out.read_bytes() == OLD
