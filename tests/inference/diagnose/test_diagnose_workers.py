@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import multiprocessing
+import subprocess
+import sys
+import threading
+from pathlib import Path
 
 import pytest
 
@@ -21,6 +25,15 @@ def _child_workers(queue) -> None:
 def test_parallel_candidates_equal_serial():
     if "fork" not in multiprocessing.get_all_start_methods():
         pytest.skip("no fork start method on this platform")
+    if threading.active_count() > 1:
+        # earlier tests left threads (Dask's offload thread), so diagnose would stay serial here:
+        # run this test alone in a fresh interpreter, where the candidates really are forked
+        run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                              f"{__file__}::test_parallel_candidates_equal_serial"],
+                             capture_output=True, text=True, timeout=600, cwd=Path(__file__).parents[3])
+        assert run.returncode == 0, run.stdout + run.stderr
+        return
+    assert candidate_workers(2, 3) == 2
     m = make_measurement(PAPER, "strain_lag", seed=5, duration_s=8.0, sample_rate_Hz=25.0)
     effects = "leakage,strain_lag,contact_resistance"
     serial = diagnose(m, ActuatorModel(PAPER), effects=effects, steps=2, workers=1)
@@ -38,7 +51,9 @@ def test_workers_rule():
     assert candidate_workers(4, 1) == 1
     assert 1 <= candidate_workers("auto", 8) <= 8
     if "fork" in multiprocessing.get_all_start_methods():
-        assert candidate_workers(2, 8) == 2
+        # 2 only in a process with one Python thread (earlier tests, e.g. Dask clients, may leave threads)
+        single = threading.active_count() == 1 and multiprocessing.parent_process() is None
+        assert candidate_workers(2, 8) == (2 if single else 1)
         ctx = multiprocessing.get_context("fork")
         queue = ctx.Queue()
         proc = ctx.Process(target=_child_workers, args=(queue,))
