@@ -112,7 +112,7 @@ def _check_options(args) -> None:
     if args.word:
         given = [o for o, v in (("--preset", args.preset), ("--params", args.params), ("--cell", args.cell is not None),
                                 ("--check", args.check), ("--domain", args.domain), ("--set", args.set),
-                                ("--add", args.add)) if v]
+                                ("--add", args.add), ("--cells", args.cells != 10)) if v]
         if given:
             raise ParameterError(f"--word writes the word bond graph (fig. 2), which has no cells or model: "
                                  f"drop {', '.join(given)}")
