@@ -91,6 +91,11 @@ def fd_slope_matrix(cells: int, dx_m: float) -> np.ndarray:
     return S
 
 
+#: From this many cells on, :attr:`Beam.modes` come from the SVD of the factor of K (accurate
+#: slowest modes); below, from the banded eigensolver of K (error ~ eps 1.3 N^4 <= 2e-9 there).
+SVD_MIN_CELLS = 64
+
+
 class BeamConstants:
     """Constants shared by the beam models (needs ``geometry``, ``mechanical``, ``cells``)."""
 
@@ -201,13 +206,29 @@ class Beam(BeamConstants):
     # ------------------------------------------------------------------ analyses
     @cached_property
     def modes(self) -> tuple[np.ndarray, np.ndarray]:
-        """(omega [rad/s], Phi) with K Phi = M Phi omega^2 and Phi^T M Phi = I."""
+        """(omega [rad/s], Phi) with K Phi = M Phi omega^2 and Phi^T M Phi = I, slowest first.
+
+        M is diagonal, so K~ = M^-1/2 K M^-1/2.  K~ = a B^T B with B = W^1/2 D M^-1/2 (a = E I dx,
+        D the curvature operator, W the trapezoid weights), and omega_j = sqrt(a) sigma_j(B).
+        From :data:`SVD_MIN_CELLS` cells on, the singular values of B are computed instead of
+        the eigenvalues of K~: a backward-stable eigensolver on K~ loses eps cond(K~) ~ eps 1.3 N^4
+        relative accuracy on the slowest modes (3.6e-5 on the static tip at N = 1000), the SVD
+        of B only eps sqrt(cond) ~ eps N^2 (5e-11 at N = 1000).  Below, the banded eigensolver
+        (faster, and accurate to ~1e-9 there) is used.
+        """
+        s = 1.0 / np.sqrt(self.mass_diagonal)
+        n = self.cells
+        if n >= SVD_MIN_CELLS:
+            from scipy.linalg import svd
+
+            B = np.sqrt(self.weights)[:, None] * self.curvature_operator * s[None, :]
+            _, sigma, vt = svd(B, full_matrices=False, lapack_driver="gesdd", check_finite=False)
+            order = np.argsort(sigma)
+            omega = np.sqrt(self.bending_stiffness_N_m2 * self.dx_m) * sigma[order]
+            return omega, vt[order].T * s[:, None]
         from scipy.linalg import eig_banded
 
-        # M is diagonal: K~ = M^-1/2 K M^-1/2 is symmetric pentadiagonal -> banded solver
-        s = 1.0 / np.sqrt(self.mass_diagonal)
-        Kt = self.stiffness * s[:, None] * s[None, :]
-        n = self.cells
+        Kt = self.stiffness * s[:, None] * s[None, :]          # symmetric pentadiagonal -> banded solver
         band = np.zeros((3, n))
         for d in range(3):
             band[d, : n - d] = np.diagonal(Kt, -d)
