@@ -93,13 +93,18 @@ def _diagnose_spectra(args: argparse.Namespace, model, inputs, effects: str) -> 
     res = diagnose_impedance(spectra, model, effects=effects, cells=args.cells, steps=args.steps,
                              layout=args.layout, impedance_noise=args.z_noise, max_nfev=min(args.max_nfev, 100))
     print(res.summary())
+    _write_model_and_json(res.final.model, res, args)
+    return 0
+
+
+def _write_model_and_json(model, res, args) -> None:
+    """--out: the chosen model as a parameter file; --json: the diagnosis (docs/formats.md)."""
     if args.out:
-        write_params(res.final.model, args.out, args)
-        print(f"wrote {args.out} (model: {', '.join(res.final.model.effect_names) or 'no effects'})")
+        write_params(model, args.out, args)
+        print(f"wrote {args.out} (model: {', '.join(model.effect_names) or 'no effects'})")
     if args.json:
         write_json(args.json, res.to_dict())
         print(f"wrote {args.json}")
-    return 0
 
 
 def run_diagnose(args: argparse.Namespace) -> int:
@@ -149,12 +154,7 @@ def _run_diagnose(args: argparse.Namespace) -> int:
                    layout=args.layout, max_nfev=args.max_nfev, drive_hold=args.drive_hold,
                    instrument=instrument_from_args(args))
     print(res.summary())
-    if args.out:
-        write_params(res.chosen.model, args.out, args)
-        print(f"wrote {args.out} (model: {', '.join(res.chosen.model.effect_names) or 'no effects'})")
-    if args.json:
-        write_json(args.json, res.to_dict())
-        print(f"wrote {args.json}")
+    _write_model_and_json(res.chosen.model, res, args)
     if args.plot_steps:
         from pyactuator.plotting import save_figure
         from pyactuator.plotting.diagnose import steps_plot

@@ -12,7 +12,14 @@ import sys
 import time
 from pathlib import Path
 
-from pyactuator.cli.common import add_model_args, add_wave_args, check_outputs, model_from_args, wave_from_args
+from pyactuator.cli.common import (
+    add_model_args,
+    add_wave_args,
+    check_outputs,
+    model_from_args,
+    nonneg_int,
+    wave_from_args,
+)
 from pyactuator.errors import ParameterError
 
 
@@ -26,17 +33,6 @@ def add_engine_args(p: argparse.ArgumentParser) -> None:
                    help="run on an existing Dask cluster at SCHEME://HOST:PORT, e.g. tcp://10.0.0.5:8786 "
                    "(schemes: tcp, as `dask scheduler` prints, tls, ws, wss, ucx; start one with "
                    "`dask scheduler` and `dask worker ADDRESS --nthreads 1`)")
-
-
-def nonneg_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (>= 0)") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 0")
-    return v
 
 
 def check_engine_args(args) -> None:
