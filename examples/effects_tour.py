@@ -56,7 +56,7 @@ def main(argv=None) -> int:
         row[2].plot(t, dv, label="tip")
         row[0].legend(loc="upper right", fontsize=7)
         row[0].set_ylabel("i [mA]")
-        row[1].set_ylabel("tip [um]")
+        row[1].set_ylabel("tip [µm]")
         row[2].set_ylabel("change [% of peak]")
         row[1].set_title(registry()[name].signature, fontsize=7)
         print(f"{name:22s} {sol.current_A.max() * 1e3:11.4f} {np.abs(di).max():9.5f}% "

@@ -44,12 +44,12 @@ def main(argv=None) -> int:
     ax[0, 1].legend(fontsize=8)
     for j in range(2, 11, 2):
         ax[1, 0].plot(t, sol.v_m[j] * 1e6, label=f"x = {sol.x_nodes_m[j] * 1e3:.2f} mm")
-    ax[1, 0].set(title="(c) displacement along the length v(x, t)", xlabel="time [s]", ylabel="v [um]")
+    ax[1, 0].set(title="(c) displacement along the length v(x, t)", xlabel="time [s]", ylabel="v [µm]")
     ax[1, 0].legend(fontsize=8)
     ax[1, 1].plot(t, sol.tip_displacement_m * 1e6, label="free-curvature coupling (default)")
     ax[1, 1].plot(t, literal.tip_displacement_m * 1e6 / 28.125, ":",
                   label="literal eq. 2.13 / 28.1 (it is 28x larger at N = 10)")
-    ax[1, 1].set(title="(d) tip displacement v(L, t)", xlabel="time [s]", ylabel="v(L) [um]")
+    ax[1, 1].set(title="(d) tip displacement v(L, t)", xlabel="time [s]", ylabel="v(L) [µm]")
     ax[1, 1].legend(fontsize=8)
     for a in ax.flat:
         a.grid(alpha=0.3)

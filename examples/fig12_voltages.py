@@ -34,7 +34,7 @@ def main(argv=None) -> int:
             title="6400 x 2000 x 200 um (assumed width, thickness), 0.05 Hz")
     top.legend()
     bottom.plot(VOLTAGES, np.array(peaks) * 1e6, "o-")
-    bottom.set(xlabel="drive amplitude [V]", ylabel="max tip displacement [um]")
+    bottom.set(xlabel="drive amplitude [V]", ylabel="max tip displacement [µm]")
     for a in (top, bottom):
         a.grid(alpha=0.3)
     path = save_figure(fig, out / "fig12_voltages.png")

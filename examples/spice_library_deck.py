@@ -61,8 +61,8 @@ def main(argv=None) -> int:
     ax[0].set_ylabel("clamp current [mA]")
     ax[0].legend()
     ax[1].plot(1e3 * t, tip_nat, "k", lw=3, alpha=0.3, label="native solver")
-    ax[1].plot(1e3 * t, tip_sp, "r", lw=1, label="ngspice V(tip) [V = um]")
-    ax[1].set_ylabel("tip displacement [um]")
+    ax[1].plot(1e3 * t, tip_sp, "r", lw=1, label="ngspice V(tip) [1 V = 1 µm]")
+    ax[1].set_ylabel("tip displacement [µm]")
     ax[1].set_xlabel("time [ms]")
     ax[1].legend()
     fig.suptitle(f"IPA library element, 1 V pulse through {R_SERIES_OHM:g} ohm: errors {ei:.1g} (current), "
