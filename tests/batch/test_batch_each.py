@@ -82,3 +82,27 @@ def test_group_files():
         group_files(files, r"S1")
     with pytest.raises(ParameterError, match="not a regular expression"):
         group_files(files, r"S(\d")
+
+
+def test_each_independent_record_gives_its_own_sample():
+    """fit_each on the three control records of the independent corpus (tests/independent: another
+    simulator, 240 cells, AR(1) noise, offsets, drive delay, per-sample scatter of R, C, alpha, E):
+    every sample's fitted R, C and alpha is its own truth.  Achieved: within 0.19 % and 2.3 standard
+    errors (seed0's C and alpha); the samples themselves differ by up to 14 % in R."""
+    import json
+    from pathlib import Path
+
+    from pyactuator.model.parameters import load_parameters
+
+    folder = Path(__file__).resolve().parents[1] / "independent" / "records" / "control"
+    truth = json.loads((folder.parent / "manifest.json").read_text())["control"]["records"]
+    free = ["through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"]
+    files = [str(folder / name) for name in sorted(truth)]
+    table = fit_each(files, load_parameters(folder / "params.toml"), free, workers=1)
+    assert len(table) == 3 and not any(table.errors)
+    for k, name in enumerate(sorted(truth)):
+        true = truth[name]["truth"]
+        assert table.files[k] == [files[k]]
+        for key in free:
+            value, sd = table.values(key)[k], table.uncertainties(key)[k]
+            assert abs(value / true[key] - 1) < 0.01 and abs(value - true[key]) < 5 * sd, (name, key)
