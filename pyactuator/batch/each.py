@@ -27,22 +27,17 @@ import numpy as np
 from pyactuator.batch.engine import Failure, run_batch
 from pyactuator.errors import ParameterError
 
-__all__ = ["EachTable", "group_files", "fit_each", "diagnose_each"]
+__all__ = ["EachTable", "group_files", "sample_names", "fit_each", "diagnose_each"]
 
 
 def group_files(paths: Sequence[str | Path], group_by: str | None = None) -> dict[str, list[str]]:
-    """Samples -> their files.  Without ``group_by`` every file is a sample (named by its stem);
+    """Samples -> their files.  Without ``group_by`` every file is a sample (named by
+    :func:`sample_names`);
     with it, files whose *names* give the same match of the regular expression (its first group when
     it has one, else the whole match) form one sample.  A file the expression does not match, or a
     bad expression, is a ParameterError."""
     if group_by is None:
-        out: dict[str, list[str]] = {}
-        for p in paths:
-            name = Path(p).stem
-            if name in out:
-                name = str(p)
-            out[name] = [str(p)]
-        return out
+        return {name: [str(p)] for name, p in zip(sample_names(paths), paths)}
     try:
         rx = re.compile(group_by)
     except re.error as exc:
@@ -58,6 +53,25 @@ def group_files(paths: Sequence[str | Path], group_by: str | None = None) -> dic
     return out
 
 
+def sample_names(paths: Sequence[str | Path]) -> list[str]:
+    """One name per file: its stem, or as many of its last folders as make it unique
+    (``control/seed0`` beside ``strain_lag/seed0``).  The same file twice is a ParameterError."""
+    parts = [Path(p).with_suffix("").parts for p in paths]
+    seen: dict[Path, int] = {}
+    for k, p in enumerate(paths):
+        same = Path(p).resolve()
+        if same in seen:
+            raise ParameterError(f"{p}: given twice (as file {seen[same] + 1} and {k + 1})")
+        seen[same] = k
+    names = []
+    for q in parts:
+        depth = 1
+        while depth < len(q) and sum(r[-depth:] == q[-depth:] for r in parts) > 1:
+            depth += 1
+        names.append("/".join(q[-depth:]))
+    return names
+
+
 def _samples(samples, group_by) -> dict[str, list]:
     """{sample: [Measurement, ...]} from paths, Measurements, or a dict of either."""
     from pyactuator.io.measurement import Measurement, read_measurement
@@ -67,7 +81,8 @@ def _samples(samples, group_by) -> dict[str, list]:
     else:
         items = list(samples)
         if all(isinstance(m, Measurement) for m in items):
-            groups = {(m.source and Path(m.source).stem) or f"sample {k}": [m] for k, m in enumerate(items)}
+            names = sample_names([m.source or f"sample {k}" for k, m in enumerate(items)])
+            groups = {name: [m] for name, m in zip(names, items)}
         else:
             groups = group_files(items, group_by)
     if not groups:

@@ -158,7 +158,8 @@ def fit_each_plot(table, ax=None):
         ax.errorbar(x + (j - (len(names) - 1) / 2) * width, rel, yerr=err, fmt="o", ms=4, capsize=2,
                     label=f"{name}: mean {st['mean']:.4g}, sd {sd:.2g} %")
     ax.axhline(0.0, color="0.5", lw=0.8)
-    ax.set_xticks(x, table.samples, rotation=45 if len(table) > 6 else 0, ha="right" if len(table) > 6 else "center")
+    slant = len(table) > 6 or sum(len(s) for s in table.samples) > 40      # long names would collide
+    ax.set_xticks(x, table.samples, rotation=30 if slant else 0, ha="right" if slant else "center")
     ax.set_ylabel("fitted value / mean - 1 [%]")
     ax.set_title(f"{table.kind} --each: {len(table)} samples, {sum(1 for e in table.errors if e)} failed", fontsize=9)
     ax.grid(True, alpha=0.3)

@@ -82,6 +82,11 @@ def test_group_files():
         group_files(files, r"S1")
     with pytest.raises(ParameterError, match="not a regular expression"):
         group_files(files, r"S(\d")
+    # equal stems in other folders are told apart by their folders; the same file twice is refused
+    twins = ["a/control/seed0.csv", "a/control/seed1.csv", "a/strain_lag/seed0.csv"]
+    assert list(group_files(twins)) == ["control/seed0", "seed1", "strain_lag/seed0"]
+    with pytest.raises(ParameterError, match="given twice"):
+        group_files(["x.csv", "./x.csv"])
 
 
 def test_each_independent_record_gives_its_own_sample():
