@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from pyactuator.errors import FitError, MeasurementError, ParameterError
-from pyactuator.inference.fit.problem import interpolate_nodes
+from pyactuator.inference.fit.problem import check_positions, interpolate_nodes, solver_outputs
 from pyactuator.inference.noise import robust_white_noise
 from pyactuator.io.measurement import Measurement
 from pyactuator.model.actuator import ActuatorModel
@@ -135,17 +135,9 @@ def model_outputs(measurements, model, cells: int = 10, layout: str = "centred",
     outs = []
     for j, m in enumerate(meas):
         chans = m.channels()
-        names = ["current_A"]             # always: it sets the phases' decay time without a measured current
-        if "tip_displacement_m" in chans:
-            names.append("tip_displacement_m")
-        if any(c.startswith("displacement_m@") for c in chans):
-            names.append("v_m")
-        for c in chans:
-            if c.startswith("displacement_m@"):
-                x = float(c.split("@", 1)[1])
-                if not 0 <= x <= L * (1 + 1e-9):
-                    raise MeasurementError(f"{m.source or f'measurement {j}'}: column {c} is at x = {x:.6g} m, "
-                                           f"outside the beam [0, {float(L):.6g}] m (the sample length)")
+        # the current always: it sets the phases' decay time without a measured current
+        names = solver_outputs(["current_A", *chans])
+        check_positions(m, list(chans), L, m.source or f"measurement {j}")
         r = solver.response(m.sampled_drive(drive_hold).waveform(), m.t_s, names)
         o = {}
         for c in chans:

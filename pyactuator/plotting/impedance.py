@@ -18,11 +18,13 @@ def _tip(resp):
     return None if tip is None else np.asarray(tip, dtype=complex)
 
 
-def _make_axes(with_tip: bool):
+def make_axes(with_tip: bool, extra_rows: int = 0):
+    """Nyquist on the left, the Bode panels (|Z|, phase[, |tip/V|, phase], ``extra_rows`` more) on the
+    right sharing their frequency axis; returns [nyquist, bode...]."""
     plt = pyplot()
-    rows = 4 if with_tip else 2
-    fig = plt.figure(figsize=(12.0, 7.5 if with_tip else 4.8))
-    gs = fig.add_gridspec(rows, 2, width_ratios=[1.0, 1.15], wspace=0.28, hspace=0.12)
+    rows = (4 if with_tip else 2) + extra_rows
+    fig = plt.figure(figsize=(12.0, (7.5 if with_tip else 4.8) + 1.35 * extra_rows))
+    gs = fig.add_gridspec(rows, 2, width_ratios=[1.0, 1.15], wspace=0.28, hspace=0.12 + 0.02 * extra_rows)
     nyq = fig.add_subplot(gs[:, 0])
     first = fig.add_subplot(gs[0, 1])
     bode = [first] + [fig.add_subplot(gs[k, 1], sharex=first) for k in range(1, rows)]
@@ -54,7 +56,7 @@ def impedance_plot(response, axes=None, measured=None):
     without a tip channel); created when None.  Returns the list of axes.
     """
     with_tip = _tip(response) is not None or (measured is not None and _tip(measured) is not None)
-    axes = list(_make_axes(with_tip) if axes is None else axes)
+    axes = list(make_axes(with_tip) if axes is None else axes)
     label = "model" if measured is not None else f"{getattr(response, 'solver', 'model')}"
     cells = getattr(response, "cells", 0)
     if cells:

@@ -8,20 +8,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from pyactuator.plotting.figures import pyplot
-from pyactuator.plotting.impedance import impedance_plot
+from pyactuator.plotting.impedance import impedance_plot, make_axes
 
 __all__ = ["impedance_residual_plot"]
-
-
-def _axes(with_tip: bool):
-    plt = pyplot()
-    rows = 5 if with_tip else 3
-    fig = plt.figure(figsize=(12.0, 8.8 if with_tip else 6.2))
-    gs = fig.add_gridspec(rows, 2, width_ratios=[1.0, 1.15], wspace=0.28, hspace=0.14)
-    nyq = fig.add_subplot(gs[:, 0])
-    first = fig.add_subplot(gs[0, 1])
-    return [nyq, first] + [fig.add_subplot(gs[k, 1], sharex=first) for k in range(1, rows)]
 
 
 def impedance_residual_plot(fit, response=None, axes=None):
@@ -45,7 +34,7 @@ def impedance_residual_plot(fit, response=None, axes=None):
     elif not tip:                          # draw what was measured: Z only
         response = SimpleNamespace(frequency_Hz=response.frequency_Hz, impedance_ohm=response.impedance_ohm,
                                    cells=getattr(response, "cells", 0))
-    axes = list(_axes(tip) if axes is None else axes)
+    axes = list(make_axes(tip, extra_rows=1) if axes is None else axes)
     impedance_plot(response, axes=axes[:-1], measured=measured)
     ax = axes[-1]
     order = np.argsort(f)
