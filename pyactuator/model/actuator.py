@@ -81,6 +81,13 @@ class ActuatorModel:
         return all(e.linear for e in self.effects)
 
     @property
+    def displacement_scales_with_alpha(self) -> bool:
+        """True when every displacement output is proportional to the strain-to-charge
+        coefficient alpha (eq. 2.13: the circuit does not feel the beam), as for linear models
+        and circuit-only non-linearities (``nonlinear_capacitance``)."""
+        return all(e.displacement_scales_with_alpha for e in self.effects)
+
+    @property
     def has_linear_dynamics(self) -> bool:
         """True when the state equations stay linear (the exact modal solver applies).
 

@@ -21,12 +21,13 @@ Two ways to integrate (``mechanics``):
 
 ``"modal"`` (default)
     Only the electrochemical states are integrated (they do not depend on the mechanics:
-    the coupling is one-way, eqs. 2.13-2.14); the cell charges q(t), sampled from the
-    integrator's dense output at every output time and drive kink and at least every
-    ``hold_step_s`` (32 points in a short piece such as a switching ramp), drive the linear
-    lag + beam chain through its exact modal system (first-order hold), exactly as the
-    co-simulation does with ngspice's charges.  The stiff, lightly damped high beam modes
-    never reach the integrator.  The circuit is integrated on its classes of equivalent
+    the coupling is one-way, eqs. 2.13-2.14); the cell charges q(t) and their rates, taken
+    from the integrator's dense output at every output time, drive kink and integrator step
+    (and at the midpoints a fast transient needs), drive the linear lag + beam chain through
+    its exact modal system, the charges held as their cubic Hermite interpolant
+    (:mod:`pyactuator.solvers.hold`; error h^4 |d^4q/dt^4| / 384, so the record's own grid
+    suffices), as the co-simulation does with ngspice's charges.  The stiff, lightly damped
+    high beam modes never reach the integrator.  The circuit is integrated on its classes of equivalent
     nodes (:func:`node_lumping`): when every cell is identical (no sheet resistance, all
     cells on the clamp node) ONE cell is integrated and replicated, exactly (the subspace
     of equal cell voltages is invariant and the solution starts in it); with sheet
@@ -73,6 +74,7 @@ from pyactuator.model.actuator import (
     beam_slope_operator,
 )
 from pyactuator.model.waveforms import Waveform
+from pyactuator.solvers.hold import hermite_midpoint, hermite_response
 from pyactuator.solvers.native import (
     NativeSolver,
     deflection_readout_plan,
@@ -101,6 +103,10 @@ LUMP_RTOL = 1e-10
 COLLOCATION_STAGES = 8
 #: Above this many stage unknowns (states x stages) the circuit goes to scipy's Radau instead.
 COLLOCATION_MAX_UNKNOWNS = 480
+#: How the charges fed to the modal beam are held between the points where they are sampled.
+HOLDS = ("hermite", "linear")
+#: Halvings of an interval at most, to meet the Hermite hold's tolerance (2^-12 of a step).
+HERMITE_MAX_HALVINGS = 12
 #: Up to this many states scipy's Radau inverts its Newton matrices (:func:`_small_radau`).
 SMALL_RADAU_MAX_STATES = 64
 
@@ -435,10 +441,18 @@ class NonlinearSolver:
         system, as the co-simulation does with ngspice's charges; "ivp": integrate the full
         physical state vector (electrical + lag + beam), the literal reading, slower because
         the lightly damped high beam modes then limit the step.
-    hold_step_s : with ``mechanics="modal"``, the charges are sampled from the integrator's
-        dense output at least this often [s] (plus every output time and integrator step);
-        the modal beam holds them linear in between (error ~ h^2 / (8 tau^2) of the charge,
-        7e-8 for h = 1 ms and the paper's tau = RC = 1.35 s).
+    hold : with ``mechanics="modal"``, how the charges reach the modal beam between the
+        points where they are sampled from the integrator's dense output.  "hermite"
+        (default): the cubic Hermite interpolant of the charges and their rates (dq/dt from
+        the circuit's equations) on the output times, drive kinks and integrator steps, each
+        interval halved until the interpolant meets the dense output at its midpoint to
+        ``rtol`` of the static cell charge (error h^4 |d^4q/dt^4| / 384: ~1e-11 of the charge
+        for a 10 ms step and the paper's tau = RC = 1.35 s).  "linear": first-order hold on
+        points at most ``hold_step_s`` apart (the former default; error ~ h^2 / (8 tau^2) of
+        the charge, 7e-8 for h = 1 ms).
+    hold_step_s : with ``hold="linear"``, the charges are sampled at least this often [s]
+        (plus every output time and drive kink, and 32 points in a short piece such as a
+        switching ramp).
     lumping : with ``mechanics="modal"``, integrate the circuit on its classes of
         equivalent nodes (:func:`node_lumping`: one cell when all cells are identical);
         False integrates every node (to validate the shortcut).
@@ -446,7 +460,7 @@ class NonlinearSolver:
 
     def __init__(self, disc: Discretisation, method: str = "auto", integrator: str = "Radau",
                  rtol: float = 1e-8, window_steps: int = 50, mechanics: str = "modal",
-                 hold_step_s: float = 1e-3, lumping: bool = True):
+                 hold_step_s: float = 1e-3, lumping: bool = True, hold: str = "hermite"):
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: unknown; allowed: {', '.join(METHODS)}")
         if mechanics not in MECHANICS:
@@ -457,9 +471,12 @@ class NonlinearSolver:
             raise ParameterError(f"rtol = {rtol!r}: must be in [1e-13, 1e-2]")
         if int(window_steps) < 1:
             raise ParameterError(f"window_steps = {window_steps!r}: must be >= 1")
+        if hold not in HOLDS:
+            raise ParameterError(f"hold = {hold!r}: unknown; allowed: {', '.join(HOLDS)}")
         if not (np.isfinite(hold_step_s) and hold_step_s > 0):
             raise ParameterError(f"hold_step_s = {hold_step_s!r}: must be a finite number > 0")
         self.hold_step_s = float(hold_step_s)
+        self.hold = hold
         self.lumping = bool(lumping)
         self.disc = disc
         self.method = method
@@ -726,15 +743,23 @@ class NonlinearSolver:
         stats = {"nfev": 0, "njev": 0, "nlu": 0, "segments": 0, "steps": 0, "rejected": 0}
         colloc = u.size * COLLOCATION_STAGES <= COLLOCATION_MAX_UNKNOWNS and drive.restart
         h0 = dt_out
+        tol = self._hermite_tolerance(drive) if self.hold == "hermite" else None
         for a, b in drive.segments():
             seg_v = drive.segment(a, b)
-            tg = _hold_points(np.r_[a, drive.knots(t_s, a, b), b], self.hold_step_s)
+            knots = np.r_[a, drive.knots(t_s, a, b), b]
             if colloc:
                 pieces, st, h0 = collocate(sys_, seg_v, a, b, u, self.rtol, atol_c, h0)
-                ug = dense_values(pieces, tg)
-                ug[:, -1] = pieces[-1].Y[:, -1]
+                dense, end = (lambda tt, pieces=pieces: dense_values(pieces, tt)), pieces[-1].Y[:, -1]
+                steps = np.array([p.t0 for p in pieces[1:]])
             else:
-                ug, st = self._radau_segment(sys_, seg_v, a, b, u, atol_c, tg, drive, dt_out)
+                dense, end, st = self._radau_segment(sys_, seg_v, a, b, u, atol_c, drive, dt_out)
+                steps = dense.ts[1:-1]
+            if tol is None:
+                tg = _hold_points(knots, self.hold_step_s)
+                ug = dense(tg)
+            else:
+                tg, ug = self._hermite_points(dense, seg_v, np.union1d(knots, steps), tol)
+            ug[:, -1] = end
             u = ug[:, -1].copy()
             times.append(tg)
             values.append(ug)
@@ -744,8 +769,8 @@ class NonlinearSolver:
         stats["lumped_states"] = int(u.size)
         return np.concatenate(times), np.concatenate(values, axis=1), stats
 
-    def _radau_segment(self, sys_, seg_v, a, b, u, atol, tg, drive, dt_out) -> tuple:
-        """(values at ``tg``, counts) of one scipy Radau run of ``sys_`` on [a, b] [s]."""
+    def _radau_segment(self, sys_, seg_v, a, b, u, atol, drive, dt_out) -> tuple:
+        """(dense output, state at b, counts) of one scipy Radau run of ``sys_`` on [a, b] [s]."""
         from scipy.integrate import solve_ivp
 
         method = _small_radau() if u.size <= SMALL_RADAU_MAX_STATES else self.integrator
@@ -755,9 +780,35 @@ class NonlinearSolver:
                         max_step=drive.max_step_all if not drive.restart else np.inf,
                         first_step=min(dt_out, b - a) * 1e-3)
         _check(res, a, b)
-        ug = res.sol(tg)
-        ug[:, -1] = res.y[:, -1]
-        return ug, {k: int(getattr(res, k)) for k in ("nfev", "njev", "nlu")}
+        return res.sol, res.y[:, -1], {k: int(getattr(res, k)) for k in ("nfev", "njev", "nlu")}
+
+    def _hermite_tolerance(self, drive: "_Drive") -> np.ndarray:
+        """Largest error [C] allowed to the cubic Hermite hold of each representative cell's
+        charge: ``rtol`` times the charge the largest drive puts on it statically."""
+        Vmax = float(max(np.max(np.abs(drive.values(np.linspace(0.0, drive.T, 2001)))), 1e-3))
+        q = np.abs(self._lumped_charges(np.full((self.lump.shape[1], 1), Vmax)))[:, 0]
+        return self.rtol * np.maximum(q, 1e-300)
+
+    def _hermite_points(self, dense, seg_v, tg: np.ndarray, tol: np.ndarray) -> tuple:
+        """(times, lumped voltages there) on one drive segment: ``tg`` (from the segment's
+        start, which is not returned) plus the midpoints the cubic Hermite hold of the cell
+        charges needs.
+
+        An interval is halved while the Hermite interpolant of the charges (values and rates
+        at its ends) misses the integrator's dense output at its midpoint by more than
+        ``tol`` [C] (the midpoint is where the Hermite error h^4 |d^4q/dt^4| / 384 peaks)."""
+        U = dense(tg)
+        for _ in range(HERMITE_MAX_HALVINGS):
+            q, dq = self._lumped_charges_and_rates(U, seg_v(tg))
+            mid = 0.5 * (tg[:-1] + tg[1:])
+            Um = dense(mid)
+            miss = np.abs(self._lumped_charges(Um) - hermite_midpoint(q, dq, tg))
+            bad = np.flatnonzero(np.any(miss > tol[:, None], axis=0))
+            if bad.size == 0:
+                break
+            tg = np.insert(tg, bad + 1, mid[bad])
+            U = np.insert(U, bad + 1, Um[:, bad], axis=1)
+        return tg[1:], U[:, 1:]
 
     def _lumped_charges(self, U: np.ndarray) -> np.ndarray:
         """Strain charges [C] of the representative cells (one per cell class) from the lumped
@@ -770,9 +821,26 @@ class NonlinearSolver:
             q += (self.Pq[k][rep] @ self.lump) @ p
         return q
 
-    def _mechanical_modal(self, grid: np.ndarray, U: np.ndarray, idx: np.ndarray, names: list[str]) -> dict:
+    def _lumped_charges_and_rates(self, U: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(charges [C], their rates [C/s]) of the representative cells from the lumped
+        voltages ``U`` (classes, T) [V] with the drive ``V`` (T,) [V] there: dq/dt = dq/dU dU/dt."""
+        rep = self._cell_rep
+        dU = self.circuit.rhs_many(U, np.broadcast_to(np.asarray(V, dtype=float), U.shape[1:]))
+        S = self.S[rep] @ self.lump
+        q, dq = S @ U, S @ dU
+        p = U
+        for k in range(self.K):
+            P = self.Pq[k][rep] @ self.lump
+            dq += (k + 2) * (P @ (p * dU))
+            p = p * U
+            q += P @ p
+        return q, dq
+
+    def _mechanical_modal(self, grid: np.ndarray, U: np.ndarray, idx: np.ndarray, names: list[str],
+                          V: np.ndarray | None = None) -> dict:
         """Beam / lag outputs on grid[idx] from the lumped voltages ``U`` on ``grid`` (exact
-        modal, first-order hold on the charges).
+        modal; the charges held as the cubic Hermite interpolant of their values and rates,
+        :mod:`pyactuator.solvers.hold`, or linear between the points with ``hold="linear"``).
 
         Cells with equal charges (identical cells) enter once, with their input columns summed.
         """
@@ -785,7 +853,11 @@ class NonlinearSolver:
             rows = np.cumsum([0] + [c.shape[0] for c in Cs])
             self._mech_cache[key] = (np.vstack(Cs), rows)
         C, rows = self._mech_cache[key]
-        Y = self._mech_lumped.simulate(grid, self._lumped_charges(U), C)[:, idx]
+        if self.hold == "hermite":
+            q, dq = self._lumped_charges_and_rates(U, V)
+            Y = hermite_response(self._mech_lumped, grid, q, dq, C)[:, idx]
+        else:
+            Y = self._mech_lumped.simulate(grid, self._lumped_charges(U), C)[:, idx]
         return {n: Y[a:b] for n, a, b in zip(names, rows[:-1], rows[1:])}
 
     def _readouts(self, X: np.ndarray, V: np.ndarray, names: list[str], grid=None, idx=None) -> dict[str, np.ndarray]:
@@ -796,7 +868,7 @@ class NonlinearSolver:
         if self.mechanics == "modal":
             mech = [n for n in names if n in ("v_m", "tip_displacement_m", "vdot_m_s", "slope_rad", "slope_rate_rad_s")
                     or (n == "kappa_1_m" and d.strain_lag_s is not None)]
-            out.update(self._mechanical_modal(grid, X, idx, mech))
+            out.update(self._mechanical_modal(grid, X, idx, mech, V))
             names = [n for n in names if n not in mech]
             X = self.lump @ X[:, idx]
         else:

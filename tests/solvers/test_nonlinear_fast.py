@@ -62,6 +62,25 @@ def test_fast_path_matches_the_full_integration(beta_params, sheet):
     assert max(peak_errors(out, ref).values()) < 1e-6
 
 
+@pytest.mark.parametrize("sheet", [0.0, 20.0], ids=["identical_cells", "sheet_resistance"])
+def test_hermite_hold_error_follows_the_tolerance(beta_params, sheet):
+    """At rtol 1e-8 the cubic Hermite hold of the charges keeps the tip within 2e-9 of the peak of
+    the full integration at rtol 1e-10 (measured 2.0e-10 / 1.4e-10), on a grid of ~1.02 points per
+    output time; the linear hold on a 1 ms grid (10 points per output time) stays at 7.6e-8 /
+    6.9e-8, its h^2 / (8 tau^2) floor."""
+    disc = ActuatorModel(beta_params.replace(sheet_resistance_ohm_sq=sheet), ["nonlinear_capacitance"]).discretise(10)
+    wave, t = square_drive(1.5, 2.0, 6.0), time_grid(6.0, 1e-2)
+    ref = NonlinearSolver(disc, mechanics="ivp", rtol=1e-10).response(wave, t, NAMES)
+    errors = {}
+    for hold in ("hermite", "linear"):
+        solver = NonlinearSolver(disc, rtol=1e-8, hold=hold)
+        errors[hold] = peak_errors(solver.response(wave, t, NAMES), ref)["tip_displacement_m"]
+        if hold == "hermite":
+            assert solver.last_stats["grid_points"] < 1.1 * t.size
+    assert errors["hermite"] < 2e-9
+    assert errors["linear"] > 2e-8          # the floor the Hermite hold removes
+
+
 def test_one_cell_shortcut_is_exact(beta_params):
     disc = ActuatorModel(beta_params, ["nonlinear_capacitance", "strain_lag"]).discretise(6)
     wave, t = square_drive(1.5, 2.0, 4.0), time_grid(4.0, 1e-2)

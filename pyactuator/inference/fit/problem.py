@@ -103,7 +103,7 @@ class FitProblem:
         self.n_residuals = (sum(int(f.masks[c].sum()) for f in files for c in f.channels)
                             + sum(d.n_residuals for d in self.impedance))
         self.alpha_index = (next((i for i, p in enumerate(free) if p.name == _ALPHA and p.log), None)
-                            if model.is_linear else None)
+                            if model.displacement_scales_with_alpha else None)
         self.failed_evaluations = 0
         for f in files:
             for c in f.channels:

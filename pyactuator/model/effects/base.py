@@ -54,6 +54,10 @@ class Effect:
     linear: ClassVar[bool] = True
     #: The state equations are linear (the exact modal solver applies); None = ``linear``.
     linear_dynamics: ClassVar[bool | None] = None
+    #: The displacements stay proportional to the strain-to-charge coefficient alpha (the
+    #: effect acts on the circuit, which the moment-source coupling does not feed back, or is
+    #: linear); None = ``linear``.  Fits then take d(displacement)/d(ln alpha) = displacement.
+    scales_with_alpha: ClassVar[bool | None] = None
     #: Base-parameter keys (flat TOML keys) that this effect sets, when it is expressed by a
     #: base parameter instead of extra ones (leakage, surface resistance, contact).  Each must
     #: also be the name of one of ``parameters``.
@@ -76,6 +80,11 @@ class Effect:
     def has_linear_dynamics(self) -> bool:
         """True when the state equations stay linear with this effect."""
         return self.linear if self.linear_dynamics is None else bool(self.linear_dynamics)
+
+    @property
+    def displacement_scales_with_alpha(self) -> bool:
+        """True when the displacements stay proportional to alpha with this effect."""
+        return self.linear if self.scales_with_alpha is None else bool(self.scales_with_alpha)
 
     def parameter(self, name: str) -> EffectParameter:
         """The :class:`EffectParameter` called ``name``."""

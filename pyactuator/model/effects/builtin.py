@@ -266,6 +266,7 @@ class NonlinearCapacitance(Effect):
 
     name = "nonlinear_capacitance"
     linear = False
+    scales_with_alpha = True        # the circuit alone is non-linear; the beam follows q linearly
     parameters = (
         EffectParameter("beta_1_V2", 0.1, -0.1, 10.0,
                         "beta in C(v) = C0 (1 + beta v^2) [1/V^2]", log_scale=False),
