@@ -108,7 +108,8 @@ def hermite_response(system, t: np.ndarray, u: np.ndarray, du: np.ndarray, C: np
 
 
 def _modal_input(B: np.ndarray, u: np.ndarray, real: bool) -> np.ndarray:
-    """B @ u (modes x n_t) with real arithmetic where it can be."""
-    if real:
-        return B.real @ u
-    return B.real @ u + 1j * (B.imag @ u)
+    """B @ u (modes x n_t) with real arithmetic where it can be (an outer product for one input)."""
+    Bk = B.real if real else B
+    if u.shape[0] == 1:
+        return Bk[:, :1] * u[0][None, :]
+    return Bk @ u if real else B.real @ u + 1j * (B.imag @ u)

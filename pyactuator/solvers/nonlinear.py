@@ -31,7 +31,9 @@ Two ways to integrate (``mechanics``):
     nodes (:func:`node_lumping`): when every cell is identical (no sheet resistance, all
     cells on the clamp node) ONE cell is integrated and replicated, exactly (the subspace
     of equal cell voltages is invariant and the solution starts in it); with sheet
-    resistance every node is integrated.  Integration: one run per drive segment (the
+    resistance every node is integrated.  One node under a constant drive (a plateau of a
+    square wave, identical cells) has an exact closed form (:class:`ScalarPlateau`: the ODE
+    separates), used instead of integrating.  Integration: one run per drive segment (the
     drive is linear between its kinks, the solution smooth) by adaptive Radau IIA
     collocation of order 2s - 1 (:func:`collocate`, s = COLLOCATION_STAGES, analytic
     Jacobian, L-stable), whose step is controlled on the defect of its dense output, so
@@ -325,12 +327,13 @@ def collocate(system: ElectricalSystem, V, a: float, b: float, y0: np.ndarray, r
     [s].  The step is controlled on the defect of the dense output (the collocation
     polynomial), filtered by (I - h J)^-1 for stiff components, so the dense output, not
     only the step ends, is accurate to ``rtol`` / ``atol``.  Returns the accepted steps
-    (:class:`_Piece`), counts (nfev, njev, nlu, steps, rejected) and the step size [s]
+    (:class:`_Piece`), counts (nfev, njev, nlu, steps, rejected; first_rejected: 1 when the
+    first step tried was rejected) and the step size [s]
     proposed after the last step that the segment's end did not shorten.
     """
     tab = _tables(stages)
     n, s = y0.size, stages
-    stats = {"nfev": 0, "njev": 0, "nlu": 0, "steps": 0, "rejected": 0}
+    stats = {"nfev": 0, "njev": 0, "nlu": 0, "steps": 0, "rejected": 0, "first_rejected": 0}
     pieces: list[_Piece] = []
     t, y, h = a, y0.copy(), h0
     h_next, failure = h0, None
@@ -349,6 +352,8 @@ def collocate(system: ElectricalSystem, V, a: float, b: float, y0: np.ndarray, r
             ok, err, failure = False, np.inf, e
         if not ok or err > 1.0:
             stats["rejected"] += 1
+            if not pieces:
+                stats["first_rejected"] = 1
             h *= 0.5 if not ok else max(0.1, 0.8 * err ** (-1.0 / (s + 1)))
             if h < 1e-14 * max(abs(b), 1.0):
                 raise failure or SimulationError(f"non-linear integration failed at t = {t:.6g} s: step size too small")
@@ -419,6 +424,68 @@ def dense_values(pieces: list, t: np.ndarray, stages: int = COLLOCATION_STAGES) 
         tau = np.clip((t[lo:hi] - p.t0) / p.h, 0.0, 1.0)
         out[:, lo:hi] = p.Y @ tab.basis(tau).T
     return out
+
+
+# ---------------------------------------------------------------------- one node, constant drive
+class ScalarPlateau:
+    """Exact solution of one lumped node under a constant drive (``dense`` of a plateau).
+
+    With one state, ``dv/dt = (a v + c) C_s / C(v)`` (a = A[0, 0] < 0, c = B V) separates:
+    dt = N(v) dv / D(v) with N = C(v) / C_s and D = a v + c.  Dividing, N = Q D + r (Q a
+    polynomial, r a constant), so with y = ln(D(v) / D(v0)), i.e. v = v_eq + (v0 - v_eq) e^y,
+
+        t - t0 = Qint(v) - Qint(v0) + (r / a) y         (Qint' = Q),
+
+    solved for y at every requested time by vectorised Newton (dF/dy = Q(v) (v - v_eq) +
+    r / a) from the linear solution y = (a / r)(t - t0); y is well conditioned even where v
+    sits at v_eq to rounding.  Exact to rounding: no step, no tolerance.
+    """
+
+    def __init__(self, system: ElectricalSystem, V: float, t0: float, v0: float):
+        from numpy.polynomial import polynomial as P
+
+        self.system, self.t0, self.v0 = system, float(t0), float(v0)
+        a, c = float(system.A[0, 0]), float(system.B[0]) * float(V)
+        N = np.r_[1.0, system.Pc[0] / system.C_s[0]]
+        self.Q, rem = P.polydiv(N, np.array([c, a]))
+        self.r = float(rem[0]) if np.size(rem) else 0.0
+        self.Qint = P.polyint(self.Q)
+        self.a, self.v_eq = a, -c / a
+        self.rate = a / self.r if self.r != 0 else -np.inf     # dy/dt of the linear solution
+        self.Qint0 = float(P.polyval(self.v0, self.Qint))
+
+    @classmethod
+    def applies(cls, system: ElectricalSystem) -> bool:
+        """One state with a resistive path (a < 0): the closed form holds."""
+        return system.B.size == 1 and float(system.A[0, 0]) < 0
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        """Node voltage (1, len(t)) [V] at the times ``t`` >= t0 [s]."""
+        from numpy.polynomial import polynomial as P
+
+        tau = np.asarray(t, dtype=float) - self.t0
+        dv0 = self.v0 - self.v_eq
+        if dv0 == 0.0 or not np.isfinite(self.rate):
+            return np.full((1, tau.size), self.v0)
+        y = self.rate * tau
+        scale = 1.0 + np.abs(y)
+        for _ in range(SCALAR_NEWTON_ITERATIONS):
+            v = self.v_eq + dv0 * np.exp(y)
+            F = P.polyval(v, self.Qint) - self.Qint0 + y / self.rate - tau
+            dF = P.polyval(v, self.Q) * (v - self.v_eq) + 1.0 / self.rate
+            step = F / dF
+            y = np.minimum(y - step, 0.0)
+            if np.max(np.abs(step) / scale) < 1e-15:
+                break
+        v = self.v_eq + dv0 * np.exp(y)
+        C = self.system.capacitance(v)
+        if C.min() <= 0:
+            self.system.check_capacitance(C[[int(np.argmin(C))]], v[[int(np.argmin(C))]])
+        return v[None, :]
+
+
+#: Newton iterations at most of :class:`ScalarPlateau` (quadratic convergence: 3-5 suffice).
+SCALAR_NEWTON_ITERATIONS = 30
 
 
 class NonlinearSolver:
@@ -742,13 +809,20 @@ class NonlinearSolver:
         times, values = [np.zeros(1)], [np.zeros((u.size, 1))]
         stats = {"nfev": 0, "njev": 0, "nlu": 0, "segments": 0, "steps": 0, "rejected": 0}
         colloc = u.size * COLLOCATION_STAGES <= COLLOCATION_MAX_UNKNOWNS and drive.restart
-        h0 = dt_out
+        h0, h_first = dt_out, np.inf
+        scalar = colloc and ScalarPlateau.applies(sys_)
         tol = self._hermite_tolerance(drive) if self.hold == "hermite" else None
         for a, b in drive.segments():
             seg_v = drive.segment(a, b)
             knots = np.r_[a, drive.knots(t_s, a, b), b]
-            if colloc:
-                pieces, st, h0 = collocate(sys_, seg_v, a, b, u, self.rtol, atol_c, h0)
+            level = drive.constant(a, b) if scalar else None
+            if level is not None:           # one node, constant drive: the closed form
+                dense = ScalarPlateau(sys_, level, a, float(u[0]))
+                end, st, steps = dense(np.array([b]))[:, 0], {"plateaus": 1}, np.zeros(0)
+            elif colloc:
+                pieces, st, h0 = collocate(sys_, seg_v, a, b, u, self.rtol, atol_c, min(h0, h_first))
+                if st.pop("first_rejected"):      # the next plateau starts as this one did (periodic drives)
+                    h_first = 0.9 * pieces[0].h
                 dense, end = (lambda tt, pieces=pieces: dense_values(pieces, tt)), pieces[-1].Y[:, -1]
                 steps = np.array([p.t0 for p in pieces[1:]])
             else:
@@ -1017,6 +1091,13 @@ class _Drive:
         if self.exact_pwl:
             return lambda t: np.interp(t, self.tp, self.vp)
         return lambda t: np.asarray(self.wave(t), dtype=float)
+
+    def constant(self, a: float, b: float) -> float | None:
+        """The drive's value [V] when it is exactly constant on the segment [a, b] [s], else None."""
+        if not (self.exact_pwl and self.restart):
+            return None
+        va, vb = np.interp([a, b], self.tp, self.vp)
+        return float(va) if va == vb else None
 
     def values(self, t: np.ndarray) -> np.ndarray:
         """The drive [V] at the times ``t`` [s]."""

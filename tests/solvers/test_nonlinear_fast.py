@@ -59,6 +59,7 @@ def test_fast_path_matches_the_full_integration(beta_params, sheet):
     fast = NonlinearSolver(disc, **FIT_NONLINEAR_OPTIONS)
     out = fast.response(wave, t, NAMES)
     assert fast.last_stats["lumped_states"] == (1 if sheet == 0 else 10)
+    assert fast.last_stats.get("plateaus", 0) == (4 if sheet == 0 else 0)     # closed form on one node
     assert max(peak_errors(out, ref).values()) < 1e-6
 
 
@@ -79,6 +80,22 @@ def test_hermite_hold_error_follows_the_tolerance(beta_params, sheet):
             assert solver.last_stats["grid_points"] < 1.1 * t.size
     assert errors["hermite"] < 2e-9
     assert errors["linear"] > 2e-8          # the floor the Hermite hold removes
+
+
+def test_scalar_plateau_closed_form_matches_an_explicit_integrator():
+    """One node, C(v) = C_s (1 + 0.3 v^2), constant 1.5 V from -1.2 V: the separated closed form
+    against scipy's DOP853 at rtol 1e-13 (measured 5.8e-13 V over 5 s = 3.7 RC)."""
+    from scipy.integrate import solve_ivp
+
+    from pyactuator.solvers.nonlinear import ElectricalSystem, ScalarPlateau
+
+    Cs, R, V = 2e-3, 650.0, 1.5
+    system = ElectricalSystem(np.array([[-1 / (R * Cs)]]), np.array([1 / (R * Cs)]), np.array([Cs]),
+                              np.array([[0.0, 0.3 * Cs]]), ["c0"])
+    t = np.linspace(1.0, 6.0, 501)
+    ref = solve_ivp(lambda s, y: system.rhs(s, y, V), (1.0, 6.0), [-1.2], method="DOP853", rtol=1e-13,
+                    atol=1e-15, t_eval=t).y[0]
+    assert np.max(np.abs(ScalarPlateau(system, V, 1.0, -1.2)(t)[0] - ref)) < 6e-12
 
 
 def test_one_cell_shortcut_is_exact(beta_params):
