@@ -55,6 +55,7 @@ from pyactuator.inference.noise import robust_white_noise
 from pyactuator.io.measurement import Measurement
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import ActuatorParameters
+from pyactuator.solvers.threads import one_blas_thread
 
 __all__ = ["compare", "Comparison", "FileComparison", "ChannelComparison", "Region", "model_outputs",
            "simplified_drive", "drive_phases", "channel_label", "PHASES", "DEFAULT_BAND_SIGMA",
@@ -481,6 +482,7 @@ def _metrics(channel: str, residuals: list[np.ndarray], data: list[np.ndarray], 
     return ChannelComparison(channel, rmse, nrmse, best, where[0], where[1], sigma, int(ok.sum()))
 
 
+@one_blas_thread
 def compare(measurements, model, cells: int = 10, *, layout: str = "centred", band_sigma: float = DEFAULT_BAND_SIGMA,
             outputs: list[dict[str, np.ndarray]] | None = None, noise=None, instrument=None,
             drive_hold: str | None = None) -> Comparison:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import contextlib
 
-__all__ = ["single_blas_thread"]
+__all__ = ["single_blas_thread", "one_blas_thread"]
 
 
 _CONTROLLER = None
@@ -35,3 +35,17 @@ def single_blas_thread():
     except ImportError:  # pragma: no cover - threadpoolctl is a declared dependency
         return contextlib.nullcontext()
     return controller.limit(limits=1, user_api="blas")
+
+
+def one_blas_thread(function):
+    """Decorator: run ``function`` with :func:`single_blas_thread` (fits and diagnoses: their
+    noise estimates, residual products and small solves lose 2x with two BLAS threads on
+    two cores, more when the other core is busy)."""
+    import functools
+
+    @functools.wraps(function)
+    def wrapper(*args, **kwargs):
+        with single_blas_thread():
+            return function(*args, **kwargs)
+
+    return wrapper

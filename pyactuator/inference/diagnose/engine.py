@@ -38,6 +38,7 @@ from pyactuator.inference.diagnose.verdict import residual_verdict
 from pyactuator.inference.fit import Instrument, fit_model
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
+from pyactuator.solvers.threads import one_blas_thread
 
 __all__ = ["diagnose", "baseline_free", "DiagnosisEngine"]
 
@@ -448,6 +449,7 @@ def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[st
     return step_list, first_round or [], added, current_fit
 
 
+@one_blas_thread
 def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: int = 10, steps: int = 1,
              progress: Callable[[dict], Any] | None = None, *, layout: str = "centred",
              channels: Sequence[str] | None = None, max_nfev: int = 300, drive_hold: str | None = None,

@@ -67,6 +67,7 @@ from pyactuator.inference.noise import NOISE_FLOOR_RELATIVE
 from pyactuator.io.impedance import ImpedanceRecord
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import ActuatorParameters
+from pyactuator.solvers.threads import one_blas_thread
 
 __all__ = ["diagnose_impedance", "spectrum_signatures", "ImpedanceDiagnosis", "Signature", "ImpedanceCandidate"]
 
@@ -341,6 +342,7 @@ def _try(engine: _Engine, model: ActuatorModel, free: list[str], name: str, step
     return cand, (res, names)
 
 
+@one_blas_thread
 def diagnose_impedance(records: ImpedanceRecord | Sequence[ImpedanceRecord], model: ActuatorModel | ActuatorParameters,
                        effects: str | Sequence[str] = "all", cells: int = 10, steps: int = 3, *,
                        layout: str = "centred", impedance_noise: float | None = None,

@@ -122,6 +122,7 @@ from pyactuator.io.impedance import ImpedanceRecord
 from pyactuator.io.measurement import Measurement
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.parameters import ActuatorParameters
+from pyactuator.solvers.threads import one_blas_thread
 
 __all__ = ["fit_model", "FitResult", "FreeParameter", "DEFAULT_BOUND_FACTOR", "channel_label", "Instrument",
            "InstrumentFit", "NOISE_MODES", "residual_noise"]
@@ -236,6 +237,7 @@ def _run(problem: FitProblem, x0: np.ndarray, opts: dict, progress, t_start: flo
     return run, status, message
 
 
+@one_blas_thread
 def fit_model(measurements: Measurement | Sequence[Measurement], model: ActuatorModel | ActuatorParameters,
               free: Sequence[str] | str, cells: int = 10, weights: Mapping | Sequence[Mapping] | None = None,
               bounds: Mapping[str, tuple[float, float]] | None = None,
