@@ -101,12 +101,20 @@ def _tail_fits(tt: np.ndarray, y: np.ndarray, sigma: float, tau0: float) -> dict
     def f2(t, P, B1, t1, B2, t2):
         return P + B1 * np.exp(-t / t1) + B2 * np.exp(-t / t2)
 
+    def j1(t, P, B1, t1):                   # analytic Jacobians (columns d/dP, d/dB, d/dtau)
+        e = np.exp(-t / t1)
+        return np.column_stack([np.ones_like(t), e, B1 * e * t / t1**2])
+
+    def j2(t, P, B1, t1, B2, t2):
+        e1, e2 = np.exp(-t / t1), np.exp(-t / t2)
+        return np.column_stack([np.ones_like(t), e1, B1 * e1 * t / t1**2, e2, B2 * e2 * t / t2**2])
+
     T = float(tt[-1])
     try:
         p1, c1 = curve_fit(f1, tt, y, p0=[0.5 * end, y[0], tau0], sigma=sig, absolute_sigma=True, maxfev=5000,
-                           bounds=([-np.inf, -np.inf, 0.01 * tau0], [np.inf, np.inf, 1e3 * T]))
+                           jac=j1, bounds=([-np.inf, -np.inf, 0.01 * tau0], [np.inf, np.inf, 1e3 * T]))
         p2, c2 = curve_fit(f2, tt, y, p0=[0.5 * end, y[0], tau0, 0.1 * y[0], 3 * tau0], sigma=sig,
-                           absolute_sigma=True, maxfev=20000,
+                           absolute_sigma=True, maxfev=20000, jac=j2,
                            bounds=([-np.inf, -np.inf, 0.01 * tau0, -np.inf, 0.01 * tau0],
                                    [np.inf, np.inf, 1e3 * T, np.inf, 1e3 * T]))
     except (RuntimeError, ValueError):
