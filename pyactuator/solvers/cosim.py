@@ -109,9 +109,14 @@ class _ProjectedBeam:
 
 
 class _StreamedCharges:
-    """Receives ngspice's vectors one by one (``backend.run(..., consume=self)``) and keeps
-    only ``u = W v_s`` (W = P S: projected beam inputs from the capacitor voltages, linear
-    capacitors), accumulated over blocks of BLOCK node vectors."""
+    """Keeps only ``u = W v_s`` (W = P S: projected beam inputs from the capacitor voltages,
+    linear capacitors), the clamp current and the time points of ngspice's run.
+
+    Two ways in: ``points(names, t, block)`` during the run, block by block of time points (the
+    PySpice backend: ngspice itself then stores nothing, see
+    :meth:`pyactuator.spice.pyspice_backend.PySpiceBackend.run`), or ``self(name, values, t)``
+    once per vector after the run (other backends), accumulated over BLOCK node vectors.
+    Repeated time points (ngspice's breakpoints) are dropped, as in the full path."""
 
     BLOCK = 64
 
@@ -119,17 +124,35 @@ class _StreamedCharges:
         self.col = {f"v({n})": i for i, n in enumerate(disc.mna.state_nodes)}
         self.W = W
         self.u = None
+        self.current = None
         self._rows: list[np.ndarray] = []
         self._cols: list[int] = []
+        self._blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._plan = None
 
+    # -- during the run (block of consecutive points) ------------------------------------
+    def points(self, names: list[str], t: np.ndarray, block: np.ndarray) -> None:
+        """Reduce ``block`` (k points x len(names) vectors, at the times ``t`` [s])."""
+        if self._plan is None:
+            at = [k for k, n in enumerate(names) if n in self.col]
+            lo, hi = (at[0], at[-1] + 1) if at == list(range(at[0], at[-1] + 1)) else (None, None)
+            self._plan = (at, lo, hi, self.W[:, [self.col[names[k]] for k in at]], names.index("i(vdrive)"))
+        at, lo, hi, Wp, i_col = self._plan
+        previous = self._blocks[-1][0][-1] if self._blocks else -np.inf
+        keep = np.diff(np.r_[previous, t]) > 0
+        V = block[:, lo:hi] if lo is not None else block[:, at]
+        self._blocks.append((t[keep], (Wp @ V.T)[:, keep], block[keep, i_col]))
+
+    # -- after the run (one vector at a time) --------------------------------------------
     def __call__(self, name: str, values: np.ndarray, scale: np.ndarray) -> bool:
+        if name == "i(vdrive)":
+            self.current = np.asarray(values, dtype=float)
+            return True
         if name not in self.col:
             return False
         if self.u is None:
             self.keep = np.r_[True, np.diff(scale) > 0]
-            t = scale[self.keep]
-            self.rest = int(t[0] > 0)
-            self.t = np.r_[0.0, t] if self.rest else t
+            self.t = scale[self.keep]
             self.u = np.zeros((self.W.shape[0], self.t.size))
         self._rows.append(np.asarray(values, dtype=float)[self.keep])
         self._cols.append(self.col[name])
@@ -139,13 +162,24 @@ class _StreamedCharges:
 
     def _flush(self) -> None:
         if self._rows:
-            self.u[:, self.rest:] += self.W[:, self._cols] @ np.vstack(self._rows)
+            self.u += self.W[:, self._cols] @ np.vstack(self._rows)
             self._rows, self._cols = [], []
 
-    def result(self) -> tuple[np.ndarray, np.ndarray]:
-        """(times [s], projected inputs) once every vector has been received."""
-        self._flush()
-        return self.t, self.u
+    def result(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """(times [s], projected inputs, clamp-source current i(vdrive) [A], rest) once every
+        point has been received; ``rest`` = 1 when ngspice's first point is after 0 (then a
+        zero column for the rest state at t = 0 leads the inputs and the times)."""
+        if self._blocks:
+            t = np.concatenate([b[0] for b in self._blocks])
+            u = np.hstack([b[1] for b in self._blocks])
+            current = np.concatenate([b[2] for b in self._blocks])
+        else:
+            self._flush()
+            t, u, current = self.t, self.u, self.current[self.keep]
+        rest = int(t[0] > 0)
+        if rest:
+            t, u = np.r_[0.0, t], np.hstack([np.zeros((u.shape[0], 1)), u])
+        return t, u, np.asarray(current, dtype=float), rest
 
 
 class CoSimulation:
@@ -176,11 +210,12 @@ class CoSimulation:
         ngspice hands them over (:class:`_StreamedCharges`): no cells x points array."""
         d = self.disc
         sink = _StreamedCharges(d, self._projected.P @ d.charge_map)
-        res = self.backend.run(deck, vectors, consume=sink)
+        with single_blas_thread():   # idle OpenBLAS threads would spin beside ngspice
+            self.backend.run(deck, vectors, consume=sink)
         t_spice = time.perf_counter() - t0
-        t_sp, u_sp = sink.result()
-        current_sp = -np.asarray(res["i(vdrive)"], dtype=float)[sink.keep]
-        if sink.rest:
+        t_sp, u_sp, current_sp, rest = sink.result()
+        current_sp = -current_sp
+        if rest:
             R, D = d.electrical_readouts()["current_A"]
             current_sp = np.r_[float(D[0] * wave(0.0)), current_sp]
         out = {"voltage_V": wave(t_s), "current_A": np.interp(t_s, t_sp, current_sp),

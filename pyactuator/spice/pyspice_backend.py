@@ -2,9 +2,18 @@
 
 The shared library holds global state, so one process has exactly one ngspice: this module keeps a
 single :class:`NgSpiceShared` instance (created by the first :class:`PySpiceBackend`) and every
-backend object uses it.  Each run loads the deck with ``ngSpice_Circ``, issues ``run``, copies the
-requested vectors of the current plot into numpy arrays, then removes the circuit and destroys all
-plots, so that hundreds of runs neither grow memory nor slow down.
+backend object uses it.  Each run loads the deck with ``ngSpice_Circ``, issues ``run``, then removes
+the circuit and destroys all plots, so that hundreds of runs neither grow memory nor slow down.
+
+The results are taken during the run, from ngspice's ``SendData`` callback (one call per accepted
+time point or frequency), not from ngspice's vectors afterwards: every deck carries ``.save none``,
+which in shared ngspice (>= 36, checked with 39) means "no internal storage of the output data,
+only the callback".  ngspice then holds one point per vector instead of the whole run (at 1000
+cells 160 MB), and a consumer can reduce the data block by block as it arrives
+(:meth:`PySpiceBackend.run`, ``consume.points``).  ngspice 39 never resets that flag once a deck
+has set it, so the stored vectors could not be trusted after the first such run anyway: this
+backend never reads them.  (An ngspice that ignores ``.save none`` stores the ``.save`` list as
+before; the callback gives the same values either way.)
 
 Quirks of PySpice 1.5 with ngspice >= 35 (Debian ships 39) handled here, without touching the
 installed packages:
@@ -130,7 +139,8 @@ def _make_shared_class():
             self._pa_library_path = library_path
             self._pa_output: list[str] = []
             self._pa_exit: tuple | None = None
-            super().__init__(ngspice_id=0, send_data=False, verbose=False)
+            self._pa_collector = None  # the running simulation's _Collector
+            super().__init__(ngspice_id=0, send_data=True, verbose=False)
 
         @property
         def library_path(self) -> str:  # overrides PySpice's LIBRARY_PATH template
@@ -167,6 +177,28 @@ def _make_shared_class():
             return 0
 
         @staticmethod
+        def _send_init_data(data, ngspice_id, user_data):
+            try:
+                collector = ffi.from_handle(user_data)._pa_collector
+                if collector is not None:
+                    collector.new_plot()
+            except Exception:
+                pass
+            return 0
+
+        @staticmethod
+        def _send_data(data, count, ngspice_id, user_data):
+            collector = None
+            try:
+                collector = ffi.from_handle(user_data)._pa_collector
+                if collector is not None:
+                    collector.add(data, count)
+            except Exception as exc:  # never let an exception cross into C
+                if collector is not None and collector.error is None:
+                    collector.error = exc
+            return 0
+
+        @staticmethod
         def _exit(exit_status, immediate_unloading, quit_exit, ngspice_id, user_data):
             try:
                 ffi.from_handle(user_data)._pa_exit = (exit_status, immediate_unloading, quit_exit)
@@ -185,28 +217,6 @@ def _make_shared_class():
 
         def pa_current_plot(self) -> str:
             return ffi.string(self._ngspice_shared.ngSpice_CurPlot()).decode("utf-8", "replace")
-
-        def pa_vector_names(self, plot: str) -> list[str]:
-            array = self._ngspice_shared.ngSpice_AllVecs(plot.encode("utf-8"))
-            names, index = [], 0
-            while array != ffi.NULL and array[index] != ffi.NULL:
-                names.append(ffi.string(array[index]).decode("utf-8", "replace"))
-                index += 1
-            return names
-
-        def pa_vector(self, qualified_name: str) -> np.ndarray:
-            """Copy of a vector's data (float64 or complex128), owned by numpy."""
-            info = self._ngspice_shared.ngGet_Vec_Info(qualified_name.encode("utf-8"))
-            if info == ffi.NULL:
-                raise KeyError(qualified_name)
-            length = info.v_length
-            if length <= 0:
-                return np.empty(0)
-            if info.v_compdata != ffi.NULL:
-                buffer = ffi.buffer(info.v_compdata, length * 16)
-                return np.frombuffer(buffer, dtype=np.complex128).copy()
-            buffer = ffi.buffer(info.v_realdata, length * 8)
-            return np.frombuffer(buffer, dtype=np.float64).copy()
 
         def pa_clear(self) -> None:
             """Remove the circuit, destroy all plots and free ngspice's command history."""
@@ -333,9 +343,18 @@ class PySpiceBackend(SpiceBackend):
     def run(self, deck: str, vectors: Iterable[str], consume=None) -> SpiceResult:
         """Simulate ``deck`` (see :meth:`SpiceBackend.run`) and return the requested vectors.
 
-        ``consume(name, values, scale)``, when given, is called with each vector as soon as it is
-        copied out of ngspice; a vector for which it returns True is not kept in the result
-        (a caller reducing 1000 node voltages on the fly never holds them all).
+        The vectors of the result are rows of one array (views), collected from ngspice's
+        ``SendData`` callback during the run; ngspice itself keeps no output data (``.save none``).
+
+        ``consume``, when given, takes the data instead of the result:
+
+        * if it has a method ``points(names, scale, block)``, that is called *during* the run with
+          blocks of consecutive points: ``scale`` (k,) [s or Hz] and ``block`` (k, len(names)),
+          the requested vectors in the order of ``names`` (the requested names, duplicates
+          dropped); both are views of a reused buffer, valid during the call only.  Nothing but
+          the scale is kept: the result has no vectors.
+        * otherwise ``consume(name, values, scale)`` is called with each vector after the run; a
+          vector for which it returns True is not kept in the result.
 
         Raises:
             ParameterError: malformed deck or vector name.
@@ -353,18 +372,25 @@ class PySpiceBackend(SpiceBackend):
             try:
                 return self._run_loaded(ng, lines, analysis, names, consume)
             finally:
+                ng._pa_collector = None
                 if ng._pa_exit is None:
                     ng.pa_clear()
 
     def _run_loaded(self, ng, lines: list[str], analysis: str, names: list[str], consume=None) -> SpiceResult:
-        rc = ng.pa_circuit(lines + save_lines(names) + [".end", ""])  # an empty line after .end
+        deck = lines + [".save none"] + save_lines(names) + [".end", ""]  # an empty line after .end
+        rc = ng.pa_circuit(deck)
         self._check_exit(ng)
         errors = find_error_lines(ng._pa_output)
         if rc or errors:
             raise simulation_error(
                 "ngspice could not load the deck", clean_output(ng._pa_output), errors
             )
+        scale_name = SCALE_NAMES[analysis]
+        points = getattr(consume, "points", None)
+        collector = _Collector(names, scale_name, analysis == "ac", points)
+        ng._pa_collector = collector
         rc = ng.pa_command("run")
+        ng._pa_collector = None
         self._check_exit(ng)
         output = clean_output(ng._pa_output)
         errors = find_error_lines(output)
@@ -375,33 +401,12 @@ class PySpiceBackend(SpiceBackend):
             raise simulation_error(
                 f"ngspice produced no {analysis} plot (current plot {plot!r})", output
             )
-        available = ng.pa_vector_names(plot)
-        by_lower = {name.lower(): name for name in available}
-        scale_name = SCALE_NAMES[analysis]
-        if scale_name not in by_lower:
-            raise simulation_error(f"ngspice plot {plot!r} has no {scale_name} vector", output)
-        scale = ng.pa_vector(f"{plot}.{by_lower[scale_name]}").real.astype(float)
+        scale, rows = collector.finish(output)
         data = {}
-        for name in names:
-            key = _plot_vector_name(name)
-            if key not in by_lower:
-                raise simulation_error(
-                    f"no vector {name!r} in the results; available: "
-                    + ", ".join(_user_vector_name(n) for n in available if n.lower() != scale_name),
-                    output,
-                )
-            values = ng.pa_vector(f"{plot}.{by_lower[key]}")
-            if analysis == "ac":
-                values = values.astype(np.complex128, copy=False)
-            elif np.iscomplexobj(values):
-                values = values.real.copy()
-            if values.shape != scale.shape:
-                raise simulation_error(
-                    f"vector {name!r} has {values.size} points, the scale {scale.size}", output
-                )
-            if consume is None or not consume(name, values, scale):
+        for name, values in zip(names, rows):
+            if points is not None or consume is None or not consume(name, values, scale):
                 data[name] = values
-        return SpiceResult(scale, scale_name, data, output)
+        return SpiceResult(scale, scale_name, data if points is None else {}, output)
 
     @staticmethod
     def _check_exit(ng) -> None:
@@ -416,6 +421,137 @@ class PySpiceBackend(SpiceBackend):
 
     def __repr__(self) -> str:
         return f"PySpiceBackend(library_path={self.library_path!r})"
+
+
+
+class _Collector:
+    """The requested vectors of one run, taken from ngspice's ``SendData`` callback.
+
+    Points are gathered BLOCK at a time into a (BLOCK, 1 + vectors) buffer (the scale first);
+    full blocks are kept (or handed to ``points`` and the buffer reused).  ngspice sends the
+    values of every vector of the plot on each accepted point; the wanted ones are read from
+    fixed addresses (:class:`_Gather`).
+    """
+
+    BLOCK = 1024
+
+    def __init__(self, names: list[str], scale_name: str, is_complex: bool, points=None):
+        self.names = names
+        self.keys = [scale_name] + [_plot_vector_name(n) for n in names]
+        self.dtype = np.complex128 if is_complex else np.float64
+        self.points = points
+        self.error: Exception | None = None
+        self.new_plot()
+
+    def new_plot(self) -> None:
+        """Forget everything: ngspice starts a new plot (its callback structures are new)."""
+        self.vecsa, self.gather, self.available = None, None, []
+        self.blocks: list[np.ndarray] = []
+        self.scales: list[np.ndarray] = []
+        self.buf = np.empty((self.BLOCK, len(self.keys)), dtype=self.dtype)
+        self.k = 0
+
+    def add(self, data, count: int) -> None:
+        """One point: called by the callback with ngspice's ``vecvaluesall`` struct."""
+        if self.vecsa is None or data.vecsa != self.vecsa:
+            if self.blocks or self.k:
+                raise RuntimeError("ngspice changed its vectors during the run")
+            self._resolve(data, count)
+        if self.gather is not None:
+            self.gather(self.buf[self.k])
+            self.k += 1
+            if self.k == self.BLOCK:
+                self._flush()
+
+    def _resolve(self, data, count: int) -> None:
+        from PySpice.Spice.NgSpice.Shared import ffi
+
+        self.vecsa = data.vecsa
+        self.available = [ffi.string(data.vecsa[i].name).decode("utf-8", "replace") for i in range(count)]
+        index = {name.lower(): i for i, name in enumerate(self.available)}
+        if all(key in index for key in self.keys):
+            self.gather = _Gather(data.vecsa, [index[key] for key in self.keys], self.dtype)
+
+    def _flush(self) -> None:
+        if not self.k:
+            return
+        block = self.buf[:self.k]
+        if self.points is not None:
+            self.scales.append(block[:, 0].real.astype(float))
+            self.points(self.names, self.scales[-1], block[:, 1:])
+        else:
+            self.blocks.append(block.copy() if self.k < self.BLOCK else self.buf)
+            if self.k == self.BLOCK:
+                self.buf = np.empty_like(self.buf)
+        self.k = 0
+
+    def finish(self, output: list[str]) -> tuple[np.ndarray, np.ndarray]:
+        """(scale [s or Hz], one row per requested vector) once the run is over; the rows are
+        empty when the data went to ``points``.
+
+        Raises:
+            SimulationError: a requested vector is missing, no point was sent, or the callback
+                failed.
+        """
+        if self.error is not None:
+            raise simulation_error(f"reading ngspice's data failed: {self.error!r}", output)
+        if self.vecsa is None:
+            raise simulation_error("ngspice sent no data points", output)
+        available = {name.lower() for name in self.available}
+        missing = [n for n, key in zip(self.names, self.keys[1:]) if key not in available]
+        if self.keys[0] not in available:
+            raise simulation_error(f"ngspice plot has no {self.keys[0]} vector", output)
+        if missing:
+            raise simulation_error(
+                f"no vector {missing[0]!r} in the results; available: "
+                + ", ".join(_user_vector_name(n) for n in self.available if n.lower() != self.keys[0]),
+                output,
+            )
+        self._flush()
+        if self.points is not None:
+            return np.concatenate(self.scales), np.empty((len(self.names), 0))
+        total = sum(b.shape[0] for b in self.blocks)
+        out = np.empty((len(self.keys), total), dtype=self.dtype)
+        start = 0
+        while self.blocks:                      # freed block by block: ~1x the data at the peak
+            block = self.blocks.pop(0)
+            out[:, start:start + block.shape[0]] = block.T
+            start += block.shape[0]
+        return out[0].real.astype(float), out[1:]
+
+
+class _Gather:
+    """Reads the values of chosen vectors from ngspice's ``vecvalues`` structs in one numpy
+    ``take``: the structs stay at their addresses for the whole plot, so one float64 view
+    spanning them is indexed at their ``creal`` (and ``cimag``) fields.  Falls back to reading
+    the structs one by one if a field is not 8-byte aligned."""
+
+    def __init__(self, vecsa, indices: list[int], dtype):
+        from PySpice.Spice.NgSpice.Shared import ffi
+
+        self.vecsa, self.indices, self.complex = vecsa, indices, dtype == np.complex128
+        addresses = np.array([int(ffi.cast("uintptr_t", vecsa[i])) for i in indices], dtype=np.int64)
+        fields = [addresses + ffi.offsetof("vecvalues", "creal")]
+        if self.complex:
+            fields.append(addresses + ffi.offsetof("vecvalues", "cimag"))
+        low = int(min(f.min() for f in fields))
+        high = int(max(f.max() for f in fields)) + 8
+        self.view = None
+        if all(np.all((f - low) % 8 == 0) for f in fields):
+            memory = ffi.buffer(ffi.cast("char *", low), high - low)
+            self.view = np.frombuffer(memory, dtype=np.float64)
+            self.offsets = [(f - low) // 8 for f in fields]
+
+    def __call__(self, row: np.ndarray) -> None:
+        """Fill ``row`` (one point, the chosen vectors in order)."""
+        if self.view is None:
+            values = [self.vecsa[i] for i in self.indices]
+            row[:] = [complex(v.creal, v.cimag) for v in values] if self.complex else [v.creal for v in values]
+        elif self.complex:
+            row.real = self.view[self.offsets[0]]
+            row.imag = self.view[self.offsets[1]]
+        else:
+            self.view.take(self.offsets[0], out=row, mode="clip")
 
 
 def _plot_vector_name(name: str) -> str:
