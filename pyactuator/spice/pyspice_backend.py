@@ -453,9 +453,11 @@ class _Collector:
 
     def add(self, data, count: int) -> None:
         """One point: called by the callback with ngspice's ``vecvaluesall`` struct."""
+        if self.error is not None:
+            return
         if self.vecsa is None or data.vecsa != self.vecsa:
-            if self.blocks or self.k:
-                raise RuntimeError("ngspice changed its vectors during the run")
+            if self.blocks or self.scales or self.k:
+                raise SimulationError("ngspice changed its vectors during the run")
             self._resolve(data, count)
         if self.gather is not None:
             self.gather(self.buf[self.k])
@@ -493,8 +495,8 @@ class _Collector:
             SimulationError: a requested vector is missing, no point was sent, or the callback
                 failed.
         """
-        if self.error is not None:
-            raise simulation_error(f"reading ngspice's data failed: {self.error!r}", output)
+        if self.error is not None:  # raised in the callback (a consumer's own error as it is)
+            raise self.error
         if self.vecsa is None:
             raise simulation_error("ngspice sent no data points", output)
         available = {name.lower() for name in self.available}
