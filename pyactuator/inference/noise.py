@@ -317,35 +317,89 @@ def _debiased_ar(pieces: list[np.ndarray], bases: list[np.ndarray], order: int) 
     Removing a smooth fit takes away some of the noise's low-frequency power, so the plain
     estimate is biased low (about -0.05 in phi and -3 % in sigma for AR(1), phi = 0.45,
     500-sample pieces); this moment-matching removes that bias.  With U of k << n columns
-    the expected lag-h sums need only Sigma U (n x k), never an n x n product."""
-    from scipy.linalg import matmul_toeplitz
-    from scipy.optimize import least_squares
-
+    the expected lag-h sums need only Sigma U (n x k), never an n x n product.  The order + 1
+    equations in order + 1 unknowns are solved by Newton's method with Broyden updates of a
+    forward-difference Jacobian (:func:`_broyden_root`; scipy's Levenberg-Marquardt when it
+    does not converge)."""
     observed = _lag_products(pieces, order)
+    expected = _ProjectedLagProducts(bases, order)
+    start = _fit_ar_pieces(pieces, order)
+    theta0 = np.r_[np.asarray(start.phi, dtype=float), math.log(start.sigma_w)]
+    scale = observed[0]
 
-    def expected(theta):
-        noise = ARNoise(tuple(theta[:-1]), float(math.exp(min(theta[-1], 700.0))))
-        g = noise.autocovariance(max(u.shape[0] for u in bases))
-        out = np.zeros(order + 1)
+    def equations(th):
+        return (expected(th) - observed) / scale
+
+    theta = _broyden_root(equations, theta0)
+    if theta is None:
+        from scipy.optimize import least_squares
+
+        theta = least_squares(equations, theta0, method="lm", xtol=1e-10).x
+    phi = tuple(float(v) for v in theta[:-1])
+    if phi and np.max(np.abs(np.roots(np.r_[1.0, -np.asarray(phi)]))) >= 0.999:
+        return start
+    return ARNoise(phi, float(math.exp(theta[-1])), sum(p.size for p in pieces), "debiased")
+
+
+class _ProjectedLagProducts:
+    """Expected lag-h sums (h = 0 .. order) of the projected residuals M r, M = I - U U^T per
+    piece, for the AR parameters theta = (phi, ln sigma_w): sum over pieces of the lag-h
+    diagonal sums of Sigma - U (Sigma U)^T - Sigma U U^T + U (U^T Sigma U) U^T.
+
+    Sigma U is a symmetric Toeplitz product, done by FFT on the circulant embedding; the
+    bases' transforms are computed once (they do not depend on theta)."""
+
+    def __init__(self, bases: list[np.ndarray], order: int):
+        from scipy.fft import next_fast_len, rfft
+
+        self.order = order
+        self.n_max = max(u.shape[0] for u in bases)
+        self.items = []
         for U in bases:
             n = U.shape[0]
-            SU = matmul_toeplitz(g[:n], U)            # Sigma U (FFT; Sigma is symmetric Toeplitz)
-            B = U.T @ SU                              # U^T Sigma U
-            UB = U @ B
-            for h in range(order + 1):
-                # lag-h diagonal sums of Sigma - U (SU)^T - SU U^T + U B U^T
+            size = next_fast_len(2 * n - 1, real=True)
+            self.items.append((U, n, size, rfft(U, n=size, axis=0)))
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        from scipy.fft import irfft, rfft
+
+        noise = ARNoise(tuple(theta[:-1]), float(math.exp(min(theta[-1], 700.0))))
+        g = noise.autocovariance(self.n_max)
+        out = np.zeros(self.order + 1)
+        for U, n, size, FU in self.items:
+            c = np.zeros(size)
+            c[:n] = g[:n]
+            c[size - n + 1:] = g[n - 1:0:-1]
+            SU = irfft(rfft(c)[:, None] * FU, n=size, axis=0)[:n]        # Sigma U
+            UB = U @ (U.T @ SU)
+            for h in range(self.order + 1):
                 out[h] += ((n - h) * g[h] - np.sum(U[: n - h] * SU[h:]) - np.sum(SU[: n - h] * U[h:])
                            + np.sum(UB[: n - h] * U[h:]))
         return out
 
-    start = _fit_ar_pieces(pieces, order)
-    theta0 = np.r_[np.asarray(start.phi, dtype=float), math.log(start.sigma_w)]
-    scale = observed[0]
-    sol = least_squares(lambda th: (expected(th) - observed) / scale, theta0, method="lm", xtol=1e-10)
-    phi = tuple(float(v) for v in sol.x[:-1])
-    if phi and np.max(np.abs(np.roots(np.r_[1.0, -np.asarray(phi)]))) >= 0.999:
-        return start
-    return ARNoise(phi, float(math.exp(sol.x[-1])), sum(p.size for p in pieces), "debiased")
+
+def _broyden_root(F, x0: np.ndarray, xtol: float = 1e-10, max_iter: int = 30) -> np.ndarray | None:
+    """Root of the square system F(x) = 0 from x0: Newton steps with a forward-difference
+    Jacobian at x0 updated by Broyden's rule; None when it does not converge."""
+    x = np.asarray(x0, dtype=float).copy()
+    f = F(x)
+    J = np.empty((f.size, x.size))
+    for i in range(x.size):
+        h = 1e-7 * max(1.0, abs(x[i]))
+        xp = x.copy()
+        xp[i] += h
+        J[:, i] = (F(xp) - f) / h
+    for _ in range(max_iter):
+        dx = -np.linalg.solve(J, f)
+        x = x + dx
+        f_new = F(x)
+        if not np.all(np.isfinite(f_new)):
+            return None
+        J += np.outer(f_new - f - J @ dx, dx) / float(dx @ dx)
+        f = f_new
+        if np.max(np.abs(dx)) <= xtol * (1.0 + np.max(np.abs(x))):
+            return x
+    return None
 
 
 def _fit_ar_pieces(pieces: list[np.ndarray], max_order: int) -> ARNoise:
