@@ -46,13 +46,14 @@ class Optimisation:
         self.lower, self.upper = problem.bounds()
 
     # ------------------------------------------------------------------ evaluations
-    def evaluate(self, x: np.ndarray, counted: bool = True) -> Evaluation | None:
-        """The problem at x, counted against the budget; remembers the best valid point."""
+    def evaluate(self, x: np.ndarray, counted: bool = True, base: Evaluation | None = None) -> Evaluation | None:
+        """The problem at x, counted against the budget; remembers the best valid point.
+        With ``base`` (x differs from it in one drive delay) only that file is simulated."""
         if counted:
             if self.nfev >= self.budget:
                 raise BudgetSpent()
             self.nfev += 1
-        ev = self.problem.evaluate(x)
+        ev = self.problem.evaluate(x) if base is None else self.problem.evaluate_delay_step(base, x)
         if ev is not None and (self.best is None or ev.cost < self.best.cost):
             self.best = ev
         if self.progress is not None and counted:
@@ -84,7 +85,8 @@ class Optimisation:
         J = np.zeros((self.problem.n_residuals, x.size))
         if base is None:
             return J
-        for i in range(x.size):
+        n_phys = self.problem.n_physics        # delays first: they reuse the base's solver
+        for i in list(range(n_phys, x.size)) + list(range(n_phys)):
             if i == self.problem.alpha_index:
                 J[:, i] = self.problem.alpha_column(base)
                 continue
@@ -101,7 +103,7 @@ class Optimisation:
         for trial in (step, -step):
             xp = x.copy()
             xp[i] += trial
-            ev = self.evaluate(xp)
+            ev = self.evaluate(xp, base=base if i >= self.problem.n_physics else None)
             if ev is not None:
                 return (ev.residual - base.residual) / trial
         return np.zeros(self.problem.n_residuals)

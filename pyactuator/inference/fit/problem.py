@@ -176,6 +176,7 @@ class FitProblem:
                 outs = [self._file_outputs(solver, f, d, params.geometry.length_m)
                         for f, d in zip(self.files, self.delays(x))]
                 disc = solver.disc
+                self._last_solver = (x[: self.n_physics].copy(), solver, params.geometry.length_m)
             spectra = (model_spectra(disc, self.impedance, self.cells, self.layout, self.instrument.sensor_time_s)
                        if self.impedance else [])
             return outs, spectra
@@ -247,6 +248,31 @@ class FitProblem:
             self.failed_evaluations += 1
             return None
         return Evaluation(x.copy(), sim[0], res[1], res[0], sim[1])
+
+    def evaluate_delay_step(self, base: Evaluation, x: np.ndarray) -> Evaluation | None:
+        """The problem at ``x``, which differs from ``base.x`` in one file's drive delay only:
+        that file alone is simulated again, with the solver of the base's parameters (the
+        other files' outputs are the base's).  Equal to :meth:`evaluate` (same solver, same
+        parameters), with one file's simulation instead of every file's."""
+        x = np.asarray(x, dtype=float)
+        changed = np.flatnonzero(x != base.x)
+        cached = getattr(self, "_last_solver", None)
+        if (changed.size != 1 or changed[0] < self.n_physics or cached is None
+                or not np.array_equal(cached[0], base.x[: self.n_physics]) or self.impedance):
+            return self.evaluate(x)
+        _, solver, length_m = cached
+        k = next(j for j, f in enumerate(self.files) if self.delay_slot.get(id(f)) == changed[0])
+        outs = list(base.outputs)
+        try:
+            outs[k] = self._file_outputs(solver, self.files[k], self.delays(x)[k], length_m)
+        except _SIMULATION_ERRORS:
+            self.failed_evaluations += 1
+            return None
+        res = self.residual(outs, base.spectra)
+        if res is None:
+            self.failed_evaluations += 1
+            return None
+        return Evaluation(x.copy(), outs, res[1], res[0], base.spectra)
 
     def alpha_column(self, ev: Evaluation) -> np.ndarray:
         """d residual / d ln(alpha): the displacements scale with alpha, the current does not."""
