@@ -19,7 +19,8 @@ false-alarm rate on the controls, the instrument nuisances recovered against the
 evaluations, ms per evaluation).  ``--json FILE`` writes every row.
 Runs ``--workers`` processes in parallel (default 2, one per core; the candidates of each
 record then run serially).  ``--single CSV PARAMS`` times one record in this process,
-serially and with candidate processes (diagnose's ``workers="auto"``).
+serially and with candidate processes (diagnose's ``workers="auto"``); ``--joint PARAMS CSV
+CSV ...`` the same for several records diagnosed jointly (issue 12's "three files").
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def _diagnose_one(job: tuple[str, str, str, list[str]]) -> dict:
     case, csv, params, truth_effects = job[:4]
     workers = job[4] if len(job) > 4 else 1
     steps = job[5] if len(job) > 5 else 3
-    m = read_measurement(csv)
+    m = [read_measurement(c) for c in csv] if isinstance(csv, list) else read_measurement(csv)
     t0 = time.perf_counter()
     with single_blas_thread():
         d = diagnose(m, ActuatorModel(load_parameters(params)), steps=steps, workers=workers)
@@ -140,9 +141,10 @@ def candidate_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def single_record(csv: str, params: str, steps: int, workers) -> None:
-    """One record diagnosed in this process, serial and with candidate processes: times per
-    candidate and in total (issue 12: one 30 s record at 100 Hz, --effects all)."""
+def single_record(csv: str | list[str], params: str, steps: int, workers) -> None:
+    """One record (or several, diagnosed jointly) in this process, serial and with candidate
+    processes: times per candidate and in total (issue 12: one 30 s record at 100 Hz, three
+    files, --effects all)."""
     for w in (1, workers):
         row = _diagnose_one(("single", csv, params, [], w, steps))
         print(f"\nworkers = {w}: {row['elapsed_s']:.2f} s in total, {row['model_evaluations']} model evaluations, "
@@ -161,10 +163,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="FILE", help="write every row as JSON")
     ap.add_argument("--single", nargs=2, metavar=("CSV", "PARAMS"),
                     help="time one record (serial and with candidate processes) instead of the corpus")
+    ap.add_argument("--joint", nargs="+", metavar="FILE",
+                    help="PARAMS CSV CSV ...: time a joint diagnosis of several records instead of the corpus")
     ap.add_argument("--steps", type=int, default=3, help="stepwise steps (default 3)")
     args = ap.parse_args(argv)
     if args.single:
         single_record(args.single[0], args.single[1], args.steps, "auto")
+        return 0
+    if args.joint:
+        single_record(args.joint[1:], args.joint[0], args.steps, "auto")
         return 0
     if args.seeds:
         sys.path.insert(0, str(CORPUS))
