@@ -20,8 +20,11 @@ FEATURE_Z = 5.0
 #: options are :data:`pyactuator.solvers.FIT_NONLINEAR_OPTIONS`).
 NONLINEAR_DIFF_STEP = 1e-4
 NONLINEAR_FTOL = 1e-6
-#: Linear fits: optimiser tolerances (chi^2 converged far beyond what the BIC needs).
-LINEAR_FTOL = 1e-8
+#: Linear fits: optimiser tolerances.  chi^2 is then converged to 1e-6 of itself (0.006 for a
+#: 6000-sample record), far below the BIC threshold of 10: against 1e-8, the candidates' delta
+#: BIC moved by at most 0.004 on s1_control, s2_leakage and the corpus's surface_resistance
+#: record, with 5-13 % fewer evaluations.
+LINEAR_FTOL = 1e-6
 
 _R, _C, _ALPHA = "through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"
 
