@@ -191,13 +191,15 @@ def normalize_vectors(vectors: Iterable[str]) -> list[str]:
     if isinstance(vectors, str):
         vectors = [vectors]
     names: list[str] = []
+    seen: set[str] = set()
     for name in vectors:
         if not isinstance(name, str) or not _VECTOR_RE.match(name.strip().lower()):
             raise ParameterError(
                 f"vectors: invalid name {name!r}; allowed: 'v(node)' or 'i(vsource)'"
             )
         name = name.strip()
-        if name.lower() not in {n.lower() for n in names}:
+        if name.lower() not in seen:
+            seen.add(name.lower())
             names.append(name)
     if not names:
         raise ParameterError("vectors: need at least one name such as 'v(c0)'")
