@@ -18,10 +18,12 @@ Electrochemical (the ladder of :mod:`pyactuator.model.circuit`, fig. 4)
     ground is ``R`` on its node's 0-junction; the capacitors of a node are one ``C:<node>``
     (energy variable: the charge q, effort q / C).
 Mechanical (the finite-difference beam of :mod:`pyactuator.model.beam`, fig. 5)
-    per beam node i: a 1-junction (common flow: the velocity vdot_i) with ``I:m<i>`` (lumped
-    mass rho A dx, half at the tip; energy variable the momentum p = m vdot) and ``R:d<i>``
-    (viscous damping xi dx = 2 gamma m); the clamp is ``Sf:clamp`` (v_0 = 0) on node 0's
-    1-junction.  Per curvature node j (j = 0 .. N-1, the tip carries no moment): a
+    on the beam's own M segments (M = N up to 301 cells; above, each beam element's ``cell``
+    is the cell that holds its node, and the coupling reads the cells through
+    ``disc.node_curvature_map``).  Per beam node i: a 1-junction (common flow: the velocity
+    vdot_i) with ``I:m<i>`` (lumped mass rho A dx, half at the tip; energy variable the
+    momentum p = m vdot) and ``R:d<i>`` (viscous damping xi dx = 2 gamma m); the clamp is
+    ``Sf:clamp`` (v_0 = 0) on node 0's 1-junction.  Per curvature node j (j = 0 .. M-1, the tip carries no moment): a
     0-junction (common effort: the bending moment M_j) driven through ``TF:j<j>v<i>`` from the
     velocities, modulus ``dx w_j D_ji`` (the curvature stencil with the clamp's ghost node,
     trapezoid weight w_0 = 1/2), so that its flow is the relative rotation rate
@@ -125,8 +127,8 @@ class _Assembly:
         params = disc.params
         g, self.mech = params.geometry, params.mechanical
         self.geometry = g
-        self.nb = max(N, 2)
-        self.dx = g.length_m / self.nb
+        self.nb = disc.beam_segments                 # M beam segments (M = N up to 301 cells)
+        self.dx = disc.beam.dx_m
         self.EI = self.mech.young_modulus_Pa * g.second_moment_m4
         self.c = disc.curvature_per_charge
         self.bg = BondGraph(f"{params.name}: {N} cell{'s' if N > 1 else ''}, coupling {disc.model.coupling}, "
@@ -136,7 +138,11 @@ class _Assembly:
         self.strain_of_node: dict[str, dict[int, float]] = {}   # capacitor node -> {cell: share of C}
         self.weights = np.ones(self.nb)
         self.weights[0] = 0.5
-        self.cell_to_node = disc.beam.cell_to_node @ disc.beam_map     # P' (nb x N)
+        self.cell_to_node = disc.node_curvature_map     # P' (nb x N)
+
+    def cell_of(self, position: int) -> int:
+        """The cell that holds beam position ``position`` (node index from the clamp, 0 .. nb-1)."""
+        return min(position * self.N // self.nb, self.N - 1)
 
     def xnode(self, j: int) -> float:
         """Drawing x of beam node j."""
@@ -258,7 +264,7 @@ class _Assembly:
     # ------------------------------------------------------------------ mechanical part (fig. 5)
     def add_masses(self, ym: float) -> None:
         """The clamp's flow source and, per beam node, a 1-junction with its mass and damper."""
-        bg, N, nb, dx = self.bg, self.N, self.nb, self.dx
+        bg, nb, dx = self.bg, self.nb, self.dx
         rhoA = self.mech.density_kg_m3 * self.geometry.cross_section_m2
         xi = self.mech.damping_N_s_m2
         bg.add("Sf:clamp", "Sf", label="Sf: v0 = 0", domain="mechanical", cell=0, pos=(self.xnode(0) - 1.5, ym - 4))
@@ -267,7 +273,7 @@ class _Assembly:
         for i in range(1, nb + 1):
             m_i = rhoA * dx * (0.5 if i == nb else 1.0)
             r_i = xi * dx * (0.5 if i == nb else 1.0)
-            cell = min(i - 1, N - 1) if nb == N else 0
+            cell = self.cell_of(i - 1)
             x_i = self.xnode(i)
             bg.add(f"1:v{i}", "1", domain="mechanical", cell=cell, pos=(x_i, ym - 4))
             bg.add(f"I:m{i}", "I", value=m_i, unit="kg", label=f"I: {_fmt_si(m_i * 1e3, 'g')}", domain="mechanical",
@@ -279,11 +285,11 @@ class _Assembly:
 
     def add_curvature_nodes(self, ym: float) -> None:
         """Per curvature node: the moment 0-junction, its spring, the coupling (MSe) and the TFs from the velocities."""
-        bg, N, nb, dx = self.bg, self.N, self.nb, self.dx
+        bg, nb, dx = self.bg, self.nb, self.dx
         rotation_rate = dx * self.weights[:, None] * _curvature_stencil(nb, dx)   # (nb, nb+1) from velocities
         lag_of_cell: dict[int, str] = {}
         for j in range(nb):
-            cell = min(j, N - 1) if nb == N else 0
+            cell = self.cell_of(j)
             xj = self.xnode(j)
             comp = dx * self.weights[j] / self.EI
             bg.add(f"0:M{j}", "0", domain="mechanical", cell=cell, pos=(xj, ym - 2))
@@ -377,7 +383,7 @@ def energy_coordinates(disc, port: str = "mse") -> np.ndarray:
     iv = ns + nl
     T[iv:iv + nb, iv:iv + nb] = dxw[:, None] * beam.curvature_operator
     if port == "tf":
-        node_from_cell = beam.cell_to_node @ disc.beam_map
+        node_from_cell = disc.node_curvature_map
         T[iv:iv + nb, :ns] = -dxw[:, None] * (node_from_cell @ (disc.curvature_per_charge * disc.charge_map))
     T[iv + nb:, iv + nb:] = np.diag(beam.mass_diagonal)
     return T

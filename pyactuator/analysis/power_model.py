@@ -49,7 +49,9 @@ class PowerModel:
 
     The state vector is ``[capacitor voltages | strain-lag curvatures | beam displacements |
     beam velocities]``, sliced by :attr:`voltages`, :attr:`lag`, :attr:`displacements` and
-    :attr:`velocities`.
+    :attr:`velocities`.  Electrical fields are per cell (N), mechanical ones on the beam's own
+    nodes (M = :attr:`nb` segments, which may differ from N; the cells' curvature reaches the
+    nodes through ``disc.node_curvature_map``).
     """
 
     def __init__(self, disc, port: str = "mse"):
@@ -137,12 +139,12 @@ class PowerModel:
         self.gamma = float(beam.decay_rate_1_s)
         self.wts = np.asarray(beam.weights, dtype=float)
         self.D = csr_matrix(beam.curvature_operator)
-        self.cell_to_node = csr_matrix(beam.cell_to_node @ disc.beam_map)   # (nb, N) node from cell values
+        self.cell_to_node = csr_matrix(disc.node_curvature_map)   # (nb, N) beam node from cell values
         self.K = csr_matrix(beam.stiffness)
-        self.Fa = csr_matrix(beam.active_force_operator @ disc.beam_map)   # (nb, N) force from kappa_a
+        self.Fa = csr_matrix(disc.active_force_map)   # (nb, N) force from kappa_a
         if self.port == "tf":
             self.E_map = csr_matrix((disc.charge_map / self.C_s[None, :]).T)   # (ns, N)
-            self.n_tf = csr_matrix(self.c * self.dx * self.wts[:, None] * (beam.cell_to_node @ disc.beam_map))
+            self.n_tf = csr_matrix(self.c * self.dx * self.wts[:, None] * disc.node_curvature_map)
 
     # ------------------------------------------------------------------ geometry of the cells
     def _node_positions(self) -> tuple[dict[str, float], dict[str, int], Counter]:
@@ -236,7 +238,7 @@ class PowerModel:
         """The state matrix x (n_states, T) of a Solution computed with fields (V, 1/m, m, m/s rows)."""
         if not sol.has_fields or sol.state_V is None or sol.vdot_m_s is None:
             raise ParameterError("energy analysis needs the fields: solve with fields=True")
-        if self.nb != self.N:
+        if sol.v_m.shape[0] != self.nb + 1:
             raise ParameterError(f"energy analysis needs at least 2 cells (N = {self.N}: the Solution does "
                                  "not keep the inner node of the 2-segment beam)")
         x = np.empty((self.nx, sol.t_s.size))

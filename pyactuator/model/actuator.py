@@ -2,8 +2,8 @@
 
 :class:`ActuatorModel` is what a user builds; :meth:`ActuatorModel.discretise` turns it into
 a :class:`Discretisation` with N cells: the electrochemical circuit (:mod:`pyactuator.model.circuit`),
-the beam (:mod:`pyactuator.model.beam`) and the charge-to-curvature map of the coupling
-(eqs. 2.13-2.14).  Both solver backends consume a Discretisation.
+the beam (:mod:`pyactuator.model.beam`, M segments: M = N up to 301 cells, then its own mesh)
+and the charge-to-curvature map of the coupling (eqs. 2.13-2.14).  Both solver backends consume a Discretisation.
 
 Coupling readings (docs/model.md section 2):
 
@@ -25,7 +25,7 @@ from functools import cached_property
 import numpy as np
 
 from pyactuator.errors import ParameterError
-from pyactuator.model.beam import Beam, BeamModel
+from pyactuator.model.beam import Beam, BeamModel, default_beam_segments, hat_curvature_map
 from pyactuator.model.circuit import LAYOUTS, MNA, Circuit, build_circuit
 from pyactuator.model.parameters import ActuatorParameters
 
@@ -98,19 +98,26 @@ class ActuatorModel:
             eff.values(p)
         return p
 
-    def discretise(self, cells: int, layout: str = "centred") -> "Discretisation":
+    def discretise(self, cells: int, layout: str = "centred", beam_segments: int | None = None) -> "Discretisation":
         """Discretise into ``cells`` cells with ``layout`` ('centred' or 'forward').
 
+        The beam gets ``beam_segments`` segments M (default :func:`pyactuator.model.beam.default_beam_segments`:
+        M = N up to 301 cells, then 301, which keeps its first three natural frequencies within
+        1e-4 of the converged ones); the cells' curvature reaches it through
+        :attr:`Discretisation.node_curvature_map` (exact static shape for any M).
         Applies the effects' hooks in order: ``modify_params`` (see :attr:`effective_params`),
         ``modify_circuit`` on the ladder, ``modify_beam`` on the beam.
         """
         if layout not in LAYOUTS:
             raise ParameterError(f"layout = {layout!r}: unknown; allowed: {', '.join(LAYOUTS)}")
+        segments = default_beam_segments(cells) if beam_segments is None else int(beam_segments)
+        if segments < 2:
+            raise ParameterError(f"beam_segments = {beam_segments!r}: must be >= 2")
         params = self.effective_params
         ckt = build_circuit(params, cells, layout)
         for eff in self.effects:
             eff.modify_circuit(ckt, params)
-        beam = Beam(params.geometry, params.mechanical, max(int(cells), 2))
+        beam = Beam(params.geometry, params.mechanical, segments)
         for eff in self.effects:
             beam = eff.modify_beam(beam, params)
         return Discretisation(self, ckt, beam)
@@ -145,10 +152,11 @@ class StateLayout:
 
 @dataclass
 class Discretisation:
-    """An N-cell actuator: circuit + beam + coupling map, ready for a solver.
+    """An N-cell actuator: circuit + beam of M segments + coupling map, ready for a solver.
 
-    The beam has the same N cells as the circuit (cell k of the circuit drives beam
-    segment k); a single-cell circuit drives a two-segment beam with the same curvature.
+    M = N (cell k of the circuit drives beam segment k) up to 301 cells by default; a single-cell
+    circuit drives a two-segment beam with the same curvature; above, the beam keeps its own
+    mesh and :attr:`node_curvature_map` spreads the cells' curvature onto its nodes.
     """
 
     model: ActuatorModel
@@ -217,13 +225,53 @@ class Discretisation:
             return 2.0 * alpha * rho_per_q / g.thickness_m
         return g.cross_section_m2 * dx * alpha * rho_per_q / g.second_moment_m4
 
+    @property
+    def beam_segments(self) -> int:
+        """Number of beam segments M (``beam.cells``)."""
+        return int(self.beam.cells)
+
+    @property
+    def _cell_aligned(self) -> bool:
+        """True when the beam's segments are the cells (M = N) or one cell covers the beam."""
+        return self.beam_segments == self.cells or self.cells == 1
+
+    @cached_property
+    def node_curvature_map(self) -> np.ndarray:
+        """(M x N): active curvature at the beam's curvature nodes 0 .. M-1 from the cells' [1/m per 1/m].
+
+        The hat-weighted mean of the cells' piecewise-constant curvature
+        (:func:`pyactuator.model.beam.hat_curvature_map`), with which the beam's static shape is
+        exact at every node for any M; for M = N it is the beam's own two-cell mean.
+        """
+        if self._cell_aligned:
+            return self.beam.cell_to_node @ self.beam_map
+        return hat_curvature_map(self.cells, self.beam_segments)
+
     @cached_property
     def beam_map(self) -> np.ndarray:
-        """B (beam cells x N): active curvature of beam segments from circuit cells."""
-        nb = self.beam.cells
+        """B (M x N): active curvature of beam segments from circuit cells.
+
+        The identity for M = N, ones for one cell.  Otherwise the segment values whose node means
+        (``beam.cell_to_node @ B``) are :attr:`node_curvature_map` (only node values enter the
+        beam's energy; the segment values of one cell alternate in sign towards the tip, so
+        prefer :attr:`node_curvature_map` / :attr:`active_force_map`, which are exact).
+        """
+        nb = self.beam_segments
         if nb == self.cells:
             return np.eye(self.cells)
-        return np.ones((nb, self.cells))  # one circuit cell spread over the 2-segment beam
+        if self.cells == 1:
+            return np.ones((nb, 1))          # one circuit cell spread over the whole beam
+        from scipy.linalg import solve_triangular
+
+        return solve_triangular(self.beam.cell_to_node, hat_curvature_map(self.cells, nb), lower=True)
+
+    @cached_property
+    def active_force_map(self) -> np.ndarray:
+        """(beam DOFs x N): beam force [N] (moments [N m] on rotations) per unit active cell curvature [1/m]."""
+        beam = self.beam
+        if self._cell_aligned or not hasattr(beam, "curvature_force_operator"):
+            return beam.active_force_operator @ self.beam_map
+        return beam.curvature_force_operator @ self.node_curvature_map
 
     @cached_property
     def strain_lag_s(self) -> float | None:
@@ -248,7 +296,7 @@ class Discretisation:
 
         States, in order: the capacitor node voltages (``mna.state_nodes``) [V], the
         strain-lag curvatures kappa_k [1/m] when ``strain_lag`` is active, the beam
-        DOFs (v_1 .. v_N [m]; for a Timoshenko beam also psi_1 .. psi_N [rad]) and their
+        DOFs (v_1 .. v_M [m]; for a Timoshenko beam also psi_0 .. psi_{M-1} [rad]) and their
         velocities.  Returns (A, B, state names).  This is the system the native solver
         diagonalises (and the bond graph describes); non-linear capacitors enter with
         their capacitance at 0 V.
@@ -281,7 +329,7 @@ class Discretisation:
             A[ns:ns + n, ns:ns + n] = -np.eye(n) / lag
         iv, iw = layout.displacements.start, layout.velocities.start
         m = beam.mass_diagonal
-        force = beam.active_force_operator @ self.beam_map                 # (nb, N) per curvature
+        force = self.active_force_map                                      # (nb, N) per curvature
         A[iv:iw, iw:] = np.eye(nb)
         A[iw:, iv:iw] = -beam.stiffness / m[:, None]
         A[iw:, iw:] = -2.0 * beam.decay_rate_1_s * np.eye(nb)
@@ -328,7 +376,7 @@ class Discretisation:
 
 
 def beam_dofs(beam) -> int:
-    """Number of DOFs of a beam discretisation (N for Euler-Bernoulli, 2N for Timoshenko)."""
+    """Number of DOFs of a beam discretisation (M for Euler-Bernoulli, 2M for Timoshenko)."""
     return int(np.asarray(beam.mass_diagonal).size)
 
 
@@ -338,10 +386,10 @@ def beam_dof_names(beam) -> list[str]:
 
 
 def beam_displacement_operator(beam) -> np.ndarray:
-    """(N+1, DOFs): transverse displacement v_0 .. v_N from a beam's DOF vector."""
+    """(M+1, DOFs): transverse displacement v_0 .. v_M at the beam nodes from a beam's DOF vector."""
     return np.asarray(beam.displacement_operator)
 
 
 def beam_slope_operator(beam) -> np.ndarray:
-    """(N+1, DOFs): centreline slope dv/dx at the nodes from a beam's DOF vector."""
+    """(M+1, DOFs): centreline slope dv/dx at the beam nodes from a beam's DOF vector."""
     return np.asarray(beam.slope_operator)

@@ -1,11 +1,13 @@
 """Finite-difference Euler-Bernoulli cantilever (paper eqs. 2.5, 2.9-2.12).
 
-Grid: nodes x_j = j dx, j = 0 .. N (dx = L / N, the electrochemical cell length); the
-clamp is node 0 (v = 0, slope 0), the free tip node N.  Unknowns are v_1 .. v_N.
+Grid: M segments (``cells`` of the beam; M = N, the electrochemical cell count, up to
+:data:`BEAM_SEGMENTS`, see :func:`default_beam_segments`), nodes x_j = j dx, j = 0 .. M
+(dx = L / M); the clamp is node 0 (v = 0, slope 0), the free tip node M.  Unknowns are
+v_1 .. v_M.
 
 Curvature at node j is the central second difference, with the clamp's ghost node
-v_{-1} = v_1 (zero slope); the free end carries no moment (M_N = 0) and no shear.
-Written as an energy, with trapezoid weights w = (1/2, 1, ..., 1) on nodes 0 .. N-1,
+v_{-1} = v_1 (zero slope); the free end carries no moment (M_M = 0) and no shear.
+Written as an energy, with trapezoid weights w = (1/2, 1, ..., 1) on nodes 0 .. M-1,
 
     U = (E I dx / 2) sum_j w_j (kappa_j - kappa_a,j)^2,   kappa = D v,
 
@@ -14,10 +16,23 @@ which gives the symmetric stiffness ``K = E I dx D^T W D`` and the force of an a
 difference of eqs. 2.10-2.12; the mass is lumped, rho A dx per node (half at the tip),
 and the viscous damping xi dx per node (eq. 2.5) is proportional to the mass, so the
 damping is modal with the same decay rate ``gamma = xi / (2 rho A)`` for every mode.
+The frequencies converge as 1/M^2 (:data:`FREQUENCY_ERROR_CONSTANTS`).
 
-The active curvature is given per electrochemical cell (cell k spans nodes k .. k+1);
-node j takes the mean of its two neighbouring cells (node 0 takes cell 0's).  A uniform
+The active curvature is given per beam segment (segment k spans nodes k .. k+1); node j
+takes the mean of its two neighbouring segments (node 0 takes segment 0's).  A uniform
 curvature is reproduced exactly: v_j = kappa x_j^2 / 2.
+
+Statically K v = f means D v = kappa_a at the nodes, and the ghost-point recursion then gives
+v_i = dx sum_{j<i} w_j (x_i - x_j) kappa_a,j, the trapezoid rule of int_0^x_i kappa (x_i - s) ds.
+So a curvature kappa(x) that is piecewise constant on *other* cells (the circuit's N cells,
+N != M) is reproduced exactly at every beam node when each node takes its hat-weighted mean
+
+    kappa_a,j = (1/dx^2) int hat_j(s) kappa(s) ds   (half hat, doubled, at the clamp),
+
+which is (D v_exact)_j for the exact v of that curvature (:func:`hat_curvature_map`); for
+M = N it is the two-cell mean above.  The beam's discretisation error is then only its own
+O(1/M^2) in the dynamics: the static shape, and the static tip int kappa(x) (L - x) dx, are
+exact to rounding for any M.
 """
 
 from __future__ import annotations
@@ -31,7 +46,8 @@ import numpy as np
 from pyactuator.errors import ParameterError
 from pyactuator.model.parameters import Geometry, Mechanical
 
-__all__ = ["Beam", "BeamConstants", "BeamModel", "fd_slope_matrix"]
+__all__ = ["Beam", "BeamConstants", "BeamModel", "fd_slope_matrix", "hat_curvature_map", "default_beam_segments",
+           "beam_segments_for", "BEAM_SEGMENTS", "FREQUENCY_ERROR_CONSTANTS"]
 
 
 @runtime_checkable
@@ -63,6 +79,8 @@ class BeamModel(Protocol):
     @property
     def active_force_operator(self) -> np.ndarray: ...
     @property
+    def curvature_force_operator(self) -> np.ndarray: ...
+    @property
     def displacement_operator(self) -> np.ndarray: ...
     @property
     def slope_operator(self) -> np.ndarray: ...
@@ -89,6 +107,58 @@ def fd_slope_matrix(cells: int, dx_m: float) -> np.ndarray:
     else:
         S[n, n], S[n, n - 1] = 1.0 / dx_m, -1.0 / dx_m
     return S
+
+
+#: C_n of the beam's n-th natural frequency error f_n(M) / f_n - 1 = -C_n / M^2 (n = 1, 2, 3),
+#: against the continuous Euler-Bernoulli cantilever; observed order 2.000 from M = 10 to 640,
+#: C_n M^2 constant to 1e-4 from M = 160 on (measured, tests/model/test_beam_mesh.py).
+FREQUENCY_ERROR_CONSTANTS = (0.8461, 4.295, 9.058)
+
+
+def beam_segments_for(rel_tol: float, modes: int = 3) -> int:
+    """Segments M that put the lowest ``modes`` (1 .. 3) natural frequencies within ``rel_tol``
+    (relative) of the converged ones: ceil(sqrt(C_n / rel_tol)), C_n of :data:`FREQUENCY_ERROR_CONSTANTS`."""
+    if not 1 <= int(modes) <= len(FREQUENCY_ERROR_CONSTANTS):
+        raise ParameterError(f"modes = {modes!r}: must be 1 .. {len(FREQUENCY_ERROR_CONSTANTS)}")
+    if not rel_tol > 0:
+        raise ParameterError(f"rel_tol = {rel_tol!r}: must be > 0")
+    return max(2, int(np.ceil(np.sqrt(max(FREQUENCY_ERROR_CONSTANTS[:int(modes)]) / rel_tol))))
+
+
+#: The default beam mesh cap: the first three frequencies within 1e-4 of the converged ones
+#: (M = 301: errors 9.3e-6, 4.7e-5, 1.0e-4).  A model of N <= BEAM_SEGMENTS cells keeps M = N.
+BEAM_SEGMENTS = beam_segments_for(1e-4, 3)
+
+
+def default_beam_segments(cells: int) -> int:
+    """Beam segments M for an N-cell circuit: N up to :data:`BEAM_SEGMENTS` (so results there are
+    those of the cell-aligned beam, bit for bit), then BEAM_SEGMENTS; at least 2."""
+    return max(2, min(int(cells), BEAM_SEGMENTS))
+
+
+def _hat_cdf(u: np.ndarray) -> np.ndarray:
+    """int_{-inf}^u max(0, 1 - |s|) ds (0 below -1, 1 above 1)."""
+    u = np.clip(u, -1.0, 1.0)
+    return np.where(u <= 0.0, 0.5 * (1.0 + u) ** 2, 1.0 - 0.5 * (1.0 - u) ** 2)
+
+
+def hat_curvature_map(cells: int, segments: int) -> np.ndarray:
+    """(M, N): active curvature at the beam's curvature nodes 0 .. M-1 [1/m per 1/m] from a
+    curvature piecewise constant on N equal cells of the same length.
+
+    Node j takes the hat-weighted mean (1/dx^2) int hat_j kappa ds, dx = L / M (node 0: the
+    half hat on [0, dx], weight doubled); this is D v for the exact deflection v of that
+    curvature, so the beam's static shape is exact at every node (module doc).  Rows sum to 1;
+    for M = N it is :attr:`BeamConstants.cell_to_node` (exactly).
+    """
+    n, m = int(cells), int(segments)
+    k = np.arange(n + 1, dtype=np.int64)
+    j = np.arange(m, dtype=np.int64)
+    u = (k[None, :] * m - j[:, None] * n) / n            # cell boundaries in node units, from node j
+    G = _hat_cdf(u)
+    P = G[:, 1:] - G[:, :-1]
+    P[0] *= 2.0
+    return P
 
 
 #: From this many cells on, :attr:`Beam.modes` come from the SVD of the factor of K (accurate
@@ -202,6 +272,12 @@ class Beam(BeamConstants):
         """F_a (N x N): nodal force [N] from active cell curvature [1/m]."""
         D = self.curvature_operator
         return self.bending_stiffness_N_m2 * self.dx_m * D.T @ (self.weights[:, None] * self.cell_to_node)
+
+    @cached_property
+    def curvature_force_operator(self) -> np.ndarray:
+        """(M x M): nodal force [N] from the active curvature at the curvature nodes 0 .. M-1 [1/m]."""
+        D = self.curvature_operator
+        return self.bending_stiffness_N_m2 * self.dx_m * D.T * self.weights[None, :]
 
     # ------------------------------------------------------------------ analyses
     @cached_property

@@ -157,6 +157,11 @@ class TimoshenkoBeam(BeamConstants):
                 * self.curvature_operator.T @ (self.weights[:, None] * self.cell_to_node))
 
     @cached_property
+    def curvature_force_operator(self) -> np.ndarray:
+        """(2N, N): generalised forces [N] / moments [N m] from the active curvature at the curvature nodes [1/m]."""
+        return self.bending_stiffness_N_m2 * self.dx_m * self.curvature_operator.T * self.weights[None, :]
+
+    @cached_property
     def displacement_operator(self) -> np.ndarray:
         """(N+1, 2N): transverse displacement v_0 .. v_N from the DOFs."""
         return self._node_v

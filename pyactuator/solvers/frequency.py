@@ -185,7 +185,7 @@ def _charge_map(disc: Discretisation):
     """(W, a, tau): modal force per cell charge (modes x N), tip per modal coordinate, lag time."""
     beam = disc.beam
     omega, phi_m = beam.modes
-    W = phi_m.T @ (beam.active_force_operator @ disc.beam_map) * disc.curvature_per_charge
+    W = phi_m.T @ disc.active_force_map * disc.curvature_per_charge
     a = beam_displacement_operator(beam)[-1] @ phi_m
     return W, a, disc.strain_lag_s
 

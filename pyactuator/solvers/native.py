@@ -315,7 +315,7 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
     beam = disc.beam
     if beam_modes is None:
         omega, phi_m = beam.modes
-        force_per_kappa = phi_m.T @ beam.active_force_operator @ disc.beam_map       # (nb, N)
+        force_per_kappa = phi_m.T @ disc.active_force_map                            # (nb, N)
         P = beam_displacement_operator(beam)              # (N+1, DOFs) v_0 .. v_N
         Sl = beam_slope_operator(beam)                    # (N+1, DOFs) dv/dx at the nodes
     else:
@@ -741,7 +741,7 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     a = beam.bending_stiffness_N_m2 * beam.dx_m
     w = beam.weights
     sm = np.sqrt(beam.mass_diagonal)
-    Pbm = sp.csr_matrix(beam.cell_to_node) @ sp.csr_matrix(disc.beam_map)     # (nodes, cells)
+    Pbm = sp.csr_matrix(disc.node_curvature_map)                              # (nodes, cells)
     WPbm = sp.diags(w) @ Pbm
 
     def flex(x):

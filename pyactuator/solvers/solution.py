@@ -11,17 +11,22 @@ attribute                     shape    meaning
 ``current_A``                 (T,)     current into the actuator at the clamp [A]
 ``tip_displacement_m``        (T,)     v(L, t) [m]
 ``x_cells_m``                 (N,)     cell (rail node) positions [m]
-``x_nodes_m``                 (N+1,)   beam node positions [m]
+``x_nodes_m``                 (M+1,)   beam node positions [m]
 ``u_V``                       (N, T)   electrode voltage at each cell u(x, t) [V]
 ``i_A``                       (N, T)   current along the electrode into cell k i(x, t) [A]
 ``q_C``                       (N, T)   cell charge q(x, t) [C]
-``v_m``                       (N+1, T) transverse displacement v(x, t) [m]
+``v_m``                       (M+1, T) transverse displacement v(x, t) at the beam nodes [m]
 ``kappa_1_m``                 (N, T)   active (free) curvature of each cell [1/m]
-``vdot_m_s``                  (N+1, T) transverse velocity dv/dt [m/s]
+``vdot_m_s``                  (M+1, T) transverse velocity dv/dt at the beam nodes [m/s]
 ``state_V``                   (S, T)   voltage of every capacitor node (``disc.mna.state_nodes``) [V]
-``psi_rad``, ``M_N_m``        (N+1, T) slope and bending moment (derived from v and kappa)
-``F_N``                       (N, T)   shear force at cell centres (derived)
+``psi_rad``, ``M_N_m``        (M+1, T) slope and bending moment at the beam nodes (derived from v and kappa)
+``F_N``                       (M, T)   shear force at the beam segment centres (derived)
 ============================  =======  ================================================
+
+N is the number of electrochemical cells, M that of beam segments (M = N up to 301 cells by
+default, :func:`pyactuator.model.beam.default_beam_segments`; a one-cell run keeps only the
+clamp and tip, M = 1 here).  The beam fields live on the beam's own nodes, the electrical ones
+on the cells.
 
 It writes the result CSV of docs/formats.md (:meth:`to_csv`) and a lossless ``.npz``
 with every field (:meth:`save` / :meth:`load`).
@@ -86,7 +91,10 @@ class Solution:
         if wave is not None:
             meta["drive"] = wave.describe()
         v_m, vdot = out.get("v_m"), out.get("vdot_m_s")
-        if v_m is not None and disc.beam.cells != disc.cells:  # 1-cell circuit on a 2-segment beam
+        x_nodes = disc.beam.x_nodes_m
+        if disc.beam.cells == disc.cells or disc.cells == 1:
+            x_nodes = np.arange(disc.cells + 1) * disc.circuit.dx_m
+        if v_m is not None and disc.cells == 1:  # 1-cell circuit on a 2-segment beam
             v_m = v_m[[0, -1]]
             vdot = None if vdot is None else vdot[[0, -1]]
         return cls(
@@ -95,7 +103,7 @@ class Solution:
             current_A=np.asarray(out["current_A"]).reshape(-1),
             tip_displacement_m=np.asarray(out["tip_displacement_m"]).reshape(-1),
             x_cells_m=disc.circuit.x_cells_m,
-            x_nodes_m=np.arange(disc.cells + 1) * disc.circuit.dx_m,
+            x_nodes_m=x_nodes,
             u_V=out.get("u_V"), i_A=out.get("i_A"), q_C=out.get("q_C"), v_m=v_m,
             kappa_1_m=out.get("kappa_1_m"), vdot_m_s=vdot, state_V=out.get("state_V"),
             bending_stiffness_N_m2=disc.beam.bending_stiffness_N_m2,
@@ -116,7 +124,7 @@ class Solution:
 
     @property
     def dx_m(self) -> float:
-        """Cell length [m]."""
+        """Beam node spacing [m] (the cell length when M = N)."""
         return float(self.x_nodes_m[1] - self.x_nodes_m[0])
 
     @property
@@ -131,7 +139,7 @@ class Solution:
 
     @property
     def curvature_1_m(self) -> np.ndarray:
-        """Curvature at nodes 0 .. N [1/m] (ghost node at the clamp; 0 at the tip)."""
+        """Curvature at the beam nodes 0 .. M [1/m] (ghost node at the clamp; 0 at the tip)."""
         v, h = self._need("v_m"), self.dx_m
         k = np.zeros_like(v)
         k[0] = 2 * v[1] / h**2
@@ -140,18 +148,27 @@ class Solution:
 
     @property
     def M_N_m(self) -> np.ndarray:
-        """Bending moment M = E I (kappa - kappa_a) at the nodes [N m]; 0 at the tip."""
+        """Bending moment M = E I (kappa - kappa_a) at the beam nodes [N m]; 0 at the tip.
+
+        kappa_a at a node is the mean of its two cells (M = N), else the hat-weighted mean of the
+        cells' curvature (:func:`pyactuator.model.beam.hat_curvature_map`), as the beam takes it."""
         ka = self._need("kappa_1_m")
         ka_nodes = np.zeros_like(self._need("v_m"))
-        ka_nodes[0] = ka[0]
-        ka_nodes[1:-1] = 0.5 * (ka[:-1] + ka[1:]) if ka.shape[0] > 1 else ka[0]
+        n_seg = ka_nodes.shape[0] - 1
+        if n_seg == ka.shape[0]:
+            ka_nodes[0] = ka[0]
+            ka_nodes[1:-1] = 0.5 * (ka[:-1] + ka[1:]) if ka.shape[0] > 1 else ka[0]
+        else:
+            from pyactuator.model.beam import hat_curvature_map
+
+            ka_nodes[:-1] = np.tensordot(hat_curvature_map(ka.shape[0], n_seg), ka, axes=1)
         M = self.bending_stiffness_N_m2 * (self.curvature_1_m - ka_nodes)
         M[-1] = 0.0
         return M
 
     @property
     def F_N(self) -> np.ndarray:
-        """Shear force F = -dM/dx at cell centres [N] (eq. 2.9)."""
+        """Shear force F = -dM/dx at the beam segment centres [N] (eq. 2.9)."""
         M = self.M_N_m
         return -(M[1:] - M[:-1]) / self.dx_m
 

@@ -93,7 +93,7 @@ def _beam_ops(disc):
     beam = disc.beam
     D = beam.curvature_operator
     w = beam.weights
-    Pp = beam.cell_to_node @ disc.beam_map                   # (nb, N) node active curvature from cells
+    Pp = disc.node_curvature_map                             # (nb, N) node active curvature from cells
     return beam, D, w, Pp
 
 

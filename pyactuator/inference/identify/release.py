@@ -14,16 +14,17 @@ def simulate_release(params: ActuatorParameters, t_s: np.ndarray, tip_force_N: f
                      cells: int = 10) -> Measurement:
     """Free decay of the cantilever released at t = 0 [s] from the static deflection under a tip force [N].
 
-    Exact modal solution of the finite-difference beam (:class:`pyactuator.model.beam.Beam`,
-    every mode decaying at gamma = xi / (2 rho A)): each mode starts at its static value
+    Exact modal solution of the finite-difference beam (:class:`pyactuator.model.beam.Beam` with
+    the segments ``ActuatorModel.discretise(cells)`` gives it: ``cells`` up to 301; every mode
+    decaying at gamma = xi / (2 rho A)): each mode starts at its static value
     with zero velocity, q(t) = q0 (l+ e^(l- t) - l- e^(l+ t)) / (l+ - l-),
     l+- = -gamma +- sqrt(gamma^2 - omega^2).  Returns a Measurement with the tip
     displacement [m] (no voltage, no current), the synthetic record of paper fig. 10b.
     """
-    from pyactuator.model.beam import Beam
+    from pyactuator.model.beam import Beam, default_beam_segments
 
     t = np.asarray(t_s, dtype=float)
-    beam = Beam(params.geometry, params.mechanical, int(cells))
+    beam = Beam(params.geometry, params.mechanical, default_beam_segments(cells))
     force = np.zeros(beam.cells)
     force[-1] = float(tip_force_N)
     static_m = beam.static_displacement(nodal_force_N=force)[1:]
