@@ -18,7 +18,7 @@ Electrochemical (the ladder of :mod:`pyactuator.model.circuit`, fig. 4)
     ground is ``R`` on its node's 0-junction; the capacitors of a node are one ``C:<node>``
     (energy variable: the charge q, effort q / C).
 Mechanical (the finite-difference beam of :mod:`pyactuator.model.beam`, fig. 5)
-    on the beam's own M segments (M = N up to 301 cells; above, each beam element's ``cell``
+    on the beam's own M segments (M = N up to 208 cells; above, each beam element's ``cell``
     is the cell that holds its node, and the coupling reads the cells through
     ``disc.node_curvature_map``).  Per beam node i: a 1-junction (common flow: the velocity
     vdot_i) with ``I:m<i>`` (lumped mass rho A dx, half at the tip; energy variable the
@@ -127,7 +127,7 @@ class _Assembly:
         params = disc.params
         g, self.mech = params.geometry, params.mechanical
         self.geometry = g
-        self.nb = disc.beam_segments                 # M beam segments (M = N up to 301 cells)
+        self.nb = disc.beam_segments                 # M beam segments (M = N up to 208 cells)
         self.dx = disc.beam.dx_m
         self.EI = self.mech.young_modulus_Pa * g.second_moment_m4
         self.c = disc.curvature_per_charge

@@ -2,7 +2,7 @@
 
 :class:`ActuatorModel` is what a user builds; :meth:`ActuatorModel.discretise` turns it into
 a :class:`Discretisation` with N cells: the electrochemical circuit (:mod:`pyactuator.model.circuit`),
-the beam (:mod:`pyactuator.model.beam`, M segments: M = N up to 301 cells, then its own mesh)
+the beam (:mod:`pyactuator.model.beam`, M segments: M = N up to 208 cells, then its own mesh)
 and the charge-to-curvature map of the coupling (eqs. 2.13-2.14).  Both solver backends consume a Discretisation.
 
 Coupling readings (docs/model.md section 2):
@@ -102,7 +102,7 @@ class ActuatorModel:
         """Discretise into ``cells`` cells with ``layout`` ('centred' or 'forward').
 
         The beam gets ``beam_segments`` segments M (default :func:`pyactuator.model.beam.default_beam_segments`:
-        M = N up to 301 cells, then 301, which keeps its first three natural frequencies within
+        M = N up to 208 cells, then 208, which keeps its first two natural frequencies within
         1e-4 of the converged ones); the cells' curvature reaches it through
         :attr:`Discretisation.node_curvature_map` (exact static shape for any M).
         Applies the effects' hooks in order: ``modify_params`` (see :attr:`effective_params`),
@@ -154,7 +154,7 @@ class StateLayout:
 class Discretisation:
     """An N-cell actuator: circuit + beam of M segments + coupling map, ready for a solver.
 
-    M = N (cell k of the circuit drives beam segment k) up to 301 cells by default; a single-cell
+    M = N (cell k of the circuit drives beam segment k) up to 208 cells by default; a single-cell
     circuit drives a two-segment beam with the same curvature; above, the beam keeps its own
     mesh and :attr:`node_curvature_map` spreads the cells' curvature onto its nodes.
     """

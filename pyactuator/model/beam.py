@@ -125,9 +125,11 @@ def beam_segments_for(rel_tol: float, modes: int = 3) -> int:
     return max(2, int(np.ceil(np.sqrt(max(FREQUENCY_ERROR_CONSTANTS[:int(modes)]) / rel_tol))))
 
 
-#: The default beam mesh cap: the first three frequencies within 1e-4 of the converged ones
-#: (M = 301: errors 9.3e-6, 4.7e-5, 1.0e-4).  A model of N <= BEAM_SEGMENTS cells keeps M = N.
-BEAM_SEGMENTS = beam_segments_for(1e-4, 3)
+#: The default beam mesh cap: the first two natural frequencies within 1e-4 of the converged
+#: ones (M = 208: errors 2.0e-5, 9.9e-5; the third 2.1e-4).  A model of N <= BEAM_SEGMENTS
+#: cells keeps M = N.  With the static shape exact, the paper case's tip response at N = 1000
+#: then differs from the M = N beam's by ~1e-7 of its peak (benchmarks/bench_beam_mesh.py).
+BEAM_SEGMENTS = beam_segments_for(1e-4, 2)
 
 
 def default_beam_segments(cells: int) -> int:

@@ -12,7 +12,9 @@ with the shear coefficient k = 5/6 of a rectangular section and G = E / (2 (1 + 
 Discretisation: a staggered grid that contains the Euler-Bernoulli finite difference of
 :class:`pyactuator.model.beam.Beam` as its limit.  Displacements v_j live on the nodes x_j = j dx
 (j = 0 .. N, clamp v_0 = 0), bending rotations psi_e at the segment centres x_e + dx / 2
-(e = 0 .. N-1); the unknowns are ``[v_1 .. v_N, psi_0 .. psi_{N-1}]``.
+(e = 0 .. N-1); the unknowns are ``[v_1 .. v_N, psi_0 .. psi_{N-1}]``.  N here is the beam's
+own segment count ``cells`` (M of :mod:`pyactuator.model.beam`, = the electrochemical cells up
+to :data:`pyactuator.model.beam.BEAM_SEGMENTS`).
 
     shear strain of segment e     gamma_e = (v_{e+1} - v_e) / dx - psi_e        (eq. 2.7)
     bending curvature at node j   kappa_j = (psi_j - psi_{j-1}) / dx,  j = 1 .. N-1,

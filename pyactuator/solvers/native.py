@@ -315,7 +315,7 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
     beam = disc.beam
     if beam_modes is None:
         omega, phi_m = beam.modes
-        force_per_kappa = phi_m.T @ disc.active_force_map                            # (nb, N)
+        force_per_kappa = phi_m.T @ beam.active_force_operator @ disc.beam_map       # (nb, N)
         P = beam_displacement_operator(beam)              # (N+1, DOFs) v_0 .. v_N
         Sl = beam_slope_operator(beam)                    # (N+1, DOFs) dv/dx at the nodes
     else:

@@ -23,7 +23,7 @@ attribute                     shape    meaning
 ``F_N``                       (M, T)   shear force at the beam segment centres (derived)
 ============================  =======  ================================================
 
-N is the number of electrochemical cells, M that of beam segments (M = N up to 301 cells by
+N is the number of electrochemical cells, M that of beam segments (M = N up to 208 cells by
 default, :func:`pyactuator.model.beam.default_beam_segments`; a one-cell run keeps only the
 clamp and tip, M = 1 here).  The beam fields live on the beam's own nodes, the electrical ones
 on the cells.

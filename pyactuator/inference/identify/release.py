@@ -15,7 +15,7 @@ def simulate_release(params: ActuatorParameters, t_s: np.ndarray, tip_force_N: f
     """Free decay of the cantilever released at t = 0 [s] from the static deflection under a tip force [N].
 
     Exact modal solution of the finite-difference beam (:class:`pyactuator.model.beam.Beam` with
-    the segments ``ActuatorModel.discretise(cells)`` gives it: ``cells`` up to 301; every mode
+    the segments ``ActuatorModel.discretise(cells)`` gives it: ``cells`` up to 208; every mode
     decaying at gamma = xi / (2 rho A)): each mode starts at its static value
     with zero velocity, q(t) = q0 (l+ e^(l- t) - l- e^(l+ t)) / (l+ - l-),
     l+- = -gamma +- sqrt(gamma^2 - omega^2).  Returns a Measurement with the tip
