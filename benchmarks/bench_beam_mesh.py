@@ -4,7 +4,8 @@
 The paper's case (+/-1.5 V square, 0.1 Hz, 20 s, 1 ms output step; sheet resistance 20 ohm/sq),
 N = 1000 and 3000 cells, outputs clamp current and tip displacement (what a fit needs), default
 truncation.  Each time is the best of REPEAT calls of discretise + NativeSolver + response (a new
-discretisation every call: nothing cached), the meshes interleaved in one run.  Printed next to
+discretisation every call: nothing cached), the meshes interleaved in one run; wall time and
+the process's CPU time (less sensitive to other processes on a shared machine).  Printed next to
 it: the tip difference from the M = N run (fraction of the tip's peak) and the current's (the
 circuit does not see the beam, so 0), and the beam's first three natural frequencies' error
 against the continuous Euler-Bernoulli cantilever.
@@ -23,17 +24,17 @@ from pyactuator.model.timoshenko import euler_bernoulli_cantilever_frequencies_H
 from pyactuator.model.waveforms import SquareWave
 from pyactuator.solvers.native import NativeSolver, time_grid
 
-REPEAT = 3
+REPEAT = 5
 NAMES = ["current_A", "tip_displacement_m"]
 
 
-def run(model, cells: int, segments: int, wave, t) -> tuple[float, dict, np.ndarray]:
-    """(seconds, outputs, first three beam frequencies [Hz]) of one discretise + construct + respond."""
-    t0 = time.perf_counter()
+def run(model, cells: int, segments: int, wave, t) -> tuple[float, float, dict, np.ndarray]:
+    """(wall s, CPU s, outputs, first three beam frequencies [Hz]) of one discretise + construct + respond."""
+    t0, c0 = time.perf_counter(), time.process_time()
     disc = model.discretise(cells, beam_segments=segments)
     out = NativeSolver(disc).response(wave, t, NAMES)
-    dt = time.perf_counter() - t0
-    return dt, out, disc.beam.natural_frequencies_Hz(3)
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    return dt, dc, out, disc.beam.natural_frequencies_Hz(3)
 
 
 def main() -> None:
@@ -42,23 +43,26 @@ def main() -> None:
     wave, t = SquareWave(1.5, 0.1), time_grid(20.0, 1e-3)
     exact = euler_bernoulli_cantilever_frequencies_Hz(p.geometry, p.mechanical, 3)
     print(f"paper case, 20 s at 1 ms, current + tip; best of {REPEAT}; default BEAM_SEGMENTS = {BEAM_SEGMENTS}")
-    print(f"{'N':>5} {'M':>5} {'time [s]':>9} {'vs M=N':>7} {'tip diff':>9} {'current diff':>12} "
+    print(f"{'N':>5} {'M':>5} {'wall [s]':>9} {'vs M=N':>7} {'cpu [s]':>8} {'vs M=N':>7} {'tip diff':>9} "
+          f"{'current diff':>12} "
           f"{'f1..f3 error vs Euler-Bernoulli':>34}")
     for cells in (1000, 3000):
         meshes = [cells, BEAM_SEGMENTS, 100]
         best = {m: float("inf") for m in meshes}
+        cpu = dict(best)
         outs, freqs = {}, {}
         for _ in range(REPEAT):
             for m in meshes:
-                dt, outs[m], freqs[m] = run(model, cells, m, wave, t)
-                best[m] = min(best[m], dt)
+                dt, dc, outs[m], freqs[m] = run(model, cells, m, wave, t)
+                best[m], cpu[m] = min(best[m], dt), min(cpu[m], dc)
         ref = outs[cells]
         for m in meshes:
             tip = np.max(np.abs(outs[m]["tip_displacement_m"] - ref["tip_displacement_m"]))
             tip /= np.max(np.abs(ref["tip_displacement_m"]))
             cur = np.max(np.abs(outs[m]["current_A"] - ref["current_A"])) / np.max(np.abs(ref["current_A"]))
             ferr = ", ".join(f"{e:.1e}" for e in np.abs(freqs[m] / exact - 1))
-            print(f"{cells:>5} {m:>5} {best[m]:>9.3f} {best[cells] / best[m]:>6.2f}x {tip:>9.1e} {cur:>12.1e} "
+            print(f"{cells:>5} {m:>5} {best[m]:>9.3f} {best[cells] / best[m]:>6.2f}x {cpu[m]:>8.3f} "
+                  f"{cpu[cells] / cpu[m]:>6.2f}x {tip:>9.1e} {cur:>12.1e} "
                   f"{ferr:>34}", flush=True)
 
 
