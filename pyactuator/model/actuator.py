@@ -261,9 +261,10 @@ class Discretisation:
             return np.eye(self.cells)
         if self.cells == 1:
             return np.ones((nb, 1))          # one circuit cell spread over the whole beam
-        from scipy.linalg import solve_triangular
-
-        return solve_triangular(self.beam.cell_to_node, hat_curvature_map(self.cells, nb), lower=True)
+        B = hat_curvature_map(self.cells, nb)
+        for j in range(1, nb):               # invert the node means: s_j = 2 n_j - s_{j-1}
+            B[j] = 2.0 * B[j] - B[j - 1]
+        return B
 
     @cached_property
     def active_force_map(self) -> np.ndarray:

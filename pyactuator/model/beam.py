@@ -154,12 +154,15 @@ def hat_curvature_map(cells: int, segments: int) -> np.ndarray:
     for M = N it is :attr:`BeamConstants.cell_to_node` (exactly).
     """
     n, m = int(cells), int(segments)
-    k = np.arange(n + 1, dtype=np.int64)
-    j = np.arange(m, dtype=np.int64)
-    u = (k[None, :] * m - j[:, None] * n) / n            # cell boundaries in node units, from node j
-    G = _hat_cdf(u)
-    P = G[:, 1:] - G[:, :-1]
-    P[0] *= 2.0
+    j = np.arange(m, dtype=np.int64)[:, None]
+    k = np.maximum((j - 1) * n // m, 0) + np.arange(2 * n // m + 3)[None, :]   # the cells under hat j
+    valid = k < n
+    k = np.minimum(k, n - 1)
+    lo, hi = (k * m - j * n) / n, ((k + 1) * m - j * n) / n     # cell ends in node units, from node j
+    w = np.where(valid, _hat_cdf(hi) - _hat_cdf(lo), 0.0)
+    w[0] *= 2.0
+    P = np.zeros((m, n))
+    P[np.broadcast_to(j, k.shape)[valid], k[valid]] = w[valid]
     return P
 
 
