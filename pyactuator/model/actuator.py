@@ -230,11 +230,6 @@ class Discretisation:
         """Number of beam segments M (``beam.cells``)."""
         return int(self.beam.cells)
 
-    @property
-    def _cell_aligned(self) -> bool:
-        """True when the beam's segments are the cells (M = N) or one cell covers the beam."""
-        return self.beam_segments == self.cells or self.cells == 1
-
     @cached_property
     def node_curvature_map(self) -> np.ndarray:
         """(M x N): active curvature at the beam's curvature nodes 0 .. M-1 from the cells' [1/m per 1/m].
@@ -243,7 +238,9 @@ class Discretisation:
         (:func:`pyactuator.model.beam.hat_curvature_map`), with which the beam's static shape is
         exact at every node for any M; for M = N it is the beam's own two-cell mean.
         """
-        if self._cell_aligned:
+        if self.beam_segments == self.cells:
+            return np.array(self.beam.cell_to_node)         # (= P @ identity, without the N^3 product)
+        if self.cells == 1:
             return self.beam.cell_to_node @ self.beam_map
         return hat_curvature_map(self.cells, self.beam_segments)
 
@@ -270,7 +267,9 @@ class Discretisation:
     def active_force_map(self) -> np.ndarray:
         """(beam DOFs x N): beam force [N] (moments [N m] on rotations) per unit active cell curvature [1/m]."""
         beam = self.beam
-        if self._cell_aligned or not hasattr(beam, "curvature_force_operator"):
+        if self.beam_segments == self.cells:
+            return np.array(beam.active_force_operator)      # (= F_a @ identity)
+        if self.cells == 1 or not hasattr(beam, "curvature_force_operator"):
             return beam.active_force_operator @ self.beam_map
         return beam.curvature_force_operator @ self.node_curvature_map
 
