@@ -56,6 +56,9 @@ class BeamModel(Protocol):
 
     Matrices act on the beam's DOF vector (``dofs`` entries named ``dof_names``); the
     mass is diagonal (``mass_diagonal`` [kg or kg m^2]), the damping is ``2 gamma M``.
+    ``cells`` is the beam's own segment count M.  Optional: ``curvature_force_operator`` (force
+    from the active curvature at the curvature nodes), used when M differs from the circuit's N
+    (else ``active_force_operator @ Discretisation.beam_map``).
     """
 
     geometry: Geometry
@@ -78,8 +81,6 @@ class BeamModel(Protocol):
     def stiffness(self) -> np.ndarray: ...
     @property
     def active_force_operator(self) -> np.ndarray: ...
-    @property
-    def curvature_force_operator(self) -> np.ndarray: ...
     @property
     def displacement_operator(self) -> np.ndarray: ...
     @property
@@ -110,8 +111,9 @@ def fd_slope_matrix(cells: int, dx_m: float) -> np.ndarray:
 
 
 #: C_n of the beam's n-th natural frequency error f_n(M) / f_n - 1 = -C_n / M^2 (n = 1, 2, 3),
-#: against the continuous Euler-Bernoulli cantilever; observed order 2.000 from M = 10 to 640,
-#: C_n M^2 constant to 1e-4 from M = 160 on (measured, tests/model/test_beam_mesh.py).
+#: against the continuous Euler-Bernoulli cantilever (the values of M = 640; observed order
+#: 1.998 .. 2.000 from M = 40 to 160, C_n M^2 within 4e-4 of these from M = 160 on;
+#: tests/model/test_beam_mesh.py).
 FREQUENCY_ERROR_CONSTANTS = (0.8461, 4.295, 9.058)
 
 
