@@ -741,7 +741,7 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     a = beam.bending_stiffness_N_m2 * beam.dx_m
     w = beam.weights
     sm = np.sqrt(beam.mass_diagonal)
-    Pbm = sp.csr_matrix(beam.cell_to_node) @ sp.csr_matrix(disc.beam_map)     # (nodes, cells)
+    Pbm = sp.csr_matrix(disc.node_curvature_map)                              # (nodes, cells)
     WPbm = sp.diags(w) @ Pbm
 
     def flex(x):
