@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pyactuator.analysis.energy import INTEGRATIONS
+from pyactuator.analysis.integration import INTEGRATIONS
 from pyactuator.cli.common import (
     PLOT_SUFFIXES,
     Progress,
