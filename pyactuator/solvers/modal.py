@@ -14,8 +14,11 @@ For ``dz/dt = lam * z + x(t)`` with ``x`` linear on [t_n, t_{n+1}], the exact st
   exactly from knot to knot (the step above, one per segment), and inside a segment every
   mode's closed form ``z(tau) = e^{lam tau} (z_0 - P(0)) + P(tau)`` (``P`` the particular
   solution of the linear input, ``tau`` the time since the segment's start) is evaluated
-  for all modes and all samples at once (an outer product modes x samples, real
-  arithmetic for real modes).  Modes of equal eigenvalue are merged (exact for a scalar
+  for all modes and all samples at once, real arithmetic for real modes.  Equally spaced
+  samples are cut into tiles (:class:`_Tiles`) that share one table of ``e^{lam pos h}``:
+  ``e^{lam tau} = e^{lam T} e^{lam pos h}`` (T the tile's start), so the samples cost one
+  matrix product (tiles x outputs, modes) @ (modes, samples per tile) and exponentials
+  only per tile and per table entry.  Modes of equal eigenvalue are merged (exact for a scalar
   input).  Slow modes (``|lam| T`` below SPLIT_MIN over the segment length ``T``, where
   the split would cancel) use the phi-function form instead.
 * **recursive** (any other input): the exact step over every grid interval, coefficients
@@ -41,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["phi_functions", "step_coefficients", "linear_knots", "ModalSystem",
+__all__ = ["phi_functions", "step_coefficients", "linear_knots", "ModalSystem", "segment_tiles", "uses_segments",
            "diagonalise_cascade", "Block", "cluster_nodes", "cluster_error_factor"]
 
 #: The input replaced by its chords between knots deviates from it by at most this
@@ -56,8 +59,13 @@ TAIL_CUT = 41.5
 #: constant input (cancellation <= 1 / (|lam| T) of the mode's amplitude) and for a ramp
 #: (<= 1 / (|lam| T)^2); slower modes use the phi-function form.
 SPLIT_MIN = {"constant": 1e-2, "ramp": 1e-1}
-#: Samples per block inside a segment: modes x block stays near this many numbers.
+#: Blocks of the segment evaluation keep about this many numbers (modes x samples, or
+#: tiles x outputs x modes).
 BLOCK_ELEMENTS = 1 << 17
+#: Points of a tile may deviate from equal spacing by this many ulps of the largest time
+#: (the time grid's own rounding); at most TILE_MAX points per tile (:class:`_Tiles`).
+TILE_TOL = 4
+TILE_MAX = 2048
 
 
 def phi_functions(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -139,6 +147,82 @@ def _phi_form(lam: np.ndarray, z0: np.ndarray, x0: np.ndarray, b: np.ndarray, ta
 
 
 @dataclass(frozen=True)
+class _Tiles:
+    """The grid points, segment by segment, cut into tiles of equally spaced points.
+
+    Point ``k`` (grid index k) lies ``tau[k]`` [s] after the start of its segment ``seg[k]``
+    (a knot starts the segment after it; the last point ends the last segment); it is point
+    ``pos[k]`` of tile ``tile[k]``.  Tile ``i`` starts at point ``first[i]``, ``T[i]`` [s]
+    after the start of its segment ``owner[i]``, has ``size[i]`` points, the last ``last[i]``
+    [s] after that start.  Inside a tile the points lie ``pos h`` after its first one
+    (``offsets[pos]``) to TILE_TOL ulps of the largest time (the grid's own rounding), so
+    ``e^{lam tau} = e^{lam T} e^{lam pos h}``: one table of ``e^{lam pos h}`` serves every
+    tile (:meth:`_Group.tile_terms`).  Knots, and points where the grid is not uniform, are
+    tiles of one point.  ``rank`` numbers the tiles of several points (-1 for the others),
+    ``long`` lists them.
+    """
+
+    seg: np.ndarray
+    tau: np.ndarray
+    tile: np.ndarray
+    pos: np.ndarray
+    first: np.ndarray
+    size: np.ndarray
+    owner: np.ndarray
+    T: np.ndarray
+    last: np.ndarray
+    offsets: np.ndarray
+    rank: np.ndarray
+    long: np.ndarray
+
+    @classmethod
+    def of(cls, t: np.ndarray, knots: np.ndarray) -> "_Tiles":
+        """The tiles of the grid ``t`` [s] cut at the grid indices ``knots``: each segment's
+        inside in tiles of ~sqrt(points) points, those off the table split into single points."""
+        seg = np.repeat(np.arange(knots.size - 1), np.diff(knots))
+        seg = np.r_[seg, knots.size - 2]
+        tau = t - t[knots[:-1]].take(seg)
+        h, length = _tile_step(t)
+        inside = np.arange(t.size) - knots[:-1].take(seg) - 1           # place inside the segment
+        start = (inside % length == 0) | (inside < 0)
+        start[-1] = True
+        tile, pos, first = _tile_index(start)
+        if length > 1:
+            dev = np.abs(tau - tau[first].take(tile) - pos * h)
+            bad = np.maximum.reduceat(dev, first) > TILE_TOL * np.spacing(max(abs(float(t[0])), abs(float(t[-1]))))
+            if bad.any():
+                tile, pos, first = _tile_index(start | bad.take(tile))
+        size = np.diff(np.r_[first, t.size])
+        T = tau[first]
+        several = size > 1
+        rank = np.where(several, np.cumsum(several) - 1, -1)
+        return cls(seg, tau, tile, pos, first, size, seg[first], T, T + (size - 1) * h,
+                   h * np.arange(int(size.max())), rank, np.flatnonzero(several))
+
+
+def _tile_index(start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(tile of each point, its place in the tile, first point of each tile) from the tile starts."""
+    first = np.flatnonzero(start)
+    tile = np.cumsum(start) - 1
+    return tile, np.arange(start.size) - first[tile], first
+
+
+def _tile_step(t: np.ndarray) -> tuple[float, int]:
+    """(spacing h [s], points per tile) of the tiles: h the mean step of the longest run of
+    steps within 1e-6 of the typical (median) one, ~sqrt(points) per tile (the table and the
+    per-tile factors then cost alike); (0, 1) when no two steps are alike."""
+    d = np.diff(t)
+    h0 = float(np.median(d[::max(1, d.size // 101)]))
+    off = np.flatnonzero(np.abs(d - h0) > 1e-6 * h0)
+    edges = np.r_[-1, off, d.size]
+    k = int(np.argmax(np.diff(edges)))
+    a, b = edges[k] + 1, edges[k + 1]                # steps a .. b-1: points a .. b
+    if b - a < 2:
+        return 0.0, 1
+    return float((t[b] - t[a]) / (b - a)), int(min(TILE_MAX, max(1, np.sqrt(t.size))))
+
+
+@dataclass(frozen=True)
 class _Group:
     """Modes of one kind (real arrays for the real modes) over the segments (columns).
 
@@ -155,25 +239,32 @@ class _Group:
     steady: np.ndarray
     cut: float
 
-    def output(self, seg: slice, counts: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """Re(Cw z) of the fast modes without the particular solution's slope term (n_out x n),
-        at ``tau`` [s] after the start of segments ``seg``, ``counts`` samples in each.
+    def tile_terms(self, tiles: _Tiles) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Re(Cw z) of the fast modes, without the particular solution's slope term, at the
+        points of ``tiles`` as ``(const, live, coef, table)``: the value at point ``pos`` of tile
+        ``i`` is ``const[:, i]``, plus ``Re(Cw coef[:, j] * table[:, pos])`` if ``live[j] = i``
+        (const n_out x tiles; coef modes x live tiles; table modes x points per tile).
 
-        While every transient lives (``tau < cut``) it is ``start + Re(Cw D expm1(lam tau))``:
-        no cancellation at small ``lam tau`` (slow modes, early samples).  Otherwise it is
-        ``steady + Re(Cw D e^{lam tau})``, the transients evaluated only where ``tau < cut``
-        (the dropped part is below 1e-18 sum_j |Cw_j D_j|).
+        Live tiles start before ``cut``; after it every transient is below e^-TAIL_CUT
+        (< 1e-18) of its amplitude and dropped: the value is the steady ``Re(Cw P)``.  In a
+        tile that ends before the cut it is ``start + Re(Cw D expm1(lam tau))`` (no
+        cancellation at small ``lam tau``: slow modes, early points), otherwise ``steady +
+        Re(Cw D e^{lam tau})``.  With ``tau = T + r`` (T the tile's start, r = pos h),
+        ``expm1(lam tau) = expm1(lam T) + e^{lam T} expm1(lam r)`` and ``e^{lam tau} = e^{lam T}
+        + e^{lam T} expm1(lam r)``: the tile's constant plus ``Re(sum_j Cw_j D_j e^{lam_j T}
+        expm1(lam_j r))``.
         """
-        D = self.D[:, seg]
-        if tau.max() < self.cut:
-            Z = np.expm1(self.lam[:, None] * tau) * np.repeat(D, counts, axis=1)
-            return np.repeat(self.start[:, seg], counts, axis=1) + _re_matmul(self.Cw, Z)
-        Y = np.repeat(self.steady[:, seg], counts, axis=1)
-        cols = np.flatnonzero(tau < self.cut)
-        if cols.size:
-            owner = np.repeat(np.arange(counts.size), counts)[cols]
-            Y[:, cols] += _re_matmul(self.Cw, np.exp(self.lam[:, None] * tau[cols]) * D[:, owner])
-        return Y
+        const = self.steady.take(tiles.owner, axis=1)
+        live = np.flatnonzero(tiles.T < self.cut)
+        lamT = self.lam[:, None] * tiles.T[live]
+        D = self.D.take(tiles.owner[live], axis=1)
+        coef = D * np.exp(lamT)                                          # modes x live tiles
+        early = tiles.last[live] < self.cut
+        const[:, live] = np.where(early, self.start.take(tiles.owner[live], axis=1)
+                                  + _re_matmul(self.Cw, D * np.expm1(lamT)), const[:, live]
+                                  + _re_matmul(self.Cw, coef))
+        table = np.expm1(self.lam[:, None] * tiles.offsets) if live.size else None
+        return const, live, coef, table
 
 
 @dataclass
@@ -224,13 +315,28 @@ class _Segments:
                                  _re_matmul(Cw[:, g], P0[g]), float(cut[g].max())))
         return cls(lam, Cw, Z, X, slope, fast, _re_matmul(Cw, Pb), groups)
 
-    def fast_part(self, s0: int, counts: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """Re(Cw z) of the fast modes (n_out x n) at samples ``tau`` [s] after their segment's
-        start, the samples running over segments s0, s0 + 1, ..., ``counts`` in each."""
-        seg = slice(s0, s0 + counts.size)
-        Y = np.repeat(self.beta[:, seg], counts, axis=1) * tau
-        for group in self.groups:
-            Y += group.output(seg, counts, tau)
+    def fast_part(self, tiles: _Tiles) -> np.ndarray:
+        """Re(Cw z) of the fast modes (n_out x n_t) at the grid points (:meth:`_Group.tile_terms`;
+        the tables' part by products over chunks of the tiles of several points, coefficients
+        of about BLOCK_ELEMENTS numbers per chunk)."""
+        terms = [group.tile_terms(tiles) for group in self.groups]
+        Y = self.beta.take(tiles.seg, axis=1) * tiles.tau
+        Y += sum(const for const, *_ in terms).take(tiles.tile, axis=1)
+        n_out, L = self.Cw.shape[0], tiles.offsets.size
+        for group, (_, live, coef, table) in zip(self.groups, terms):
+            long = np.flatnonzero(tiles.size[live] > 1)           # live tiles of several points
+            chunk = max(1, BLOCK_ELEMENTS // max(1, n_out * group.lam.size))
+            for a in range(0, long.size, chunk):
+                j = long[a:a + chunk]
+                sel = live[j]
+                C = group.Cw[:, None, :] * coef[:, j].T[None, :, :]          # n_out x tiles x modes
+                out = np.zeros((n_out, sel.size + 1, L))   # (the last tile: zeros, for the other tiles)
+                out[:, :-1] = _re_matmul(C.reshape(-1, C.shape[2]), table).reshape(n_out, sel.size, L)
+                slot = np.full(tiles.first.size, sel.size)
+                slot[sel] = np.arange(sel.size)
+                lo, hi = tiles.first[sel[0]], tiles.first[sel[-1]] + tiles.size[sel[-1]]
+                Y[:, lo:hi] += out.reshape(n_out, -1).take(slot.take(tiles.tile[lo:hi]) * L + tiles.pos[lo:hi],
+                                                           axis=1)
         return Y
 
     def slow_part(self, s: int, tau: np.ndarray) -> np.ndarray:
@@ -240,22 +346,30 @@ class _Segments:
         return _re_matmul(self.Cw[:, slow], Z)
 
 
-def _segment_response(lam, B, Cw, t, u, knots) -> np.ndarray:
+def uses_segments(points: int, knots: np.ndarray) -> bool:
+    """Whether ``simulate(method="auto")`` evaluates a grid of ``points`` points with these
+    ``knots`` by segments (at least SEGMENT_MIN_POINTS points per segment)."""
+    return SEGMENT_MIN_POINTS * (knots.size - 1) <= points
+
+
+def segment_tiles(t: np.ndarray, knots: np.ndarray) -> _Tiles:
+    """The tiles of the segment evaluation on the grid ``t`` [s] cut at ``knots``
+    (:class:`_Tiles`): pass them to :meth:`ModalSystem.simulate` for many systems on one grid."""
+    return _Tiles.of(np.asarray(t, dtype=float), np.asarray(knots))
+
+
+def _segment_response(lam, B, Cw, t, u, knots, tiles: _Tiles | None = None) -> np.ndarray:
     """Re(Cw z) on the grid ``t`` (n_out x n_t) of ``dz/dt = lam z + B u`` from rest, the
     input ``u`` (m x n_t) being linear between the grid indices ``knots``.
 
-    Every grid point is evaluated from its segment's start (knots from the knot states);
-    samples are taken in blocks so that modes x samples stays near BLOCK_ELEMENTS.
+    Every grid point is evaluated from its segment's start (knots from the knot states), the
+    fast modes by tables shared by all segments (:class:`_Tiles`), the slow ones (if any)
+    segment by segment in blocks of about BLOCK_ELEMENTS numbers.
     """
     tk = t[knots]
     seg = _Segments.build(lam, B, Cw, np.diff(tk), u[:, knots])
-    Y = np.empty((Cw.shape[0], t.size))
+    Y = seg.fast_part(_Tiles.of(t, knots) if tiles is None else tiles)
     block = max(64, BLOCK_ELEMENTS // max(lam.size, 1))
-    for a in range(0, t.size - 1, block):
-        b = min(a + block, t.size - 1)
-        s0, s1 = np.searchsorted(knots, [a, b - 1], side="right") - 1
-        counts = np.diff(np.clip(knots[s0:s1 + 2], a, b))
-        Y[:, a:b] = seg.fast_part(s0, counts, t[a:b] - np.repeat(tk[s0:s1 + 1], counts))
     for s in np.flatnonzero(~seg.fast.all(axis=0) & (np.diff(knots) > 1)):
         for a in range(knots[s] + 1, knots[s + 1], block):
             b = min(a + block, knots[s + 1])
@@ -410,7 +524,7 @@ class ModalSystem:
         return self._merged_cache
 
     def simulate(self, t: np.ndarray, u: np.ndarray, C: np.ndarray, chunk: int = 96,
-                 method: str = "auto", knots: np.ndarray | None = None) -> np.ndarray:
+                 method: str = "auto", knots: np.ndarray | None = None, tiles: "_Tiles | None" = None) -> np.ndarray:
         """Outputs ``Re(C w(t))`` (n_out x n_t) from rest, for input samples ``u`` (m x n_t).
 
         ``u`` is linear between the samples (first-order hold); the result is exact for such
@@ -419,7 +533,8 @@ class ModalSystem:
         ``method``: "segments" (closed form per linear segment of the input), "recursive"
         (recursion over every grid step) or "auto" (segments when the input has at least
         SEGMENT_MIN_POINTS grid points per linear segment); see the module docstring.
-        ``knots``: :func:`linear_knots` of ``(t, u)`` when already known (one drive, many systems).
+        ``knots``: :func:`linear_knots` of ``(t, u)`` when already known (one drive, many systems);
+        ``tiles``: :func:`segment_tiles` of ``(t, knots)``, likewise.
         """
         t = np.asarray(t, dtype=float)
         u = np.atleast_2d(np.asarray(u, dtype=float))
@@ -429,9 +544,9 @@ class ModalSystem:
             return np.zeros((C.shape[0], t.size))
         if method != "recursive":
             knots = linear_knots(t, u) if knots is None else knots
-            if method == "segments" or SEGMENT_MIN_POINTS * (knots.size - 1) <= t.size:
+            if method == "segments" or uses_segments(t.size, knots):
                 modes = self._segment_modes()
-                return _segment_response(modes.lam, modes.B, modes.readout(C), t, u, knots)
+                return _segment_response(modes.lam, modes.B, modes.readout(C), t, u, knots, tiles)
         return self._simulate_recursive(t, u, C, chunk)
 
     def _simulate_recursive(self, t: np.ndarray, u: np.ndarray, C: np.ndarray, chunk: int) -> np.ndarray:

@@ -45,6 +45,8 @@ from pyactuator.solvers.modal import (
     cluster_nodes,
     diagonalise_cascade,
     linear_knots,
+    segment_tiles,
+    uses_segments,
 )
 from pyactuator.solvers.solution import Solution
 from pyactuator.solvers.threads import single_blas_thread
@@ -126,6 +128,12 @@ class _Drive:
     idx: np.ndarray
     V: np.ndarray
     knots: np.ndarray
+
+    @cached_property
+    def tiles(self):
+        """The tiles of the segment evaluation on this grid (:func:`segment_tiles`), or None
+        when ``simulate`` steps it recursively; made on first use."""
+        return segment_tiles(self.grid, self.knots) if uses_segments(self.grid.size, self.knots) else None
 
 
 #: The last few drives sampled: a fit or a diagnosis calls ``response`` hundreds of times
@@ -241,7 +249,8 @@ class NativeSolver:
         inner, finish = deflection_readout_plan(self.disc, outputs)
         C, D, slices = self.output_matrix(inner)
         V_out = drive.V.take(drive.idx)
-        Y = self.system.simulate(drive.grid, drive.V[None, :], C, knots=drive.knots).take(drive.idx, axis=1)
+        Y = self.system.simulate(drive.grid, drive.V[None, :], C, knots=drive.knots,
+                                 tiles=drive.tiles).take(drive.idx, axis=1)
         Y += D[:, None] * V_out
         out = finish({n: Y[s] for n, s in zip(inner, slices)})
         out["voltage_V"] = V_out

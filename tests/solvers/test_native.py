@@ -59,7 +59,9 @@ def test_fields_are_consistent(paper_sheet):
     d = ActuatorModel(paper_sheet).discretise(10)
     sol = NativeSolver(d).solve(SquareWave(1.5, 0.1), time_grid(6.0, 1e-3), fields=True)
     np.testing.assert_allclose(sol.i_A[0], sol.current_A, rtol=1e-10, atol=1e-15)
-    np.testing.assert_allclose(sol.v_m[-1], sol.tip_displacement_m, rtol=1e-12)
+    # the same readout, evaluated in a different product (rounding: 3e-16 of the peak)
+    np.testing.assert_allclose(sol.v_m[-1], sol.tip_displacement_m, rtol=1e-12,
+                               atol=1e-14 * np.max(np.abs(sol.tip_displacement_m)))
     assert np.all(np.abs(sol.v_m[0]) == 0.0)
     # quasi-static at t = 4.9 s: M ~ 0, v ~ integral of kappa_a
     k = np.searchsorted(sol.t_s, 4.9)
