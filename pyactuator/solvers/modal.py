@@ -159,7 +159,8 @@ class _Tiles:
     ``e^{lam tau} = e^{lam T} e^{lam pos h}``: one table of ``e^{lam pos h}`` serves every
     tile (:meth:`_Group.tile_terms`).  Knots, and points where the grid is not uniform, are
     tiles of one point.  ``rank`` numbers the tiles of several points (-1 for the others),
-    ``long`` lists them.
+    ``long`` lists them; ``flat[k] = rank L + pos`` for their points (L the table's length);
+    ``single`` lists the points of the others.
     """
 
     seg: np.ndarray
@@ -174,6 +175,8 @@ class _Tiles:
     offsets: np.ndarray
     rank: np.ndarray
     long: np.ndarray
+    flat: np.ndarray
+    single: np.ndarray
 
     @classmethod
     def of(cls, t: np.ndarray, knots: np.ndarray) -> "_Tiles":
@@ -196,8 +199,10 @@ class _Tiles:
         T = tau[first]
         several = size > 1
         rank = np.where(several, np.cumsum(several) - 1, -1)
+        L, long = int(size.max()), np.flatnonzero(several)
+        r = rank.take(tile)
         return cls(seg, tau, tile, pos, first, size, seg[first], T, T + (size - 1) * h,
-                   h * np.arange(int(size.max())), rank, np.flatnonzero(several))
+                   h * np.arange(L), rank, long, r * L + pos, np.flatnonzero(r < 0))
 
 
 def _tile_index(start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -220,6 +225,24 @@ def _tile_step(t: np.ndarray) -> tuple[float, int]:
     if b - a < 2:
         return 0.0, 1
     return float((t[b] - t[a]) / (b - a)), int(min(TILE_MAX, max(1, np.sqrt(t.size))))
+
+
+def _expm1_table(lam: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """``expm1(lam r)`` (modes x points) at ``r = offsets = j h`` [s], j = 0 .. L-1.
+
+    Real modes directly; complex ones (complex exponentials cost ~20 real ones) from the
+    split ``j = q M + p`` (M ~ sqrt L): ``expm1(a + b) = expm1(a) + expm1(b) + expm1(a)
+    expm1(b)`` has no cancellation at small arguments (a few eps of the value), and needs
+    only ~2 sqrt(L) exponentials per mode.
+    """
+    if not np.iscomplexobj(lam) or offsets.size < 16:
+        return np.expm1(lam[:, None] * offsets)
+    L = offsets.size
+    M = int(np.sqrt(L))
+    h = offsets[1]
+    p = np.expm1(lam[:, None] * offsets[:M])[:, None, :]                          # modes x 1 x M
+    q = np.expm1(lam[:, None] * (h * M * np.arange(-(-L // M))))[:, :, None]       # modes x Q x 1
+    return (q * p + q + p).reshape(lam.size, -1)[:, :L]
 
 
 @dataclass(frozen=True)
@@ -263,7 +286,7 @@ class _Group:
         const[:, live] = np.where(early, self.start.take(tiles.owner[live], axis=1)
                                   + _re_matmul(self.Cw, D * np.expm1(lamT)), const[:, live]
                                   + _re_matmul(self.Cw, coef))
-        table = np.expm1(self.lam[:, None] * tiles.offsets) if live.size else None
+        table = _expm1_table(self.lam, tiles.offsets) if live.size else None
         return const, live, coef, table
 
 
@@ -316,27 +339,48 @@ class _Segments:
         return cls(lam, Cw, Z, X, slope, fast, _re_matmul(Cw, Pb), groups)
 
     def fast_part(self, tiles: _Tiles) -> np.ndarray:
-        """Re(Cw z) of the fast modes (n_out x n_t) at the grid points (:meth:`_Group.tile_terms`;
-        the tables' part by products over chunks of the tiles of several points, coefficients
-        of about BLOCK_ELEMENTS numbers per chunk)."""
+        """Re(Cw z) of the fast modes (n_out x n_t) at the grid points: each tile's constant
+        (:meth:`_Group.tile_terms`, with the particular solution's slope term ``beta T``)
+        plus, in the tiles of several points, the tables' part and ``beta r``.  Those come
+        from one product per group over chunks of the tiles (coefficients of about
+        BLOCK_ELEMENTS numbers per chunk); the real one also carries the constant and
+        ``beta r`` (two more rows of its table: ones and r).
+        """
         terms = [group.tile_terms(tiles) for group in self.groups]
-        Y = self.beta.take(tiles.seg, axis=1) * tiles.tau
-        Y += sum(const for const, *_ in terms).take(tiles.tile, axis=1)
+        const = self.beta.take(tiles.owner, axis=1) * tiles.T
+        for c, *_ in terms:
+            const += c
+        if not tiles.long.size:
+            return const.take(tiles.tile, axis=1)
+        real = [k for k, g in enumerate(self.groups) if not np.iscomplexobj(g.lam)]
         n_out, L = self.Cw.shape[0], tiles.offsets.size
-        for group, (_, live, coef, table) in zip(self.groups, terms):
-            long = np.flatnonzero(tiles.size[live] > 1)           # live tiles of several points
-            chunk = max(1, BLOCK_ELEMENTS // max(1, n_out * group.lam.size))
-            for a in range(0, long.size, chunk):
-                j = long[a:a + chunk]
-                sel = live[j]
-                C = group.Cw[:, None, :] * coef[:, j].T[None, :, :]          # n_out x tiles x modes
-                out = np.zeros((n_out, sel.size + 1, L))   # (the last tile: zeros, for the other tiles)
-                out[:, :-1] = _re_matmul(C.reshape(-1, C.shape[2]), table).reshape(n_out, sel.size, L)
-                slot = np.full(tiles.first.size, sel.size)
-                slot[sel] = np.arange(sel.size)
-                lo, hi = tiles.first[sel[0]], tiles.first[sel[-1]] + tiles.size[sel[-1]]
-                Y[:, lo:hi] += out.reshape(n_out, -1).take(slot.take(tiles.tile[lo:hi]) * L + tiles.pos[lo:hi],
-                                                           axis=1)
+        chunk = max(1, BLOCK_ELEMENTS // max(1, n_out * (self.lam.size + 2)))
+        Y = np.empty((n_out, tiles.tau.size))
+        for a in range(0, tiles.long.size, chunk):
+            sel = tiles.long[a:a + chunk]
+            rows = [const[:, sel], self.beta.take(tiles.owner[sel], axis=1)]
+            table = [np.ones(L), tiles.offsets]
+            if real:
+                _, live, coef, tab = terms[real[0]]
+                if live.size < tiles.T.size:                     # (transients dropped: no term)
+                    full = np.zeros((coef.shape[0], tiles.T.size))
+                    full[:, live] = coef
+                    coef = full
+                rows.insert(0, self.groups[real[0]].Cw[:, None, :] * coef[:, sel].T[None, :, :])
+                table.insert(0, tab)
+            C = np.concatenate([r if r.ndim == 3 else r[:, :, None] for r in rows], axis=2)
+            out = (C.reshape(-1, C.shape[2]) @ np.vstack(table)).reshape(n_out, sel.size, L)
+            for k, (group, (_, live, coef, tab)) in enumerate(zip(self.groups, terms)):
+                if real and k == real[0]:
+                    continue
+                rank = tiles.rank[live]
+                j = np.flatnonzero((rank >= a) & (rank < a + sel.size))
+                if j.size:
+                    Cg = group.Cw[:, None, :] * coef[:, j].T[None, :, :]            # n_out x tiles x modes
+                    out[:, rank[j] - a] += _re_matmul(Cg.reshape(-1, Cg.shape[2]), tab).reshape(n_out, j.size, L)
+            lo, hi = tiles.first[sel[0]], tiles.first[sel[-1]] + tiles.size[sel[-1]]
+            Y[:, lo:hi] = out.reshape(n_out, -1).take(tiles.flat[lo:hi] - a * L, axis=1, mode="clip")
+        Y[:, tiles.single] = const.take(tiles.tile[tiles.single], axis=1)
         return Y
 
     def slow_part(self, s: int, tau: np.ndarray) -> np.ndarray:
