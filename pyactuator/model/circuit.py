@@ -187,14 +187,10 @@ class Circuit:
 
     def nodes(self) -> list[str]:
         """All node names except ground and the clamp, in first-use order."""
-        seen: dict[str, None] = {}
-        for r in self.resistors:
-            for n in (r.n1, r.n2):
-                if n not in (GROUND, CLAMP):
-                    seen[n] = None
-        for c in self.capacitors:
-            if c.node not in (GROUND, CLAMP):
-                seen[c.node] = None
+        seen = dict.fromkeys(n for r in self.resistors for n in (r.n1, r.n2))
+        seen.update(dict.fromkeys(c.node for c in self.capacitors))
+        seen.pop(GROUND, None)
+        seen.pop(CLAMP, None)
         return list(seen)
 
     def mna(self) -> "MNA":

@@ -329,7 +329,7 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
         Sl = beam_slope_operator(beam)                    # (N+1, DOFs) dv/dx at the nodes
     else:
         omega, phi_m, force_per_kappa = beam_modes.omega, beam_modes.phi, beam_modes.force
-        P, Sl = beam_modes.displacement, beam_modes.slope
+        P, Sl = beam_modes.displacement, None             # (slope readouts built on first use)
     gamma = beam.decay_rate_1_s
     root = np.sqrt(gamma**2 - omega.astype(complex) ** 2)
     crit = np.abs(root) < 1e-9 * np.maximum(omega, 1.0)
@@ -347,15 +347,21 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
         if source is not None:  # (in co-simulation kappa_a = c q is computed from ngspice's q)
             readouts["kappa_1_m"] = _Readout(source[0], c * source[1], np.zeros(n))
     mech = first + len(blocks) - 1
-    Pphi, Sphi = P @ phi_m, Sl @ phi_m
+    Pphi = P @ phi_m
     disp = np.hstack([Pphi, Pphi]).astype(complex)
     vel = np.hstack([Pphi * lp, Pphi * lm])
     nv = Pphi.shape[0]
     readouts["v_m"] = _Readout(mech, disp, np.zeros(nv))
     readouts["vdot_m_s"] = _Readout(mech, vel, np.zeros(nv))
     readouts["tip_displacement_m"] = _Readout(mech, disp[-1:], np.zeros(1))
-    readouts["slope_rad"] = _Readout(mech, np.hstack([Sphi, Sphi]).astype(complex), np.zeros(nv))
-    readouts["slope_rate_rad_s"] = _Readout(mech, np.hstack([Sphi * lp, Sphi * lm]), np.zeros(nv))
+
+    def slope_readout(rate: bool) -> _Readout:
+        Sphi = (beam_modes.slope if Sl is None else Sl) @ phi_m
+        R = np.hstack([Sphi * lp, Sphi * lm]) if rate else np.hstack([Sphi, Sphi]).astype(complex)
+        return _Readout(mech, R, np.zeros(nv))
+
+    for name, rate in (("slope_rad", False), ("slope_rate_rad_s", True)):
+        readouts[name] = slope_readout(rate) if Sl is not None else functools.partial(slope_readout, rate)
     if beam_modes is not None:
         _add_static_corrections(readouts, beam_modes, source, c, tau, lag_index)
     return blocks, readouts
@@ -372,12 +378,13 @@ def _add_static_corrections(readouts: dict, beam_modes: "BeamReduction", source,
     ``dkappa/dt = (c Q z_0 - kappa) / tau``.
     """
     blk, Q = source
-    ops = {"v_m": beam_modes.displacement, "vdot_m_s": beam_modes.displacement,
-           "tip_displacement_m": beam_modes.displacement[-1:], "slope_rad": beam_modes.slope,
-           "slope_rate_rad_s": beam_modes.slope}
+    ops = {"v_m": lambda: beam_modes.displacement, "vdot_m_s": lambda: beam_modes.displacement,
+           "tip_displacement_m": lambda: beam_modes.displacement[-1:], "slope_rad": lambda: beam_modes.slope,
+           "slope_rate_rad_s": lambda: beam_modes.slope}
 
-    def corrected(name: str, base: _Readout) -> _Readout:
-        S = beam_modes.static(ops[name])                               # (rows, cells)
+    def corrected(name: str, base) -> _Readout:
+        base = base() if callable(base) else base
+        S = beam_modes.static(ops[name]())                             # (rows, cells)
         if name in ("vdot_m_s", "slope_rate_rad_s"):
             if tau is not None:
                 return _Readout(base.block, base.R, base.D, ((blk, (c / tau) * (S @ Q)), (lag_index, -S / tau)))
@@ -498,16 +505,19 @@ def _nodal_blocks(circuit):
     state = [n for n in nodes if n in caps]
     order = state + [n for n in nodes if n not in caps]
     idx = {n: i for i, n in enumerate(order)}
-    rows, cols, vals, b = [], [], [], np.zeros(len(order))
-    for r in circuit.resistors:
-        g = 1.0 / r.R_ohm
-        for a, other in ((r.n1, r.n2), (r.n2, r.n1)):
-            if a in idx:
-                rows.append(idx[a]); cols.append(idx[a]); vals.append(g)
-                if other in idx:
-                    rows.append(idx[a]); cols.append(idx[other]); vals.append(-g)
-                elif other == "clamp":
-                    b[idx[a]] += g
+    res = circuit.resistors
+    g = 1.0 / np.array([r.R_ohm for r in res])
+    e1 = np.array([idx.get(r.n1, -1) for r in res], dtype=np.int64)
+    e2 = np.array([idx.get(r.n2, -1) for r in res], dtype=np.int64)
+    to_clamp = np.array([[r.n2 == "clamp", r.n1 == "clamp"] for r in res], dtype=bool).reshape(-1, 2)
+    ends, others = np.r_[e1, e2], np.r_[e2, e1]                  # each resistor from both ends
+    gg = np.r_[g, g]
+    on, both = ends >= 0, (ends >= 0) & (others >= 0)
+    rows = np.r_[ends[on], ends[both]]
+    cols = np.r_[ends[on], others[both]]
+    vals = np.r_[gg[on], -gg[both]]
+    clamp = on & np.r_[to_clamp[:, 0], to_clamp[:, 1]]
+    b = np.bincount(ends[clamp], weights=gg[clamp], minlength=len(order))
     G = sp.csr_matrix((vals, (rows, cols)), shape=(len(order),) * 2)
     ns = len(state)
     return (state, idx, np.array([caps[n] for n in state]), G[:ns, :ns], G[:ns, ns:].tocsr(),
@@ -678,7 +688,7 @@ class BeamReduction:
     phi: np.ndarray
     force: np.ndarray
     displacement: object
-    slope: object
+    dx_m: float
     rates: np.ndarray
     input_b: np.ndarray
     next_omega: float
@@ -686,6 +696,16 @@ class BeamReduction:
     _solve_T: object
     _static_cells: object
     _modal_static: np.ndarray
+
+    @cached_property
+    def slope(self):
+        """Sparse slope readout dv/dx at the nodes 0 .. N (``fd_slope_matrix``), made on first use."""
+        import scipy.sparse as sp
+
+        from pyactuator.model.beam import fd_slope_matrix
+
+        n = self.displacement.shape[1]
+        return (sp.csr_matrix(fd_slope_matrix(n, self.dx_m)) @ self.displacement).tocsr()
 
     def static(self, op) -> np.ndarray:
         """Residual static response (rows x cells) of the node readout ``op`` (sparse, rows x
@@ -724,7 +744,7 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     from scipy.linalg.lapack import dtbtrs
     from scipy.sparse.linalg import ArpackError, LinearOperator, eigsh
 
-    from pyactuator.model.beam import Beam, fd_slope_matrix
+    from pyactuator.model.beam import Beam
 
     beam = disc.beam
     if type(beam) is not Beam:
@@ -792,6 +812,5 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
             break
         J = max(2 * J, int(np.ceil(1.15 * J * (bound / target) ** (1 / 3.5)))) if np.isfinite(bound) else 2 * J
     disp = sp.vstack([sp.csr_matrix((1, n)), sp.identity(n, format="csr")]).tocsr()
-    slope = (sp.csr_matrix(fd_slope_matrix(n, beam.dx_m)) @ disp).tocsr()
-    return BeamReduction(omega, phi, force, disp, slope, ladder.rates, ladder.b, nxt, bound,
+    return BeamReduction(omega, phi, force, disp, beam.dx_m, ladder.rates, ladder.b, nxt, bound,
                          solve_T, Pbm, force / omega[:, None] ** 2)
