@@ -510,14 +510,16 @@ def _nodal_blocks(circuit):
     e1 = np.array([idx.get(r.n1, -1) for r in res], dtype=np.int64)
     e2 = np.array([idx.get(r.n2, -1) for r in res], dtype=np.int64)
     to_clamp = np.array([[r.n2 == "clamp", r.n1 == "clamp"] for r in res], dtype=bool).reshape(-1, 2)
-    ends, others = np.r_[e1, e2], np.r_[e2, e1]                  # each resistor from both ends
-    gg = np.r_[g, g]
-    on, both = ends >= 0, (ends >= 0) & (others >= 0)
-    rows = np.r_[ends[on], ends[both]]
-    cols = np.r_[ends[on], others[both]]
-    vals = np.r_[gg[on], -gg[both]]
-    clamp = on & np.r_[to_clamp[:, 0], to_clamp[:, 1]]
-    b = np.bincount(ends[clamp], weights=gg[clamp], minlength=len(order))
+    # entries per resistor in the order (e1, e1), (e1, e2), (e2, e2), (e2, e1): the order in which
+    # duplicates are summed, as MNA.from_circuit does (the slow ladder rates rho - nu cancel:
+    # an ulp in G moves them by ~1e-11)
+    rows = np.stack([e1, e1, e2, e2], axis=1)
+    cols = np.stack([e1, e2, e2, e1], axis=1)
+    vals = np.stack([g, -g, g, -g], axis=1)
+    keep = (rows >= 0) & (cols >= 0)
+    rows, cols, vals = rows[keep], cols[keep], vals[keep]
+    clamp = np.r_[(e1 >= 0) & to_clamp[:, 0], (e2 >= 0) & to_clamp[:, 1]]
+    b = np.bincount(np.r_[e1, e2][clamp], weights=np.r_[g, g][clamp], minlength=len(order))
     G = sp.csr_matrix((vals, (rows, cols)), shape=(len(order),) * 2)
     ns = len(state)
     return (state, idx, np.array([caps[n] for n in state]), G[:ns, :ns], G[:ns, ns:].tocsr(),
@@ -568,7 +570,7 @@ def reduced_ladder(disc: Discretisation) -> LadderModes | None:
     apply or the cluster would need more than half the modes (use :func:`full_ladder`).
     """
     import scipy.sparse as sp
-    from scipy.sparse.linalg import ArpackError, LinearOperator, eigsh, splu
+    from scipy.sparse.linalg import ArpackError, eigsh, splu
 
     parts = _nodal_blocks(disc.circuit)
     if parts is None:
@@ -593,15 +595,16 @@ def reduced_ladder(disc: Discretisation) -> LadderModes | None:
                                 [idx[cap.node] for cap in strain])), shape=(disc.cells, ns))
     current = _clamp_current(disc.circuit, idx, ns, solve_aa, G_sa, b_a)
 
-    def compact(x):
-        return sc * (G_sa @ solve_aa(G_as @ (sc * x)))
+    def compact(x):          # (vectors or columns)
+        X = sc[:, None] * x.reshape(ns, -1)
+        return (sc[:, None] * (G_sa @ solve_aa(G_as @ X))).reshape(x.shape)
 
     nu, psi = np.zeros(1), np.zeros((ns, 0))
     J = 0 if na == 0 else min(FIRST_KEPT_MODES, ns)
     while na:
         if 2 * (J + 1) > ns:
             return None
-        op = LinearOperator((ns, ns), matvec=compact, dtype=float)
+        op = _operator(compact, ns)
         try:
             vals, vecs = eigsh(op, k=J + 1, which="LA", v0=beta / np.linalg.norm(beta), tol=0)
         except ArpackError:             # (no convergence: every mode instead)
@@ -629,6 +632,22 @@ def reduced_ladder(disc: Discretisation) -> LadderModes | None:
     factor = cluster_error_factor(lower, rho, count) if h > 0 else 0.0
     return LadderModes(rates, phi, b, charge_map, current, kept=J, nodes=count, factor_s=factor,
                        _perp=(project, sc, float(np.linalg.norm(y[0]))))
+
+
+#: Up to this size the Lanczos operators (:func:`reduced_ladder`, :func:`reduced_beam`) are
+#: formed as dense matrices (one solve with n right-hand sides, then a product per step
+#: instead of sparse solves and products with their per-call overhead).
+DENSE_OPERATOR_MAX = 400
+
+
+def _operator(apply, n: int):
+    """The symmetric operator ``apply`` (vectors of ``n``) for ``eigsh``: a dense matrix (its
+    columns ``apply(e_j)``, all at once) when n <= DENSE_OPERATOR_MAX, else a LinearOperator."""
+    from scipy.sparse.linalg import LinearOperator
+
+    if n <= DENSE_OPERATOR_MAX:
+        return apply(np.eye(n))
+    return LinearOperator((n, n), matvec=apply, dtype=float)
 
 
 def _cluster_count(rho: float, nu_next: float) -> int:
@@ -742,7 +761,7 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     """
     import scipy.sparse as sp
     from scipy.linalg.lapack import dtbtrs
-    from scipy.sparse.linalg import ArpackError, LinearOperator, eigsh
+    from scipy.sparse.linalg import ArpackError, eigsh
 
     from pyactuator.model.beam import Beam
 
@@ -773,8 +792,9 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     Pbm = sp.csr_matrix(beam.cell_to_node) @ sp.csr_matrix(disc.beam_map)     # (nodes, cells)
     WPbm = sp.diags(w) @ Pbm
 
-    def flex(x):
-        return sm * solve_L(solve_T(sm * x) / w) / a
+    def flex(x):             # (vectors or columns)
+        X = x.reshape(n, -1)
+        return (sm[:, None] * solve_L(solve_T(sm[:, None] * X) / w[:, None]) / a).reshape(x.shape)
 
     c = disc.curvature_per_charge
     U = c * (ladder.charge_map @ ladder.phi)                           # (cells, electrical modes)
@@ -791,7 +811,7 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     while True:
         if 2 * (J + 1) > n:
             return None
-        op = LinearOperator((n, n), matvec=flex, dtype=float)
+        op = _operator(flex, n)
         try:
             vals, vecs = eigsh(op, k=J + 1, which="LA", v0=v0 / np.linalg.norm(v0), tol=0)
         except ArpackError:             # (no convergence: every mode instead)
