@@ -352,8 +352,10 @@ class _Segments:
             const += c
         if not tiles.long.size:
             return const.take(tiles.tile, axis=1)
-        real = [k for k, g in enumerate(self.groups) if not np.iscomplexobj(g.lam)]
         n_out, L = self.Cw.shape[0], tiles.offsets.size
+        if n_out > self.lam.size:
+            return self._fast_by_states(tiles, terms, const)
+        real = [k for k, g in enumerate(self.groups) if not np.iscomplexobj(g.lam)]
         chunk = max(1, BLOCK_ELEMENTS // max(1, n_out * (self.lam.size + 2)))
         Y = np.empty((n_out, tiles.tau.size))
         for a in range(0, tiles.long.size, chunk):
@@ -378,6 +380,27 @@ class _Segments:
                 if j.size:
                     Cg = group.Cw[:, None, :] * coef[:, j].T[None, :, :]            # n_out x tiles x modes
                     out[:, rank[j] - a] += _re_matmul(Cg.reshape(-1, Cg.shape[2]), tab).reshape(n_out, j.size, L)
+            lo, hi = tiles.first[sel[0]], tiles.first[sel[-1]] + tiles.size[sel[-1]]
+            Y[:, lo:hi] = out.reshape(n_out, -1).take(tiles.flat[lo:hi] - a * L, axis=1, mode="clip")
+        Y[:, tiles.single] = const.take(tiles.tile[tiles.single], axis=1)
+        return Y
+
+    def _fast_by_states(self, tiles: _Tiles, terms: list, const: np.ndarray) -> np.ndarray:
+        """:meth:`fast_part` for more outputs than modes (fields): the modes' transients at the
+        points of a chunk of tiles (``coef`` times the table, modes x points), then one product
+        with the readout per group, as before the tables but without exponentials per point."""
+        n_out, L = self.Cw.shape[0], tiles.offsets.size
+        chunk = max(1, BLOCK_ELEMENTS // max(1, (self.lam.size + n_out) * L))
+        Y = np.empty((n_out, tiles.tau.size))
+        for a in range(0, tiles.long.size, chunk):
+            sel = tiles.long[a:a + chunk]
+            out = const[:, sel][:, :, None] + self.beta.take(tiles.owner[sel], axis=1)[:, :, None] * tiles.offsets
+            for group, (_, live, coef, tab) in zip(self.groups, terms):
+                rank = tiles.rank[live]
+                j = np.flatnonzero((rank >= a) & (rank < a + sel.size))
+                if j.size:
+                    Z = (coef[:, j][:, :, None] * tab[:, None, :]).reshape(coef.shape[0], -1)
+                    out[:, rank[j] - a] += _re_matmul(group.Cw, Z).reshape(n_out, j.size, L)
             lo, hi = tiles.first[sel[0]], tiles.first[sel[-1]] + tiles.size[sel[-1]]
             Y[:, lo:hi] = out.reshape(n_out, -1).take(tiles.flat[lo:hi] - a * L, axis=1, mode="clip")
         Y[:, tiles.single] = const.take(tiles.tile[tiles.single], axis=1)

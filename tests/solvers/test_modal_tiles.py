@@ -50,3 +50,19 @@ def test_off_grid_points_become_single_tiles():
     # every point lies pos h after its tile's first one, to the grid's rounding
     dev = tiles.tau - tiles.T[tiles.tile] - tiles.offsets[tiles.pos]
     assert np.max(np.abs(dev)) <= modal.TILE_TOL * np.spacing(t[-1])
+
+
+def test_many_outputs_by_states_equal_point_by_point(paper_sheet, monkeypatch):
+    """More outputs than modes (fields) take the states path of the tiles."""
+    wave, t = _grids()["ramps between samples"]
+    solver = NativeSolver(ActuatorModel(paper_sheet).discretise(10))
+    drive = drive_on_grid(wave, t)
+    C, _, _ = solver.output_matrix(["u_V", "i_A", "q_C", "v_m", "vdot_m_s", "tip_displacement_m"])
+    assert C.shape[0] > solver.system._segment_modes().lam.size
+    tiled = solver.system.simulate(drive.grid, drive.V[None, :], C, method="segments",
+                                   tiles=modal.segment_tiles(drive.grid, drive.knots))
+    monkeypatch.setattr(modal, "TILE_MAX", 1)
+    direct = solver.system.simulate(drive.grid, drive.V[None, :], C, method="segments",
+                                    tiles=modal.segment_tiles(drive.grid, drive.knots))
+    peak = np.max(np.abs(direct), axis=1, keepdims=True)
+    assert np.all(np.abs(tiled - direct) <= 2e-14 * peak)
