@@ -66,6 +66,9 @@ BLOCK_ELEMENTS = 1 << 17
 #: (the time grid's own rounding); at most TILE_MAX points per tile (:class:`_Tiles`).
 TILE_TOL = 4
 TILE_MAX = 2048
+#: Tiles are evaluated through the modes' states (fields) for more outputs than modes and
+#: than this (the few signals a fit asks for keep one evaluation whatever else is asked).
+STATES_MIN_OUTPUTS = 64
 
 
 def phi_functions(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -353,7 +356,7 @@ class _Segments:
         if not tiles.long.size:
             return const.take(tiles.tile, axis=1)
         n_out, L = self.Cw.shape[0], tiles.offsets.size
-        if n_out > self.lam.size:
+        if n_out > max(self.lam.size, STATES_MIN_OUTPUTS):
             return self._fast_by_states(tiles, terms, const)
         real = [k for k, g in enumerate(self.groups) if not np.iscomplexobj(g.lam)]
         chunk = max(1, BLOCK_ELEMENTS // max(1, n_out * (self.lam.size + 2)))
@@ -371,15 +374,19 @@ class _Segments:
                 rows.insert(0, self.groups[real[0]].Cw[:, None, :] * coef[:, sel].T[None, :, :])
                 table.insert(0, tab)
             C = np.concatenate([r if r.ndim == 3 else r[:, :, None] for r in rows], axis=2)
-            out = (C.reshape(-1, C.shape[2]) @ np.vstack(table)).reshape(n_out, sel.size, L)
+            table = np.vstack(table)
+            out = np.empty((n_out, sel.size, L))
+            for o in range(n_out):        # (one product per output: its rounding independent of the others)
+                np.matmul(C[o], table, out=out[o])
             for k, (group, (_, live, coef, tab)) in enumerate(zip(self.groups, terms)):
                 if real and k == real[0]:
                     continue
                 rank = tiles.rank[live]
                 j = np.flatnonzero((rank >= a) & (rank < a + sel.size))
                 if j.size:
-                    Cg = group.Cw[:, None, :] * coef[:, j].T[None, :, :]            # n_out x tiles x modes
-                    out[:, rank[j] - a] += _re_matmul(Cg.reshape(-1, Cg.shape[2]), tab).reshape(n_out, j.size, L)
+                    Cj = coef[:, j].T
+                    for o in range(n_out):
+                        out[o, rank[j] - a] += _re_matmul(group.Cw[o] * Cj, tab)
             lo, hi = tiles.first[sel[0]], tiles.first[sel[-1]] + tiles.size[sel[-1]]
             Y[:, lo:hi] = out.reshape(n_out, -1).take(tiles.flat[lo:hi] - a * L, axis=1, mode="clip")
         Y[:, tiles.single] = const.take(tiles.tile[tiles.single], axis=1)

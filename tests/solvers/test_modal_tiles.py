@@ -57,8 +57,8 @@ def test_many_outputs_by_states_equal_point_by_point(paper_sheet, monkeypatch):
     wave, t = _grids()["ramps between samples"]
     solver = NativeSolver(ActuatorModel(paper_sheet).discretise(10))
     drive = drive_on_grid(wave, t)
-    C, _, _ = solver.output_matrix(["u_V", "i_A", "q_C", "v_m", "vdot_m_s", "tip_displacement_m"])
-    assert C.shape[0] > solver.system._segment_modes().lam.size
+    C, _, _ = solver.output_matrix(["u_V", "i_A", "q_C", "state_V", "kappa_1_m", "v_m", "vdot_m_s"])
+    assert C.shape[0] > max(solver.system._segment_modes().lam.size, modal.STATES_MIN_OUTPUTS)
     tiled = solver.system.simulate(drive.grid, drive.V[None, :], C, method="segments",
                                    tiles=modal.segment_tiles(drive.grid, drive.knots))
     monkeypatch.setattr(modal, "TILE_MAX", 1)
