@@ -397,17 +397,23 @@ class _Segments:
         points of a chunk of tiles (``coef`` times the table, modes x points), then one product
         with the readout per group, as before the tables but without exponentials per point."""
         n_out, L = self.Cw.shape[0], tiles.offsets.size
-        chunk = max(1, BLOCK_ELEMENTS // max(1, (self.lam.size + n_out) * L))
+        chunk = max(1, 8 * BLOCK_ELEMENTS // max(1, (self.lam.size + n_out) * L))
         Y = np.empty((n_out, tiles.tau.size))
+        Cws = [(np.ascontiguousarray(g.Cw.real), np.ascontiguousarray(g.Cw.imag) if np.iscomplexobj(g.Cw) else None)
+               for g in self.groups]
         for a in range(0, tiles.long.size, chunk):
             sel = tiles.long[a:a + chunk]
             out = const[:, sel][:, :, None] + self.beta.take(tiles.owner[sel], axis=1)[:, :, None] * tiles.offsets
-            for group, (_, live, coef, tab) in zip(self.groups, terms):
+            for (re, im), (_, live, coef, tab) in zip(Cws, terms):
                 rank = tiles.rank[live]
                 j = np.flatnonzero((rank >= a) & (rank < a + sel.size))
                 if j.size:
                     Z = (coef[:, j][:, :, None] * tab[:, None, :]).reshape(coef.shape[0], -1)
-                    out[:, rank[j] - a] += _re_matmul(group.Cw, Z).reshape(n_out, j.size, L)
+                    part = (re @ Z.real if im is None else re @ Z.real - im @ Z.imag).reshape(n_out, j.size, L)
+                    if j.size == sel.size:
+                        out += part
+                    else:
+                        out[:, rank[j] - a] += part
             lo, hi = tiles.first[sel[0]], tiles.first[sel[-1]] + tiles.size[sel[-1]]
             Y[:, lo:hi] = out.reshape(n_out, -1).take(tiles.flat[lo:hi] - a * L, axis=1, mode="clip")
         Y[:, tiles.single] = const.take(tiles.tile[tiles.single], axis=1)
