@@ -45,6 +45,8 @@ from pyactuator.solvers.modal import (
     cluster_nodes,
     diagonalise_cascade,
     linear_knots,
+    segment_tiles,
+    uses_segments,
 )
 from pyactuator.solvers.solution import Solution
 from pyactuator.solvers.threads import single_blas_thread
@@ -126,6 +128,12 @@ class _Drive:
     idx: np.ndarray
     V: np.ndarray
     knots: np.ndarray
+
+    @cached_property
+    def tiles(self):
+        """The tiles of the segment evaluation on this grid (:func:`segment_tiles`), or None
+        when ``simulate`` steps it recursively; made on first use."""
+        return segment_tiles(self.grid, self.knots) if uses_segments(self.grid.size, self.knots) else None
 
 
 #: The last few drives sampled: a fit or a diagnosis calls ``response`` hundreds of times
@@ -241,7 +249,8 @@ class NativeSolver:
         inner, finish = deflection_readout_plan(self.disc, outputs)
         C, D, slices = self.output_matrix(inner)
         V_out = drive.V.take(drive.idx)
-        Y = self.system.simulate(drive.grid, drive.V[None, :], C, knots=drive.knots).take(drive.idx, axis=1)
+        Y = self.system.simulate(drive.grid, drive.V[None, :], C, knots=drive.knots,
+                                 tiles=drive.tiles).take(drive.idx, axis=1)
         Y += D[:, None] * V_out
         out = finish({n: Y[s] for n, s in zip(inner, slices)})
         out["voltage_V"] = V_out
@@ -320,7 +329,7 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
         Sl = beam_slope_operator(beam)                    # (N+1, DOFs) dv/dx at the nodes
     else:
         omega, phi_m, force_per_kappa = beam_modes.omega, beam_modes.phi, beam_modes.force
-        P, Sl = beam_modes.displacement, beam_modes.slope
+        P, Sl = beam_modes.displacement, None             # (slope readouts built on first use)
     gamma = beam.decay_rate_1_s
     root = np.sqrt(gamma**2 - omega.astype(complex) ** 2)
     crit = np.abs(root) < 1e-9 * np.maximum(omega, 1.0)
@@ -338,15 +347,21 @@ def mechanical_blocks(disc: Discretisation, source: tuple[int, np.ndarray] | Non
         if source is not None:  # (in co-simulation kappa_a = c q is computed from ngspice's q)
             readouts["kappa_1_m"] = _Readout(source[0], c * source[1], np.zeros(n))
     mech = first + len(blocks) - 1
-    Pphi, Sphi = P @ phi_m, Sl @ phi_m
+    Pphi = P @ phi_m
     disp = np.hstack([Pphi, Pphi]).astype(complex)
     vel = np.hstack([Pphi * lp, Pphi * lm])
     nv = Pphi.shape[0]
     readouts["v_m"] = _Readout(mech, disp, np.zeros(nv))
     readouts["vdot_m_s"] = _Readout(mech, vel, np.zeros(nv))
     readouts["tip_displacement_m"] = _Readout(mech, disp[-1:], np.zeros(1))
-    readouts["slope_rad"] = _Readout(mech, np.hstack([Sphi, Sphi]).astype(complex), np.zeros(nv))
-    readouts["slope_rate_rad_s"] = _Readout(mech, np.hstack([Sphi * lp, Sphi * lm]), np.zeros(nv))
+
+    def slope_readout(rate: bool) -> _Readout:
+        Sphi = (beam_modes.slope if Sl is None else Sl) @ phi_m
+        R = np.hstack([Sphi * lp, Sphi * lm]) if rate else np.hstack([Sphi, Sphi]).astype(complex)
+        return _Readout(mech, R, np.zeros(nv))
+
+    for name, rate in (("slope_rad", False), ("slope_rate_rad_s", True)):
+        readouts[name] = slope_readout(rate) if Sl is not None else functools.partial(slope_readout, rate)
     if beam_modes is not None:
         _add_static_corrections(readouts, beam_modes, source, c, tau, lag_index)
     return blocks, readouts
@@ -363,12 +378,13 @@ def _add_static_corrections(readouts: dict, beam_modes: "BeamReduction", source,
     ``dkappa/dt = (c Q z_0 - kappa) / tau``.
     """
     blk, Q = source
-    ops = {"v_m": beam_modes.displacement, "vdot_m_s": beam_modes.displacement,
-           "tip_displacement_m": beam_modes.displacement[-1:], "slope_rad": beam_modes.slope,
-           "slope_rate_rad_s": beam_modes.slope}
+    ops = {"v_m": lambda: beam_modes.displacement, "vdot_m_s": lambda: beam_modes.displacement,
+           "tip_displacement_m": lambda: beam_modes.displacement[-1:], "slope_rad": lambda: beam_modes.slope,
+           "slope_rate_rad_s": lambda: beam_modes.slope}
 
-    def corrected(name: str, base: _Readout) -> _Readout:
-        S = beam_modes.static(ops[name])                               # (rows, cells)
+    def corrected(name: str, base) -> _Readout:
+        base = base() if callable(base) else base
+        S = beam_modes.static(ops[name]())                             # (rows, cells)
         if name in ("vdot_m_s", "slope_rate_rad_s"):
             if tau is not None:
                 return _Readout(base.block, base.R, base.D, ((blk, (c / tau) * (S @ Q)), (lag_index, -S / tau)))
@@ -489,16 +505,21 @@ def _nodal_blocks(circuit):
     state = [n for n in nodes if n in caps]
     order = state + [n for n in nodes if n not in caps]
     idx = {n: i for i, n in enumerate(order)}
-    rows, cols, vals, b = [], [], [], np.zeros(len(order))
-    for r in circuit.resistors:
-        g = 1.0 / r.R_ohm
-        for a, other in ((r.n1, r.n2), (r.n2, r.n1)):
-            if a in idx:
-                rows.append(idx[a]); cols.append(idx[a]); vals.append(g)
-                if other in idx:
-                    rows.append(idx[a]); cols.append(idx[other]); vals.append(-g)
-                elif other == "clamp":
-                    b[idx[a]] += g
+    res = circuit.resistors
+    g = 1.0 / np.array([r.R_ohm for r in res])
+    e1 = np.array([idx.get(r.n1, -1) for r in res], dtype=np.int64)
+    e2 = np.array([idx.get(r.n2, -1) for r in res], dtype=np.int64)
+    to_clamp = np.array([[r.n2 == "clamp", r.n1 == "clamp"] for r in res], dtype=bool).reshape(-1, 2)
+    # entries per resistor in the order (e1, e1), (e1, e2), (e2, e2), (e2, e1): the order in which
+    # duplicates are summed, as MNA.from_circuit does (the slow ladder rates rho - nu cancel:
+    # an ulp in G moves them by ~1e-11)
+    rows = np.stack([e1, e1, e2, e2], axis=1)
+    cols = np.stack([e1, e2, e2, e1], axis=1)
+    vals = np.stack([g, -g, g, -g], axis=1)
+    keep = (rows >= 0) & (cols >= 0)
+    rows, cols, vals = rows[keep], cols[keep], vals[keep]
+    clamp = np.r_[(e1 >= 0) & to_clamp[:, 0], (e2 >= 0) & to_clamp[:, 1]]
+    b = np.bincount(np.r_[e1, e2][clamp], weights=np.r_[g, g][clamp], minlength=len(order))
     G = sp.csr_matrix((vals, (rows, cols)), shape=(len(order),) * 2)
     ns = len(state)
     return (state, idx, np.array([caps[n] for n in state]), G[:ns, :ns], G[:ns, ns:].tocsr(),
@@ -549,7 +570,7 @@ def reduced_ladder(disc: Discretisation) -> LadderModes | None:
     apply or the cluster would need more than half the modes (use :func:`full_ladder`).
     """
     import scipy.sparse as sp
-    from scipy.sparse.linalg import ArpackError, LinearOperator, eigsh, splu
+    from scipy.sparse.linalg import ArpackError, eigsh, splu
 
     parts = _nodal_blocks(disc.circuit)
     if parts is None:
@@ -574,15 +595,16 @@ def reduced_ladder(disc: Discretisation) -> LadderModes | None:
                                 [idx[cap.node] for cap in strain])), shape=(disc.cells, ns))
     current = _clamp_current(disc.circuit, idx, ns, solve_aa, G_sa, b_a)
 
-    def compact(x):
-        return sc * (G_sa @ solve_aa(G_as @ (sc * x)))
+    def compact(x):          # (vectors or columns)
+        X = sc[:, None] * x.reshape(ns, -1)
+        return (sc[:, None] * (G_sa @ solve_aa(G_as @ X))).reshape(x.shape)
 
     nu, psi = np.zeros(1), np.zeros((ns, 0))
     J = 0 if na == 0 else min(FIRST_KEPT_MODES, ns)
     while na:
         if 2 * (J + 1) > ns:
             return None
-        op = LinearOperator((ns, ns), matvec=compact, dtype=float)
+        op = _operator(compact, ns)
         try:
             vals, vecs = eigsh(op, k=J + 1, which="LA", v0=beta / np.linalg.norm(beta), tol=0)
         except ArpackError:             # (no convergence: every mode instead)
@@ -610,6 +632,22 @@ def reduced_ladder(disc: Discretisation) -> LadderModes | None:
     factor = cluster_error_factor(lower, rho, count) if h > 0 else 0.0
     return LadderModes(rates, phi, b, charge_map, current, kept=J, nodes=count, factor_s=factor,
                        _perp=(project, sc, float(np.linalg.norm(y[0]))))
+
+
+#: Up to this size the Lanczos operators (:func:`reduced_ladder`, :func:`reduced_beam`) are
+#: formed as dense matrices (one solve with n right-hand sides, then a product per step
+#: instead of sparse solves and products with their per-call overhead).
+DENSE_OPERATOR_MAX = 400
+
+
+def _operator(apply, n: int):
+    """The symmetric operator ``apply`` (vectors of ``n``) for ``eigsh``: a dense matrix (its
+    columns ``apply(e_j)``, all at once) when n <= DENSE_OPERATOR_MAX, else a LinearOperator."""
+    from scipy.sparse.linalg import LinearOperator
+
+    if n <= DENSE_OPERATOR_MAX:
+        return apply(np.eye(n))
+    return LinearOperator((n, n), matvec=apply, dtype=float)
 
 
 def _cluster_count(rho: float, nu_next: float) -> int:
@@ -669,7 +707,7 @@ class BeamReduction:
     phi: np.ndarray
     force: np.ndarray
     displacement: object
-    slope: object
+    dx_m: float
     rates: np.ndarray
     input_b: np.ndarray
     next_omega: float
@@ -677,6 +715,16 @@ class BeamReduction:
     _solve_T: object
     _static_cells: object
     _modal_static: np.ndarray
+
+    @cached_property
+    def slope(self):
+        """Sparse slope readout dv/dx at the nodes 0 .. N (``fd_slope_matrix``), made on first use."""
+        import scipy.sparse as sp
+
+        from pyactuator.model.beam import fd_slope_matrix
+
+        n = self.displacement.shape[1]
+        return (sp.csr_matrix(fd_slope_matrix(n, self.dx_m)) @ self.displacement).tocsr()
 
     def static(self, op) -> np.ndarray:
         """Residual static response (rows x cells) of the node readout ``op`` (sparse, rows x
@@ -713,9 +761,9 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     """
     import scipy.sparse as sp
     from scipy.linalg.lapack import dtbtrs
-    from scipy.sparse.linalg import ArpackError, LinearOperator, eigsh
+    from scipy.sparse.linalg import ArpackError, eigsh
 
-    from pyactuator.model.beam import Beam, fd_slope_matrix
+    from pyactuator.model.beam import Beam
 
     beam = disc.beam
     if type(beam) is not Beam:
@@ -744,8 +792,9 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     Pbm = sp.csr_matrix(disc.node_curvature_map)                              # (nodes, cells)
     WPbm = sp.diags(w) @ Pbm
 
-    def flex(x):
-        return sm * solve_L(solve_T(sm * x) / w) / a
+    def flex(x):             # (vectors or columns)
+        X = x.reshape(n, -1)
+        return (sm[:, None] * solve_L(solve_T(sm[:, None] * X) / w[:, None]) / a).reshape(x.shape)
 
     c = disc.curvature_per_charge
     U = c * (ladder.charge_map @ ladder.phi)                           # (cells, electrical modes)
@@ -762,7 +811,7 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
     while True:
         if 2 * (J + 1) > n:
             return None
-        op = LinearOperator((n, n), matvec=flex, dtype=float)
+        op = _operator(flex, n)
         try:
             vals, vecs = eigsh(op, k=J + 1, which="LA", v0=v0 / np.linalg.norm(v0), tol=0)
         except ArpackError:             # (no convergence: every mode instead)
@@ -783,6 +832,5 @@ def reduced_beam(disc: Discretisation, ladder: LadderModes) -> BeamReduction | N
             break
         J = max(2 * J, int(np.ceil(1.15 * J * (bound / target) ** (1 / 3.5)))) if np.isfinite(bound) else 2 * J
     disp = sp.vstack([sp.csr_matrix((1, n)), sp.identity(n, format="csr")]).tocsr()
-    slope = (sp.csr_matrix(fd_slope_matrix(n, beam.dx_m)) @ disp).tocsr()
-    return BeamReduction(omega, phi, force, disp, slope, ladder.rates, ladder.b, nxt, bound,
+    return BeamReduction(omega, phi, force, disp, beam.dx_m, ladder.rates, ladder.b, nxt, bound,
                          solve_T, Pbm, force / omega[:, None] ** 2)
