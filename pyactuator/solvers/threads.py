@@ -22,6 +22,7 @@ def _controller():
     (about 14 ms), which a fit that builds a solver per evaluation cannot afford."""
     global _CONTROLLER
     if _CONTROLLER is None:
+        import scipy.linalg  # noqa: F401  scipy's own OpenBLAS must be loaded to be seen and limited
         from threadpoolctl import ThreadpoolController
 
         _CONTROLLER = ThreadpoolController()
