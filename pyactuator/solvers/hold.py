@@ -22,6 +22,7 @@ recurrence ``phi_{k+1} = (phi_k - 1/k!) / s`` otherwise (relative error a few ep
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -49,13 +50,19 @@ def phi_table(s: np.ndarray, k_max: int = 4) -> np.ndarray:
     for k in range(1, k_max + 1):
         out[k] = (out[k - 1] - 1.0 / math.factorial(k - 1)) / sb
     if small.any():
-        ss = s[small]
-        for k in range(1, k_max + 1):
-            acc = np.full(ss.shape, 1.0 / math.factorial(k + PHI_SERIES_TERMS - 1), dtype=complex)
-            for j in range(PHI_SERIES_TERMS - 2, -1, -1):       # Horner: sum_j s^j / (j + k)!
-                acc = acc * ss + 1.0 / math.factorial(j + k)
-            out[k][small] = acc
+        ss = s[small][None, :]
+        coef = _series_coefficients(k_max)                       # (terms, k_max): 1 / (j + k)!
+        acc = np.broadcast_to(coef[-1][:, None], (k_max, ss.size)).astype(complex)
+        for j in range(PHI_SERIES_TERMS - 2, -1, -1):           # Horner, every k at once
+            acc = acc * ss + coef[j][:, None]
+        out[1:, small] = acc
     return out
+
+
+@functools.lru_cache(maxsize=None)
+def _series_coefficients(k_max: int) -> np.ndarray:
+    """(PHI_SERIES_TERMS, k_max) table of 1 / (j + k)!, j = 0 .., k = 1 .. k_max."""
+    return np.array([[1.0 / math.factorial(j + k) for k in range(1, k_max + 1)] for j in range(PHI_SERIES_TERMS)])
 
 
 def hermite_weights(s: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -95,16 +102,30 @@ def hermite_response(system, t: np.ndarray, u: np.ndarray, du: np.ndarray, C: np
     for sel, real in ((np.flatnonzero(is_real), True), (np.flatnonzero(~is_real), False)):
         if sel.size == 0:
             continue
-        p, w00, w10, w01, w11 = (c[:, inv] for c in hermite_weights(lam[sel, None] * h[None, first]))
-        Bs = B[sel]
-        X, dX = _modal_input(Bs, u, real), _modal_input(Bs, du, real)
+        hc = h[first]
+        p, w00, w10, w01, w11 = hermite_weights(lam[sel, None] * hc[None, :])
+        weights = (hc * w00, hc * w01, hc * hc * w10, hc * hc * w11)    # per class of steps
         if real:
-            p, w00, w10, w01, w11 = p.real, w00.real, w10.real, w01.real, w11.real
-        f = h * (w00 * X[:, :-1] + w01 * X[:, 1:]) + h * h * (w10 * dX[:, :-1] + w11 * dX[:, 1:])
+            p, weights = p.real, tuple(w.real for w in weights)
+        p = np.take(p, inv, axis=1)
+        f = _step_input(weights, inv, B[sel], u, du, real)
         Z = np.zeros((sel.size, t.size), dtype=f.dtype)
         Z[:, 1:] = _affine_scan(p, f)
         out += _re_matmul(Cw[:, sel], Z)
     return out
+
+
+def _step_input(weights: tuple, inv: np.ndarray, B: np.ndarray, u: np.ndarray, du: np.ndarray,
+                real: bool) -> np.ndarray:
+    """f_n = h (w00 x_n + w01 x_{n+1}) + h^2 (w10 x'_n + w11 x'_{n+1}) (modes x steps), x = B u;
+    ``weights`` are the four h-scaled weights per class of steps, ``inv`` each step's class.
+    For one input the real input samples multiply the weights and B comes last."""
+    a00, a01, a10, a11 = (np.take(w, inv, axis=1) for w in weights)
+    if u.shape[0] == 1:
+        g = a00 * u[0, :-1] + a01 * u[0, 1:] + a10 * du[0, :-1] + a11 * du[0, 1:]
+        return (B.real if real else B)[:, :1] * g
+    X, dX = _modal_input(B, u, real), _modal_input(B, du, real)
+    return a00 * X[:, :-1] + a01 * X[:, 1:] + a10 * dX[:, :-1] + a11 * dX[:, 1:]
 
 
 def _modal_input(B: np.ndarray, u: np.ndarray, real: bool) -> np.ndarray:

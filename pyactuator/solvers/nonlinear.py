@@ -442,17 +442,22 @@ class ScalarPlateau:
     """
 
     def __init__(self, system: ElectricalSystem, V: float, t0: float, v0: float):
-        from numpy.polynomial import polynomial as P
-
         self.system, self.t0, self.v0 = system, float(t0), float(v0)
         a, c = float(system.A[0, 0]), float(system.B[0]) * float(V)
-        N = np.r_[1.0, system.Pc[0] / system.C_s[0]]
-        self.Q, rem = P.polydiv(N, np.array([c, a]))
-        self.r = float(rem[0]) if np.size(rem) else 0.0
-        self.Qint = P.polyint(self.Q)
         self.a, self.v_eq = a, -c / a
+        N = [1.0] + [float(x) for x in system.Pc[0] / system.C_s[0]]     # N(v) = sum N[k] v^k
+        # synthetic division by D = a (v - v_eq): N = Q D + r, Q[k] from the top down
+        Q = [0.0] * max(len(N) - 1, 1)
+        carry = 0.0
+        for k in range(len(N) - 1, 0, -1):
+            carry = N[k] + carry * self.v_eq if k < len(N) - 1 else N[k]
+            Q[k - 1] = carry / a
+        self.r = N[0] + (carry * self.v_eq if len(N) > 1 else 0.0)          # N(v_eq)
+        self.Q = Q
+        self.Qint = [0.0] + [q / (k + 1) for k, q in enumerate(Q)]
         self.rate = a / self.r if self.r != 0 else -np.inf     # dy/dt of the linear solution
-        self.Qint0 = float(P.polyval(self.v0, self.Qint))
+        self.Qint0 = float(_horner(self.Qint, self.v0))
+        self._solved: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def applies(cls, system: ElectricalSystem) -> bool:
@@ -461,27 +466,36 @@ class ScalarPlateau:
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
         """Node voltage (1, len(t)) [V] at the times ``t`` >= t0 [s]."""
-        from numpy.polynomial import polynomial as P
-
         tau = np.asarray(t, dtype=float) - self.t0
         dv0 = self.v0 - self.v_eq
         if dv0 == 0.0 or not np.isfinite(self.rate):
             return np.full((1, tau.size), self.v0)
-        y = self.rate * tau
-        scale = 1.0 + np.abs(y)
+        # start: the times already solved, interpolated (y is nearly linear in t), else linear
+        y = np.interp(tau, *self._solved) if self._solved is not None else self.rate * tau
+        scale = 1.0 + np.abs(self.rate * tau)
         for _ in range(SCALAR_NEWTON_ITERATIONS):
             v = self.v_eq + dv0 * np.exp(y)
-            F = P.polyval(v, self.Qint) - self.Qint0 + y / self.rate - tau
-            dF = P.polyval(v, self.Q) * (v - self.v_eq) + 1.0 / self.rate
+            F = _horner(self.Qint, v) - self.Qint0 + y / self.rate - tau
+            dF = _horner(self.Q, v) * (v - self.v_eq) + 1.0 / self.rate
             step = F / dF
             y = np.minimum(y - step, 0.0)
-            if np.max(np.abs(step) / scale) < 1e-15:
+            if np.max(np.abs(step) / scale) < 1e-8:     # quadratic: this step left < 1e-16
                 break
+        order = np.argsort(tau)
+        self._solved = (tau[order], y[order])
         v = self.v_eq + dv0 * np.exp(y)
         C = self.system.capacitance(v)
         if C.min() <= 0:
             self.system.check_capacitance(C[[int(np.argmin(C))]], v[[int(np.argmin(C))]])
         return v[None, :]
+
+
+def _horner(coefficients: list[float], v):
+    """sum_k coefficients[k] v^k (v a number or an array)."""
+    acc = coefficients[-1]
+    for c in coefficients[-2::-1]:
+        acc = acc * v + c
+    return acc
 
 
 #: Newton iterations at most of :class:`ScalarPlateau` (quadratic convergence: 3-5 suffice).
@@ -818,7 +832,7 @@ class NonlinearSolver:
             level = drive.constant(a, b) if scalar else None
             if level is not None:           # one node, constant drive: the closed form
                 dense = ScalarPlateau(sys_, level, a, float(u[0]))
-                end, st, steps = dense(np.array([b]))[:, 0], {"plateaus": 1}, np.zeros(0)
+                end, st, steps = None, {"plateaus": 1}, np.zeros(0)        # end: the grid's last value
             elif colloc:
                 pieces, st, h0 = collocate(sys_, seg_v, a, b, u, self.rtol, atol_c, min(h0, h_first))
                 if st.pop("first_rejected"):      # the next plateau starts as this one did (periodic drives)
@@ -833,7 +847,8 @@ class NonlinearSolver:
                 ug = dense(tg)
             else:
                 tg, ug = self._hermite_points(dense, seg_v, np.union1d(knots, steps), tol)
-            ug[:, -1] = end
+            if end is not None:
+                ug[:, -1] = end
             u = ug[:, -1].copy()
             times.append(tg)
             values.append(ug)
@@ -871,17 +886,21 @@ class NonlinearSolver:
         An interval is halved while the Hermite interpolant of the charges (values and rates
         at its ends) misses the integrator's dense output at its midpoint by more than
         ``tol`` [C] (the midpoint is where the Hermite error h^4 |d^4q/dt^4| / 384 peaks)."""
-        U = dense(tg)
+        both = np.empty(2 * tg.size - 1)             # one (sorted) call for the points and midpoints
+        both[0::2], both[1::2] = tg, 0.5 * (tg[:-1] + tg[1:])
+        mid = both[1::2]
+        values = dense(both)
+        U, Um = values[:, 0::2], values[:, 1::2]
         for _ in range(HERMITE_MAX_HALVINGS):
             q, dq = self._lumped_charges_and_rates(U, seg_v(tg))
-            mid = 0.5 * (tg[:-1] + tg[1:])
-            Um = dense(mid)
             miss = np.abs(self._lumped_charges(Um) - hermite_midpoint(q, dq, tg))
             bad = np.flatnonzero(np.any(miss > tol[:, None], axis=0))
             if bad.size == 0:
                 break
             tg = np.insert(tg, bad + 1, mid[bad])
             U = np.insert(U, bad + 1, Um[:, bad], axis=1)
+            mid = 0.5 * (tg[:-1] + tg[1:])
+            Um = dense(mid)
         return tg[1:], U[:, 1:]
 
     def _lumped_charges(self, U: np.ndarray) -> np.ndarray:
