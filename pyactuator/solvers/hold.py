@@ -120,12 +120,33 @@ def _step_input(weights: tuple, inv: np.ndarray, B: np.ndarray, u: np.ndarray, d
     """f_n = h (w00 x_n + w01 x_{n+1}) + h^2 (w10 x'_n + w11 x'_{n+1}) (modes x steps), x = B u;
     ``weights`` are the four h-scaled weights per class of steps, ``inv`` each step's class.
     For one input the real input samples multiply the weights and B comes last."""
+    if u.shape[0] == 1 and inv.max() < MATMUL_MAX_CLASSES:
+        # sum over classes c of weights[:, c] x (samples where the step is of class c): one product
+        classes = int(inv.max()) + 1
+        samples = np.zeros((4, classes, inv.size))
+        cols = np.arange(inv.size)
+        for row, x in enumerate((u[0, :-1], u[0, 1:], du[0, :-1], du[0, 1:])):
+            samples[row, inv, cols] = x
+        W = np.concatenate(weights, axis=1)                            # (modes, 4 classes)
+        g = _product(W, samples.reshape(4 * classes, inv.size))
+        return (B.real if real else B)[:, :1] * g
     a00, a01, a10, a11 = (np.take(w, inv, axis=1) for w in weights)
     if u.shape[0] == 1:
         g = a00 * u[0, :-1] + a01 * u[0, 1:] + a10 * du[0, :-1] + a11 * du[0, 1:]
         return (B.real if real else B)[:, :1] * g
     X, dX = _modal_input(B, u, real), _modal_input(B, du, real)
     return a00 * X[:, :-1] + a01 * X[:, 1:] + a10 * dX[:, :-1] + a11 * dX[:, 1:]
+
+
+#: Up to this many classes of steps the Hermite step input is one matrix product.
+MATMUL_MAX_CLASSES = 16
+
+
+def _product(W: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """W @ X for a real X, with real BLAS products when W is complex."""
+    if np.iscomplexobj(W):
+        return (W.real @ X) + 1j * (W.imag @ X)
+    return W @ X
 
 
 def _modal_input(B: np.ndarray, u: np.ndarray, real: bool) -> np.ndarray:

@@ -221,8 +221,11 @@ def _group_rows(F: np.ndarray) -> np.ndarray:
     """Labels 0, 1, ... of the distinct rows of ``F`` after rounding to integers.
 
     A value that rounding splits wrongly (it sits on a rounding boundary) only makes the
-    partition finer, which stays exact."""
-    return np.unique(np.round(F), axis=0, return_inverse=True)[1].reshape(-1)
+    partition finer, which stays exact.  Labels follow the rows' lexicographic order, as
+    ``np.unique(axis=0)`` numbers them (a dictionary of row tuples: cheaper for small F)."""
+    rows = [tuple(r) for r in np.round(F).tolist()]
+    rank = {row: k for k, row in enumerate(sorted(set(rows)))}
+    return np.array([rank[row] for row in rows], dtype=np.intp)
 
 
 def node_lumping(system: ElectricalSystem, rtol: float = LUMP_RTOL) -> np.ndarray:
@@ -490,6 +493,51 @@ class ScalarPlateau:
         return v[None, :]
 
 
+class ShortRamp:
+    """One lumped node over a drive segment much shorter than its time constant (a switching
+    ramp): the linearised solution, exact for the linearised equation,
+
+        v(tau) = v0 + tau phi1(J tau) g0 + tau^2 phi2(J tau) g_V s,
+
+    g0 = dv/dt at the start, J = d(dv/dt)/dv there, g_V = d(dv/dt)/dV and s the drive's slope
+    [V/s].  Used when the ramp's length h has h |J| <= SHORT_RAMP_JH and the node moves by at
+    most ``rtol`` of the drive over it: the terms left out are products of these two small
+    quantities (h |J| times the node's change, times the relative change of C(v)), below
+    1e-5 rtol of the drive."""
+
+    def __init__(self, a: float, v0: float, g0: float, J: float, gV_s: float):
+        self.a, self.v0, self.g0, self.J, self.gV_s = a, v0, g0, J, gV_s
+
+    @classmethod
+    def make(cls, system: ElectricalSystem, V, a: float, b: float, u: np.ndarray, rtol: float):
+        """The linearised ramp on [a, b] [s] from ``u`` (1,), or None when it does not apply."""
+        h = b - a
+        v0 = float(u[0])
+        Va, Vb = float(V(a)), float(V(b))
+        J = float(system.jacobian(a, u, Va)[0, 0])
+        if not h * abs(J) <= SHORT_RAMP_JH:
+            return None
+        g0 = float(system.rhs(a, u, Va)[0])
+        gV = float(system.B[0] * system.C_s[0] / system.capacitance(u)[0])
+        ramp = cls(a, v0, g0, J, gV * (Vb - Va) / h)
+        scale = max(abs(Va), abs(Vb), abs(v0), 1e-3)
+        if not abs(ramp(np.array([b]))[0, 0] - v0) <= rtol * scale:
+            return None
+        return ramp
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        """Node voltage (1, len(t)) [V] at the times ``t`` in the segment [s]."""
+        from pyactuator.solvers.modal import phi_functions
+
+        tau = np.asarray(t, dtype=float) - self.a
+        phi1, phi2 = phi_functions(self.J * tau)
+        return (self.v0 + tau * phi1.real * self.g0 + tau * tau * phi2.real * self.gV_s)[None, :]
+
+
+#: A drive segment is a short ramp for :class:`ShortRamp` when its length times |J| is below this.
+SHORT_RAMP_JH = 1e-5
+
+
 def _horner(coefficients: list[float], v):
     """sum_k coefficients[k] v^k (v a number or an array)."""
     acc = coefficients[-1]
@@ -642,6 +690,9 @@ class NonlinearSolver:
         scale = LUMP_RTOL * max(float(np.max(np.abs(rows))), 1e-300)
         cells = _group_rows(rows / scale)
         self._cell_rep = np.array([int(np.flatnonzero(cells == a)[0]) for a in range(cells.max() + 1)])
+        rep = self._cell_rep       # the representative cells' charge maps on the lumped voltages
+        self._S_lumped = self.S[rep] @ self.lump
+        self._Pq_lumped = [Pq[rep] @ self.lump for Pq in self.Pq]
         m = self._mech
         self._mech_lumped = ModalSystem(m.lam, m.B @ _one_hot(cells), m.Y, m.offsets)
 
@@ -830,9 +881,12 @@ class NonlinearSolver:
             seg_v = drive.segment(a, b)
             knots = np.r_[a, drive.knots(t_s, a, b), b]
             level = drive.constant(a, b) if scalar else None
+            short = ShortRamp.make(sys_, seg_v, a, b, u, self.rtol) if scalar and level is None else None
             if level is not None:           # one node, constant drive: the closed form
                 dense = ScalarPlateau(sys_, level, a, float(u[0]))
                 end, st, steps = None, {"plateaus": 1}, np.zeros(0)        # end: the grid's last value
+            elif short is not None:         # one node, a switching ramp far shorter than the circuit
+                dense, end, st, steps = short, None, {"short_ramps": 1}, np.zeros(0)
             elif colloc:
                 pieces, st, h0 = collocate(sys_, seg_v, a, b, u, self.rtol, atol_c, min(h0, h_first))
                 if st.pop("first_rejected"):      # the next plateau starts as this one did (periodic drives)
@@ -906,24 +960,20 @@ class NonlinearSolver:
     def _lumped_charges(self, U: np.ndarray) -> np.ndarray:
         """Strain charges [C] of the representative cells (one per cell class) from the lumped
         voltages ``U`` (classes, T) [V]: S v + sum_k Pq[k-1] v^(k+1) with v = lump @ U."""
-        rep = self._cell_rep
-        q = (self.S[rep] @ self.lump) @ U
+        q = self._S_lumped @ U
         p = U
-        for k in range(self.K):
+        for P in self._Pq_lumped:
             p = p * U
-            q += (self.Pq[k][rep] @ self.lump) @ p
+            q += P @ p
         return q
 
     def _lumped_charges_and_rates(self, U: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(charges [C], their rates [C/s]) of the representative cells from the lumped
         voltages ``U`` (classes, T) [V] with the drive ``V`` (T,) [V] there: dq/dt = dq/dU dU/dt."""
-        rep = self._cell_rep
         dU = self.circuit.rhs_many(U, np.broadcast_to(np.asarray(V, dtype=float), U.shape[1:]))
-        S = self.S[rep] @ self.lump
-        q, dq = S @ U, S @ dU
+        q, dq = self._S_lumped @ U, self._S_lumped @ dU
         p = U
-        for k in range(self.K):
-            P = self.Pq[k][rep] @ self.lump
+        for k, P in enumerate(self._Pq_lumped):
             dq += (k + 2) * (P @ (p * dU))
             p = p * U
             q += P @ p

@@ -98,6 +98,29 @@ def test_scalar_plateau_closed_form_matches_an_explicit_integrator():
     assert np.max(np.abs(ScalarPlateau(system, V, 1.0, -1.2)(t)[0] - ref)) < 6e-12
 
 
+def test_short_ramp_matches_collocation():
+    """A 1 us switching ramp from -1.5 V to 1.5 V on one node with C(v) = C_s (1 + 0.3 v^2): the
+    linearised solution against 8-stage collocation at rtol 1e-10: 1.3e-13 V, the second-order
+    terms it leaves out (the node moves by 6.8e-7 V over the ramp; the bound is 1e-5 rtol x 1.5 V
+    = 1.5e-11 V at rtol 1e-6); a 1 ms
+    ramp is refused (h |J| = 7.7e-4 > 1e-5)."""
+    from pyactuator.solvers.nonlinear import ElectricalSystem, ShortRamp, collocate, dense_values
+
+    Cs, R = 2e-3, 650.0
+    system = ElectricalSystem(np.array([[-1 / (R * Cs)]]), np.array([1 / (R * Cs)]), np.array([Cs]),
+                              np.array([[0.0, 0.3 * Cs]]), ["c0"])
+    a, b, u = 5.0, 5.0 + 1e-6, np.array([-1.4])
+
+    def V(t):
+        return -1.5 + 3.0 * (np.asarray(t) - a) / (b - a)
+
+    ramp = ShortRamp.make(system, V, a, b, u, 1e-6)
+    pieces, _, _ = collocate(system, V, a, b, u, 1e-10, np.array([1e-12]), 1e-6)
+    t = np.linspace(a, b, 9)
+    assert np.max(np.abs(ramp(t) - dense_values(pieces, t))) < 1.5e-12
+    assert ShortRamp.make(system, V, a, a + 1e-3, u, 1e-6) is None
+
+
 def test_one_cell_shortcut_is_exact(beta_params):
     disc = ActuatorModel(beta_params, ["nonlinear_capacitance", "strain_lag"]).discretise(6)
     wave, t = square_drive(1.5, 2.0, 4.0), time_grid(4.0, 1e-2)
