@@ -63,6 +63,7 @@ modal solver to about 1e-7 of the peak).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -270,6 +271,9 @@ class _Collocation:
     w: np.ndarray
     L_test: np.ndarray
     D_test: np.ndarray
+    lam: np.ndarray | None = None
+    T: np.ndarray | None = None
+    T_inv: np.ndarray | None = None
 
     @classmethod
     def make(cls, s: int) -> "_Collocation":
@@ -289,7 +293,8 @@ class _Collocation:
         coef2 = np.linalg.inv(x[:, None] ** k2[None, :])
         L_test = (tt[:, None] ** k2[None, :]) @ coef2
         D_test = (k2[None, 1:] * tt[:, None] ** (k2[None, 1:] - 1)) @ coef2[1:]
-        return cls(s, c, A, x, w, L_test, D_test)
+        lam, T = np.linalg.eig(A)                   # A = T diag(lam) T^-1: decouples the stages
+        return cls(s, c, A, x, w, L_test, D_test, lam, T, np.linalg.inv(T))
 
     def basis(self, tau: np.ndarray) -> np.ndarray:
         """(len(tau), s + 1) Lagrange basis of the dense output at unit times ``tau`` in [0, 1]."""
@@ -380,11 +385,10 @@ def _extrapolate(piece: _Piece, t: np.ndarray, tab: _Collocation) -> np.ndarray:
 def _newton(system, V, t, h, y, J, tab, rtol, atol, I, stats, guess=None) -> tuple[np.ndarray, bool]:
     """Stage values Y (n, s) of one collocation step by simplified Newton (Jacobian J at t),
     from ``guess`` (n, s) or an explicit Euler predictor."""
-    n, s = y.size, tab.s
+    s = tab.s
     tc = t + h * tab.c
     Vc = V(tc)
-    M = I - h * (tab.A * J[0, 0] if n == 1 else np.einsum("ij,kl->ikjl", tab.A, J).reshape(n * s, n * s))
-    inv = np.linalg.inv(M)
+    solve = _newton_solver(h, J, tab, I)
     stats["nlu"] += 1
     if guess is None or not np.all(np.isfinite(guess)):
         guess = y[:, None] + h * system.rhs(t, y, Vc[0])[:, None] * tab.c[None, :]
@@ -394,13 +398,29 @@ def _newton(system, V, t, h, y, J, tab, rtol, atol, I, stats, guess=None) -> tup
         F = system.rhs_many(Y, Vc)
         stats["nfev"] += s
         R = Y - y[:, None] - h * F @ tab.A.T
-        dY = -(inv @ R.T.reshape(-1)).reshape(s, n).T
+        dY = -solve(R)
         Y = Y + dY
-        if not np.all(np.isfinite(Y)):
+        w = (dY / scale).ravel()
+        norm2 = float(w @ w) / w.size
+        if not math.isfinite(norm2):                 # an inf or nan in the update
             return Y, False
-        if np.sqrt(np.mean((dY / scale) ** 2)) < 1e-3:
+        if norm2 < 1e-6:                             # RMS scaled update below 1e-3
             return Y, True
     return Y, False
+
+
+def _newton_solver(h: float, J: np.ndarray, tab: _Collocation, I: np.ndarray):
+    """R (n, s) -> (I - h A (x) J)^-1 R for the collocation's Newton steps.
+
+    One node: the s x s matrix inverted.  Several: with A = T diag(lam) T^-1 the system
+    splits into the s complex n x n systems (I - h lam_i J) (one batched inverse), instead of
+    one real ns x ns inverse (80 x 80 for 10 nodes: ~30x the arithmetic)."""
+    n = J.shape[0]
+    if n == 1:
+        inv = np.linalg.inv(I - h * tab.A * J[0, 0])
+        return lambda R: (inv @ R.T).T
+    Minv = np.linalg.inv(np.eye(n)[None, :, :] - (h * tab.lam)[:, None, None] * J[None, :, :])
+    return lambda R: (tab.T @ np.einsum("ijk,ik->ij", Minv, tab.T_inv @ R.T)).real.T
 
 
 def _defect(system, V, t, h, y, Y, J, tab, rtol, atol, stats) -> float:
