@@ -14,15 +14,15 @@ skipped for N >= 100 (it takes longer than the rest of the benchmark together). 
 is measured with tracemalloc (numpy allocations) for the native outputs-only run.
 
 ``bench_nonlinear_fit`` (issue 12 item 3): the non-linear-capacitance candidate of a
-diagnosis, ``response(wave, t, [current, tip])`` with FIT_NONLINEAR_OPTIONS on a 31 s record
-at 100 Hz (3101 samples) with a square drive of 6 steps (1 us ramps), N = 10, without and
-with sheet resistance; error against the full physical integration (circuit + beam,
-mechanics="ivp") at rtol 1e-10, as a fraction of each output's peak. Before this path
-(scipy Radau on every node, restarted per window, charges on every integrator step),
-measured in one run next to it on a loaded 2-core machine (the s1_control record): without
-sheet resistance 297 ms -> 36 ms (8.4x; 490 -> 91 ms, 5.4x, under heavier load), with 20
-ohm/sq 295 ms -> 63 ms (4.7x; 535 -> 144 ms); error against rtol 1e-10 from 2e-7 to 3e-8
-of the peak (2e-7 with sheet resistance).
+diagnosis as a fit evaluates it (a new solver and ``response(wave, t, [current, tip])`` with
+FIT_NONLINEAR_OPTIONS) on a 31 s record at 100 Hz (3101 samples) with a square drive of 6
+steps (1 us ramps), N = 10, without and with sheet resistance, next to the linear model's
+evaluation on the same drive (interleaved, best of 20); error against the full physical
+integration (circuit + beam, mechanics="ivp") at rtol 1e-10, as a fraction of each output's
+peak.  History (quiet 2-core machine): scipy Radau on every node 297 ms; the collocated
+circuit alone 36 ms (2.1e-8 error without, 2e-7 with sheet resistance); with the Hermite
+hold, the plateaus' closed form and the linearised switching ramps (this session) 7.5-8 ms
+against the linear evaluation's 1.6-1.7 ms (4.6x), error 1.8e-10.
 
 ``bench_fit_response`` (issue 12, linear fits): a new NativeSolver plus one response per
 evaluation on the same record-like drive, N = 10, with the segment evaluation of
@@ -99,24 +99,33 @@ def square_drive(amplitude_V: float, half_period_s: float, duration_s: float, ra
 
 
 def bench_nonlinear_fit() -> None:
-    """Time per call of the non-linear-capacitance candidate's response and its error."""
-    from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
+    """Time per evaluation of the non-linear-capacitance candidate (solver construction and
+    one response, as a fit evaluation does) against the linear model's on the same drive,
+    and its error against the full integration (issue 12 item 3 target: within 5x)."""
+    from pyactuator.solvers import FIT_NONLINEAR_OPTIONS, make_solver
     from pyactuator.solvers.nonlinear import NonlinearSolver
 
     wave, t = square_drive(1.5, 5.0, 31.0), time_grid(31.0, 1e-2)
     names = ["current_A", "tip_displacement_m"]
-    print(f"\nnon-linear candidate (31 s at 100 Hz, 6 steps, N = 10, FIT_NONLINEAR_OPTIONS)\n"
-          f"{'sheet ohm/sq':>12s} {'response':>10s} {'lumped states':>14s} {'steps':>6s} {'error / peak':>13s}")
+    print(f"\nnon-linear candidate (31 s at 100 Hz, 6 steps, N = 10, FIT_NONLINEAR_OPTIONS): construction + response\n"
+          f"{'sheet ohm/sq':>12s} {'non-linear':>11s} {'linear':>8s} {'ratio':>6s} {'lumped states':>14s} "
+          f"{'steps':>6s} {'grid':>6s} {'error / peak':>13s}")
     for sheet in (0.0, 20.0):
         p = preset("paper-9375x2000x200").replace(sheet_resistance_ohm_sq=sheet)
-        disc = ActuatorModel(p, ["nonlinear_capacitance"]).discretise(10)
-        solver = NonlinearSolver(disc, **FIT_NONLINEAR_OPTIONS)
-        solver.response(wave, t, names)
-        dt, out = timed(lambda: solver.response(wave, t, names), repeat=5)
-        ref = NonlinearSolver(disc, mechanics="ivp", rtol=1e-10).response(wave, t, names)
-        err = max(float(np.max(np.abs(out[n] - ref[n])) / np.max(np.abs(ref[n]))) for n in names)
-        st = solver.last_stats
-        print(f"{sheet:12.0f} {dt * 1e3:8.1f}ms {st['lumped_states']:14d} {st['steps']:6d} {err:13.2e}", flush=True)
+        nl_model, lin_model = ActuatorModel(p, ["nonlinear_capacitance"]), ActuatorModel(p)
+        best = {"nl": np.inf, "lin": np.inf}
+        for _ in range(20):                    # interleaved, best of 20
+            for key, model, opts in (("nl", nl_model, FIT_NONLINEAR_OPTIONS), ("lin", lin_model, None)):
+                t0 = time.perf_counter()
+                solver = make_solver(model, 10, "centred", options=opts)
+                out = solver.response(wave, t, names)
+                best[key] = min(best[key], time.perf_counter() - t0)
+                if key == "nl":
+                    st, nl_out = solver.last_stats, out
+        ref = NonlinearSolver(nl_model.discretise(10), mechanics="ivp", rtol=1e-10).response(wave, t, names)
+        err = max(float(np.max(np.abs(nl_out[n] - ref[n])) / np.max(np.abs(ref[n]))) for n in names)
+        print(f"{sheet:12.0f} {best['nl'] * 1e3:9.2f}ms {best['lin'] * 1e3:6.2f}ms {best['nl'] / best['lin']:5.1f}x "
+              f"{st['lumped_states']:14d} {st['steps']:6d} {st['grid_points']:6d} {err:13.2e}", flush=True)
 
 
 FIT_EFFECTS = ((), ("strain_lag",), ("ion_diffusion",), ("surface_resistance",))
