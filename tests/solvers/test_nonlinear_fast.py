@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pyactuator.model.actuator import ActuatorModel
+from pyactuator.model.parameters import preset
 from pyactuator.model.waveforms import PiecewiseLinear
 from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
 from pyactuator.solvers.native import time_grid
@@ -29,6 +30,20 @@ def square_drive(amplitude_V: float, half_period_s: float, duration_s: float, ra
 def peak_errors(a: dict, b: dict) -> dict:
     """Largest deviation of each output as a fraction of the reference's peak."""
     return {n: float(np.max(np.abs(a[n] - b[n])) / np.max(np.abs(b[n]))) for n in NAMES}
+
+
+_REFERENCES: dict = {}
+
+
+def _full_integration(sheet: float) -> dict:
+    """The full state vector (circuit + beam) at rtol 1e-10 on the 6 s square drive, once per
+    sheet resistance (shared by the tests that compare against it)."""
+    if sheet not in _REFERENCES:
+        params = preset("paper-9375x2000x200").with_effect_parameters("nonlinear_capacitance", beta_1_V2=0.3)
+        disc = ActuatorModel(params.replace(sheet_resistance_ohm_sq=sheet), ["nonlinear_capacitance"]).discretise(10)
+        wave, t = square_drive(1.5, 2.0, 6.0), time_grid(6.0, 1e-2)
+        _REFERENCES[sheet] = NonlinearSolver(disc, mechanics="ivp", rtol=1e-10).response(wave, t, NAMES)
+    return _REFERENCES[sheet]
 
 
 @pytest.fixture
@@ -55,7 +70,7 @@ def test_fast_path_matches_the_full_integration(beta_params, sheet):
     """Fit options (rtol 1e-6) vs the full state vector (circuit + beam) at rtol 1e-10: <= 1e-6 of the peak."""
     disc = ActuatorModel(beta_params.replace(sheet_resistance_ohm_sq=sheet), ["nonlinear_capacitance"]).discretise(10)
     wave, t = square_drive(1.5, 2.0, 6.0), time_grid(6.0, 1e-2)
-    ref = NonlinearSolver(disc, mechanics="ivp", rtol=1e-10).response(wave, t, NAMES)
+    ref = _full_integration(sheet)
     fast = NonlinearSolver(disc, **FIT_NONLINEAR_OPTIONS)
     out = fast.response(wave, t, NAMES)
     assert fast.last_stats["lumped_states"] == (1 if sheet == 0 else 10)
@@ -71,7 +86,7 @@ def test_hermite_hold_error_follows_the_tolerance(beta_params, sheet):
     6.9e-8, its h^2 / (8 tau^2) floor."""
     disc = ActuatorModel(beta_params.replace(sheet_resistance_ohm_sq=sheet), ["nonlinear_capacitance"]).discretise(10)
     wave, t = square_drive(1.5, 2.0, 6.0), time_grid(6.0, 1e-2)
-    ref = NonlinearSolver(disc, mechanics="ivp", rtol=1e-10).response(wave, t, NAMES)
+    ref = _full_integration(sheet)
     errors = {}
     for hold in ("hermite", "linear"):
         solver = NonlinearSolver(disc, rtol=1e-8, hold=hold)
