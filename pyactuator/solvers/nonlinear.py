@@ -514,44 +514,44 @@ class ScalarPlateau:
 
 
 class ShortRamp:
-    """One lumped node over a drive segment much shorter than its time constant (a switching
-    ramp): the linearised solution, exact for the linearised equation,
+    """The lumped circuit over a drive segment much shorter than its time constants (a
+    switching ramp): the solution of the equations linearised at the segment's start,
 
         v(tau) = v0 + tau phi1(J tau) g0 + tau^2 phi2(J tau) g_V s,
 
     g0 = dv/dt at the start, J = d(dv/dt)/dv there, g_V = d(dv/dt)/dV and s the drive's slope
-    [V/s].  Used when the ramp's length h has h |J| <= SHORT_RAMP_JH and the node moves by at
-    most ``rtol`` of the drive over it: the terms left out are products of these two small
-    quantities (h |J| times the node's change, times the relative change of C(v)), below
-    1e-5 rtol of the drive."""
+    [V/s]; with h ||J|| <= SHORT_RAMP_JH the phi functions are their series to (J tau)^2
+    (truncation (h ||J||)^3 / 24 < 1e-16), so v is a quartic in tau.  Used when, besides, every
+    node moves by at most ``rtol`` of the drive over the segment: the terms the linearisation
+    leaves out are products of these two small quantities (h ||J|| times the nodes' change,
+    times the relative change of C(v)), below 1e-5 rtol of the drive."""
 
-    def __init__(self, a: float, v0: float, g0: float, J: float, gV_s: float):
-        self.a, self.v0, self.g0, self.J, self.gV_s = a, v0, g0, J, gV_s
+    def __init__(self, a: float, v0: np.ndarray, coefficients: np.ndarray):
+        self.a, self.v0, self.coefficients = a, v0, coefficients        # (n,), (n, 4): tau^1 .. tau^4
 
     @classmethod
     def make(cls, system: ElectricalSystem, V, a: float, b: float, u: np.ndarray, rtol: float):
-        """The linearised ramp on [a, b] [s] from ``u`` (1,), or None when it does not apply."""
+        """The linearised ramp on [a, b] [s] from the state ``u`` (n,), or None when it does not apply."""
         h = b - a
-        v0 = float(u[0])
         Va, Vb = float(V(a)), float(V(b))
-        J = float(system.jacobian(a, u, Va)[0, 0])
-        if not h * abs(J) <= SHORT_RAMP_JH:
+        J = system.jacobian(a, u, Va)
+        if not h * float(np.max(np.sum(np.abs(J), axis=1))) <= SHORT_RAMP_JH:
             return None
-        g0 = float(system.rhs(a, u, Va)[0])
-        gV = float(system.B[0] * system.C_s[0] / system.capacitance(u)[0])
-        ramp = cls(a, v0, g0, J, gV * (Vb - Va) / h)
-        scale = max(abs(Va), abs(Vb), abs(v0), 1e-3)
-        if not abs(ramp(np.array([b]))[0, 0] - v0) <= rtol * scale:
+        g0 = system.rhs(a, u, Va)
+        gVs = system.B * system.C_s / system.capacitance(u) * ((Vb - Va) / h)
+        Jg, Jc = J @ g0, J @ gVs
+        coefficients = np.column_stack([g0, 0.5 * (Jg + gVs), (J @ Jg + Jc) / 6.0, (J @ Jc) / 24.0])
+        ramp = cls(a, np.array(u, dtype=float), coefficients)
+        scale = max(abs(Va), abs(Vb), float(np.max(np.abs(u))), 1e-3)
+        if not float(np.max(np.abs(ramp(np.array([b]))[:, 0] - u))) <= rtol * scale:
             return None
         return ramp
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
-        """Node voltage (1, len(t)) [V] at the times ``t`` in the segment [s]."""
-        from pyactuator.solvers.modal import phi_functions
-
+        """Node voltages (n, len(t)) [V] at the times ``t`` in the segment [s]."""
         tau = np.asarray(t, dtype=float) - self.a
-        phi1, phi2 = phi_functions(self.J * tau)
-        return (self.v0 + tau * phi1.real * self.g0 + tau * tau * phi2.real * self.gV_s)[None, :]
+        powers = tau[None, :] ** np.arange(1, 5)[:, None]                    # (4, T)
+        return self.v0[:, None] + self.coefficients @ powers
 
 
 #: A drive segment is a short ramp for :class:`ShortRamp` when its length times |J| is below this.
@@ -901,11 +901,11 @@ class NonlinearSolver:
             seg_v = drive.segment(a, b)
             knots = np.r_[a, drive.knots(t_s, a, b), b]
             level = drive.constant(a, b) if scalar else None
-            short = ShortRamp.make(sys_, seg_v, a, b, u, self.rtol) if scalar and level is None else None
+            short = ShortRamp.make(sys_, seg_v, a, b, u, self.rtol) if colloc and level is None else None
             if level is not None:           # one node, constant drive: the closed form
                 dense = ScalarPlateau(sys_, level, a, float(u[0]))
                 end, st, steps = None, {"plateaus": 1}, np.zeros(0)        # end: the grid's last value
-            elif short is not None:         # one node, a switching ramp far shorter than the circuit
+            elif short is not None:         # a switching ramp far shorter than the circuit's time constants
                 dense, end, st, steps = short, None, {"short_ramps": 1}, np.zeros(0)
             elif colloc:
                 pieces, st, h0 = collocate(sys_, seg_v, a, b, u, self.rtol, atol_c, min(h0, h_first))
