@@ -63,6 +63,7 @@ modal solver to about 1e-7 of the peak).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -358,7 +359,7 @@ def collocate(system: ElectricalSystem, V, a: float, b: float, y0: np.ndarray, r
             err = _defect(system, V, t, h, y, Y, J, tab, rtol, atol, stats) if ok else np.inf
         except SimulationError as e:
             ok, err, failure = False, np.inf, e
-        if not ok or err > 1.0:
+        if not ok or not err <= 1.0:               # a NaN error is a rejection too
             stats["rejected"] += 1
             if not pieces:
                 stats["first_rejected"] = 1
@@ -371,6 +372,9 @@ def collocate(system: ElectricalSystem, V, a: float, b: float, y0: np.ndarray, r
         t = b if short else t + h
         y = Y[:, -1].copy()
         h *= min(10.0, max(0.2, 0.8 * max(err, 1e-30) ** (-1.0 / (s + 1))))
+        if t < b and h < 1e-14 * max(abs(b), 1.0):  # accepted steps that keep shrinking: rtol below reach
+            raise SimulationError(f"non-linear integration failed at t = {t:.6g} s: step size too small "
+                                  f"(rtol {rtol:g} is below what the collocation reaches here; try 1e-10)")
         h_next = max(h_try, h) if short else h
     return pieces, stats, h_next
 
@@ -481,6 +485,44 @@ class ScalarPlateau:
         self.rate = a / self.r if self.r != 0 else -np.inf     # dy/dt of the linear solution
         self.Qint0 = float(_horner(self.Qint, self.v0))
         self._solved: tuple[np.ndarray, np.ndarray] | None = None
+        #: () -> dense output of the plateau by collocation, used if the closed form's solve fails
+        self.integrate = None
+        self.fallback = None
+
+    def _solve_y(self, tau: np.ndarray, dv0: float) -> np.ndarray:
+        """y at the elapsed times ``tau`` [s]: safeguarded Newton on F(y) = t(y) - tau.
+
+        t(y) decreases strictly (dt/dy = N(v) / a < 0 while C(v) > 0) from t(0) = 0, so every
+        root is bracketed in [lo, 0] once F(lo) > 0; a Newton step leaving the bracket is
+        replaced by bisection.  Raises SimulationError when it does not converge."""
+        def F(y):
+            v = self.v_eq + dv0 * np.exp(y)
+            return _horner(self.Qint, v) - self.Qint0 + y / self.rate - tau, v
+
+        # start: the times already solved, interpolated (y is nearly linear in t), else linear
+        y = np.interp(tau, *self._solved) if self._solved is not None else self.rate * tau
+        hi = np.zeros_like(tau)
+        lo = np.minimum(2.0 * self.rate * tau, -1.0)
+        for _ in range(60):                             # widen until F(lo) > 0 everywhere
+            f_lo = F(lo)[0]
+            if np.all(f_lo > 0) or not np.all(np.isfinite(f_lo)):
+                break
+            lo = np.where(f_lo > 0, lo, 2.0 * lo)
+        scale = 1.0 + np.abs(lo)
+        for _ in range(SCALAR_NEWTON_ITERATIONS):
+            f, v = F(y)
+            hi, lo = np.where(f <= 0, np.minimum(hi, y), hi), np.where(f > 0, np.maximum(lo, y), lo)
+            step = f / (_horner(self.Q, v) * (v - self.v_eq) + 1.0 / self.rate)       # dF/dy = N(v) / a
+            new = y - step
+            outside = (new < lo) | (new > hi)
+            new[outside] = 0.5 * (lo[outside] + hi[outside])
+            # a Newton step below 1e-8 leaves < 1e-16 (quadratic); a bisected bracket must be rounding-narrow
+            done = np.all(np.where(outside, hi - lo <= 1e-13 * scale, np.abs(new - y) < 1e-8 * scale))
+            y = new
+            if done:
+                return y
+        raise SimulationError(f"non-linear integration failed after t = {self.t0:.6g} s: the closed form of the "
+                              "plateau did not converge")
 
     @classmethod
     def applies(cls, system: ElectricalSystem) -> bool:
@@ -493,17 +535,15 @@ class ScalarPlateau:
         dv0 = self.v0 - self.v_eq
         if dv0 == 0.0 or not np.isfinite(self.rate):
             return np.full((1, tau.size), self.v0)
-        # start: the times already solved, interpolated (y is nearly linear in t), else linear
-        y = np.interp(tau, *self._solved) if self._solved is not None else self.rate * tau
-        scale = 1.0 + np.abs(self.rate * tau)
-        for _ in range(SCALAR_NEWTON_ITERATIONS):
-            v = self.v_eq + dv0 * np.exp(y)
-            F = _horner(self.Qint, v) - self.Qint0 + y / self.rate - tau
-            dF = _horner(self.Q, v) * (v - self.v_eq) + 1.0 / self.rate
-            step = F / dF
-            y = np.minimum(y - step, 0.0)
-            if np.max(np.abs(step) / scale) < 1e-8:     # quadratic: this step left < 1e-16
-                break
+        if self.fallback is not None:
+            return self.fallback(np.asarray(t, dtype=float))
+        try:
+            y = self._solve_y(tau, dv0)
+        except SimulationError:
+            if self.integrate is None:
+                raise
+            self.fallback = self.integrate()        # the plateau by collocation instead
+            return self.fallback(np.asarray(t, dtype=float))
         order = np.argsort(tau)
         self._solved = (tau[order], y[order])
         v = self.v_eq + dv0 * np.exp(y)
@@ -558,6 +598,12 @@ class ShortRamp:
 SHORT_RAMP_JH = 1e-5
 
 
+def _collocated_dense(system, V, a: float, b: float, u: np.ndarray, rtol: float, atol: np.ndarray, h0: float):
+    """The dense output (callable of t [s]) of :func:`collocate` on [a, b] [s] from ``u``."""
+    pieces = collocate(system, V, a, b, u, rtol, atol, h0)[0]
+    return functools.partial(dense_values, pieces)
+
+
 def _horner(coefficients: list[float], v):
     """sum_k coefficients[k] v^k (v a number or an array)."""
     acc = coefficients[-1]
@@ -566,8 +612,8 @@ def _horner(coefficients: list[float], v):
     return acc
 
 
-#: Newton iterations at most of :class:`ScalarPlateau` (quadratic convergence: 3-5 suffice).
-SCALAR_NEWTON_ITERATIONS = 30
+#: Newton (or bisection) iterations at most of :class:`ScalarPlateau` (3-5 suffice when started well).
+SCALAR_NEWTON_ITERATIONS = 200
 
 
 class NonlinearSolver:
@@ -904,6 +950,8 @@ class NonlinearSolver:
             short = ShortRamp.make(sys_, seg_v, a, b, u, self.rtol) if colloc and level is None else None
             if level is not None:           # one node, constant drive: the closed form
                 dense = ScalarPlateau(sys_, level, a, float(u[0]))
+                dense.integrate = functools.partial(_collocated_dense, sys_, seg_v, a, b, u.copy(), self.rtol,
+                                                    atol_c, min(h0, h_first))
                 end, st, steps = None, {"plateaus": 1}, np.zeros(0)        # end: the grid's last value
             elif short is not None:         # a switching ramp far shorter than the circuit's time constants
                 dense, end, st, steps = short, None, {"short_ramps": 1}, np.zeros(0)

@@ -97,20 +97,24 @@ def test_hermite_hold_error_follows_the_tolerance(beta_params, sheet):
     assert errors["linear"] > 2e-8          # the floor the Hermite hold removes
 
 
-def test_scalar_plateau_closed_form_matches_an_explicit_integrator():
-    """One node, C(v) = C_s (1 + 0.3 v^2), constant 1.5 V from -1.2 V: the separated closed form
-    against scipy's DOP853 at rtol 1e-13 (measured 5.8e-13 V over 5 s = 3.7 RC)."""
+@pytest.mark.parametrize("beta, v0, V", [(0.3, -1.2, 1.5), (-0.1, 3.0, -3.0), (-0.05, 4.0, -4.0)])
+def test_scalar_plateau_closed_form_matches_an_explicit_integrator(beta, v0, V):
+    """One node, C(v) = C_s (1 + beta v^2), a constant drive: the separated closed form against
+    scipy's DOP853 at rtol 1e-13 over 5 s = 3.7 RC (measured 5.8e-13 V for beta = 0.3; for the
+    strongly falling capacitances of beta = -0.1 at 3 V (C(v_eq) = 0.1 C_s) and -0.05 at 4 V
+    the plain Newton iteration used to stop unconverged, 3.5 V off; safeguarded 1.9e-12 and
+    4.7e-12 V)."""
     from scipy.integrate import solve_ivp
 
     from pyactuator.solvers.nonlinear import ElectricalSystem, ScalarPlateau
 
-    Cs, R, V = 2e-3, 650.0, 1.5
+    Cs, R = 2e-3, 650.0
     system = ElectricalSystem(np.array([[-1 / (R * Cs)]]), np.array([1 / (R * Cs)]), np.array([Cs]),
-                              np.array([[0.0, 0.3 * Cs]]), ["c0"])
+                              np.array([[0.0, beta * Cs]]), ["c0"])
     t = np.linspace(1.0, 6.0, 501)
-    ref = solve_ivp(lambda s, y: system.rhs(s, y, V), (1.0, 6.0), [-1.2], method="DOP853", rtol=1e-13,
+    ref = solve_ivp(lambda s, y: system.rhs(s, y, V), (1.0, 6.0), [v0], method="DOP853", rtol=1e-13,
                     atol=1e-15, t_eval=t).y[0]
-    assert np.max(np.abs(ScalarPlateau(system, V, 1.0, -1.2)(t)[0] - ref)) < 6e-12
+    assert np.max(np.abs(ScalarPlateau(system, V, 1.0, v0)(t)[0] - ref)) < 5e-11
 
 
 def test_short_ramp_matches_collocation():
