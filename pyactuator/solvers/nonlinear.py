@@ -490,7 +490,8 @@ class ScalarPlateau:
         self.fallback = None
 
     def _solve_y(self, tau: np.ndarray, dv0: float) -> np.ndarray:
-        """y at the elapsed times ``tau`` [s]: safeguarded Newton on F(y) = t(y) - tau.
+        """y at the elapsed times ``tau`` [s]: Newton on F(y) = t(y) - tau, safeguarded when the
+        plain iteration has not converged after PLAIN_NEWTON_ITERATIONS.
 
         t(y) decreases strictly (dt/dy = N(v) / a < 0 while C(v) > 0) from t(0) = 0, so every
         root is bracketed in [lo, 0] once F(lo) > 0; a Newton step leaving the bracket is
@@ -501,21 +502,24 @@ class ScalarPlateau:
 
         # start: the times already solved, interpolated (y is nearly linear in t), else linear
         y = np.interp(tau, *self._solved) if self._solved is not None else self.rate * tau
-        hi = np.zeros_like(tau)
-        lo = np.minimum(2.0 * self.rate * tau, -1.0)
-        for _ in range(60):                             # widen until F(lo) > 0 everywhere
-            f_lo = F(lo)[0]
-            if np.all(f_lo > 0) or not np.all(np.isfinite(f_lo)):
-                break
-            lo = np.where(f_lo > 0, lo, 2.0 * lo)
-        scale = 1.0 + np.abs(lo)
+        scale = 1.0 + np.abs(self.rate * tau)
+        for _ in range(PLAIN_NEWTON_ITERATIONS):        # plain Newton first: the root is unique
+            f, v = F(y)
+            step = f / (_horner(self.Q, v) * (v - self.v_eq) + 1.0 / self.rate)
+            y = np.minimum(y - step, 0.0)
+            if np.max(np.abs(step) / scale) < 1e-8:     # quadratic: this step left < 1e-16
+                return y
+        y = self.rate * tau
+        hi, lo = np.zeros_like(tau), np.full_like(tau, -np.inf)     # lo: found by the iterates
         for _ in range(SCALAR_NEWTON_ITERATIONS):
             f, v = F(y)
             hi, lo = np.where(f <= 0, np.minimum(hi, y), hi), np.where(f > 0, np.maximum(lo, y), lo)
             step = f / (_horner(self.Q, v) * (v - self.v_eq) + 1.0 / self.rate)       # dF/dy = N(v) / a
             new = y - step
             outside = (new < lo) | (new > hi)
-            new[outside] = 0.5 * (lo[outside] + hi[outside])
+            if outside.any():          # bisect the bracket, or halve towards hi while lo is unknown
+                low = np.where(np.isfinite(lo), lo, y)
+                new[outside] = 0.5 * (low[outside] + hi[outside])
             # a Newton step below 1e-8 leaves < 1e-16 (quadratic); a bisected bracket must be rounding-narrow
             done = np.all(np.where(outside, hi - lo <= 1e-13 * scale, np.abs(new - y) < 1e-8 * scale))
             y = new
@@ -612,7 +616,9 @@ def _horner(coefficients: list[float], v):
     return acc
 
 
-#: Newton (or bisection) iterations at most of :class:`ScalarPlateau` (3-5 suffice when started well).
+#: Plain Newton iterations of :class:`ScalarPlateau` before the safeguarded ones (3-5 suffice when started well).
+PLAIN_NEWTON_ITERATIONS = 12
+#: Safeguarded Newton (or bisection) iterations at most of :class:`ScalarPlateau`.
 SCALAR_NEWTON_ITERATIONS = 200
 
 
