@@ -182,16 +182,7 @@ def accurate_full_solver(disc) -> NativeSolver:
     """Every mode, the beam's from the dense flexibility eigenproblem ``M^1/2 K^-1 M^1/2``
     (K^-1 by triangular solves of the curvature operator): the reference for the truncated
     solver (the eigenproblem of K itself loses ~cond(K) eps in the lowest modes)."""
-    from scipy.linalg import eigh, solve_triangular
-
-    beam = disc.beam
-    Dinv = solve_triangular(np.asarray(beam.curvature_operator), np.eye(beam.cells), lower=True)
-    sm = np.sqrt(beam.mass_diagonal)
-    flex = (sm[:, None] * Dinv / beam.weights[None, :]) @ (Dinv.T * sm[None, :])
-    flex /= beam.bending_stiffness_N_m2 * beam.dx_m
-    sigma, psi = eigh(0.5 * (flex + flex.T))
-    order = np.argsort(sigma)[::-1]
-    beam.__dict__["modes"] = (1.0 / np.sqrt(sigma[order]), psi[:, order] / sm[:, None])
+    disc.beam.__dict__["modes"] = disc.beam.flexibility_modes()
     return NativeSolver(disc, truncate=False)
 
 

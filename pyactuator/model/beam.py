@@ -287,6 +287,21 @@ class Beam(BeamConstants):
         return self.bending_stiffness_N_m2 * self.dx_m * D.T * self.weights[None, :]
 
     # ------------------------------------------------------------------ analyses
+    def flexibility_modes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(omega [rad/s], mass-normalised shapes) from the dense flexibility eigenproblem
+        M^1/2 K^-1 M^1/2 (K^-1 by triangular solves of the curvature operator): O(cells^3),
+        the accurate reference for :attr:`modes` (the eigenproblem of K itself loses
+        ~cond(K) eps in the lowest modes)."""
+        from scipy.linalg import eigh, solve_triangular
+
+        Dinv = solve_triangular(np.asarray(self.curvature_operator), np.eye(self.cells), lower=True)
+        sm = np.sqrt(self.mass_diagonal)
+        flex = (sm[:, None] * Dinv / self.weights[None, :]) @ (Dinv.T * sm[None, :])
+        flex /= self.bending_stiffness_N_m2 * self.dx_m
+        sigma, psi = eigh(0.5 * (flex + flex.T))
+        order = np.argsort(sigma)[::-1]
+        return 1.0 / np.sqrt(sigma[order]), psi[:, order] / sm[:, None]
+
     @cached_property
     def modes(self) -> tuple[np.ndarray, np.ndarray]:
         """(omega [rad/s], Phi) with K Phi = M Phi omega^2 and Phi^T M Phi = I, slowest first.

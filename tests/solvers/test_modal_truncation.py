@@ -12,7 +12,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from helpers import needs_ngspice
-from scipy.linalg import eigh, solve_triangular
 
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.waveforms import PiecewiseLinear, SquareWave
@@ -28,15 +27,7 @@ TOL = 1e-11     # of each output's peak (issue 12 asks <= 1e-9; achieved 5e-13 a
 
 def accurate_full_solver(disc) -> NativeSolver:
     """Every mode, the beam's from the dense flexibility eigenproblem."""
-    beam = disc.beam
-    D = np.asarray(beam.curvature_operator)
-    Dinv = solve_triangular(D, np.eye(beam.cells), lower=True)
-    sm = np.sqrt(beam.mass_diagonal)
-    flex = (sm[:, None] * Dinv / beam.weights[None, :]) @ (Dinv.T * sm[None, :])
-    flex /= beam.bending_stiffness_N_m2 * beam.dx_m
-    sigma, psi = eigh(0.5 * (flex + flex.T))
-    order = np.argsort(sigma)[::-1]
-    beam.__dict__["modes"] = (1.0 / np.sqrt(sigma[order]), psi[:, order] / sm[:, None])
+    disc.beam.__dict__["modes"] = disc.beam.flexibility_modes()
     return NativeSolver(disc, truncate=False)
 
 
