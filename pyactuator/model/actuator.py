@@ -117,6 +117,9 @@ class ActuatorModel:
         """
         if layout not in LAYOUTS:
             raise ParameterError(f"layout = {layout!r}: unknown; allowed: {', '.join(LAYOUTS)}")
+        if beam_segments is not None and not (isinstance(beam_segments, (int, np.integer))
+                                              and not isinstance(beam_segments, bool)):
+            raise ParameterError(f"beam_segments = {beam_segments!r}: must be an integer >= 2 (or None)")
         segments = default_beam_segments(cells) if beam_segments is None else int(beam_segments)
         if segments < 2:
             raise ParameterError(f"beam_segments = {beam_segments!r}: must be >= 2")

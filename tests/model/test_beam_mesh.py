@@ -133,3 +133,13 @@ def test_fields_energy_and_bond_graph_on_a_coarser_beam(paper_sheet):
     At = T @ A @ np.linalg.inv(T)
     assert np.max(np.abs(eq.A - At) / np.max(np.abs(At), axis=1)[:, None]) < 1e-10
     assert np.max(np.abs(eq.B[:, 0] - T @ B)) < 1e-10 * np.max(np.abs(T @ B))
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, "x", True])
+def test_bad_beam_segments_are_refused(bad):
+    """Not an integer >= 2: a ParameterError naming the value (2.5 used to become 2 silently)."""
+    from pyactuator.errors import ParameterError
+    from pyactuator.model.parameters import preset
+
+    with pytest.raises(ParameterError, match="beam_segments"):
+        ActuatorModel(preset("paper-9375x2000x200")).discretise(300, beam_segments=bad)

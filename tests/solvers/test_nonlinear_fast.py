@@ -148,3 +148,10 @@ def test_one_cell_shortcut_is_exact(beta_params):
     every = NonlinearSolver(disc, lumping=False).response(wave, t, names)
     for n in names:
         assert np.max(np.abs(one[n] - every[n])) <= 1e-9 * np.max(np.abs(every[n])), n
+
+
+def test_unknown_hold_is_refused(beta_params):
+    from pyactuator.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="hold = 'bogus': unknown; allowed: hermite, linear"):
+        NonlinearSolver(ActuatorModel(beta_params, ["nonlinear_capacitance"]).discretise(4), hold="bogus")
