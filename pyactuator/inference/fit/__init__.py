@@ -31,10 +31,13 @@ How it works (each choice is documented where it is made):
   ``instrument``, apart from the physics (:mod:`pyactuator.inference.fit.instrument`).
 * Noise: ``noise="auto"`` (default): for a drive with steps, each channel's AR(p) noise
   is estimated from the data alone, between the switches
-  (:func:`pyactuator.inference.noise.estimate_noise`); otherwise the fit runs once with
-  white noise of the robust sigma of :func:`pyactuator.inference.identify.noise_sigma`,
-  estimates an AR(p) model of the residual (:func:`pyactuator.inference.noise.fit_ar`)
-  and refits.  The fit minimises the whitened (generalised least-squares) residual.
+  (:func:`pyactuator.inference.noise.estimate_noise`); for any other drive (sine,
+  triangle, chirp, a measured drive) from the spectrum of the data's high differences
+  (:func:`pyactuator.inference.model_free_noise.spectral_noise`), also from the data alone;
+  only where neither applies (too few samples) the fit runs once with white noise of the
+  robust sigma of :func:`pyactuator.inference.identify.noise_sigma`, estimates an AR(p)
+  model of the residual (:func:`pyactuator.inference.noise.fit_ar`) and refits.
+  The fit minimises the whitened (generalised least-squares) residual.
   ``noise="white"``: white noise of the robust sigma; a list of ``{channel: ARNoise}``
   gives the noise per file.
 * Residuals: the whitened (model + offset - data) for every finite sample of every channel of every
@@ -110,6 +113,7 @@ from pyactuator.inference.fit.uncertainty import (
     bound_flags,
     fit_uncertainties,
 )
+from pyactuator.inference.model_free_noise import spectral_noise
 from pyactuator.inference.noise import (
     NOISE_FLOOR_SOURCE,
     ARNoise,
@@ -142,25 +146,29 @@ def _white_noise_of(y: np.ndarray, given: float | None, channel: str) -> ARNoise
 
 def _noise_of(meas: Measurement, drive, y: np.ndarray, given, channel: str, mode: str,
               notes: list[str]) -> ARNoise:
-    """Given sigma (white); else, with ``auto`` and a drive with detected steps, the AR(p)
-    noise of the data between the switches (:func:`estimate_noise`); else white noise of
-    the robust second-difference sigma (replaced after a first pass by the residual's AR,
-    which says so in ``notes``)."""
+    """Given sigma (white); else, with ``auto``, the noise from the data alone: for a drive
+    with detected steps, the AR(p) noise between the switches (:func:`estimate_noise`);
+    for any other drive (or when that fails), the AR(p) noise of the spectrum of the data's
+    high differences (:func:`~pyactuator.inference.model_free_noise.spectral_noise`); only
+    when both fail, white noise of the robust second-difference sigma (replaced after a first
+    pass by the residual's AR, which says so in ``notes``)."""
     where = meas.source or "measurement"
-    if given is None and mode == "auto":
-        if drive.hold == "auto" and drive.steps.size:
-            try:
-                est = estimate_noise(meas.t_s, y, drive.steps)
-                if est.source == NOISE_FLOOR_SOURCE:
-                    notes.append(f"{where} {channel}: the data are noise-free between the switches (to 1e-9 of their "
-                                 f"range): noise sigma set to that floor, {est.sigma_w:.3g}")
-                return est
-            except ValueError as exc:
-                notes.append(f"{where} {channel}: {exc}; noise estimated from the residual of a first fit instead "
-                             "(it absorbs any misfit of the model)")
-        else:
-            notes.append(f"{where} {channel}: no switches to estimate the noise between: noise estimated from the "
-                         "residual of a first fit (it absorbs any misfit of the model)")
+    if given is not None or mode != "auto":
+        return _white_noise_of(y, given, channel)
+    if drive.hold == "auto" and drive.steps.size:
+        try:
+            est = estimate_noise(meas.t_s, y, drive.steps)
+            if est.source == NOISE_FLOOR_SOURCE:
+                notes.append(f"{where} {channel}: the data are noise-free between the switches (to 1e-9 of their "
+                             f"range): noise sigma set to that floor, {est.sigma_w:.3g}")
+            return est
+        except ValueError:
+            pass                                          # too little between the switches: the spectrum
+    try:
+        return spectral_noise(y, drive.steps, 1.0 / drive.dt_s).noise
+    except ValueError as exc:
+        notes.append(f"{where} {channel}: {exc}; noise estimated from the residual of a first fit instead "
+                     "(it absorbs any misfit of the model)")
     return _white_noise_of(y, given, channel)
 
 

@@ -1,0 +1,209 @@
+"""A channel's noise from the data alone, for any drive: the spectrum of its high differences.
+
+The between-switch estimate (:func:`pyactuator.inference.noise.estimate_noise`) needs
+plateaus; a sine, a triangle, a chirp or a measured drive has none, and a noise model taken
+from a fit's residual absorbs whatever the model misses.  What every drive leaves is
+smoothness at the sampling scale: the response of an actuator varies on the electrical
+and strain time constants (>= tens of ms), the noise from one sample to the next.  So:
+
+1. The k-th difference d = Delta^k y (k = :data:`DIFFERENCE_ORDER`) removes any polynomial
+   of degree < k and leaves the noise with its spectrum multiplied by |2 sin(w/2)|^(2k).
+   Samples within :data:`STEP_GUARD` samples of a drive step, NaN samples and their
+   neighbours are left out: the record is cut into the runs that remain.
+2. Welch's average of Hann-tapered periodograms of segments of :data:`SEGMENT` samples of d
+   (non-overlapping, so the segments are nearly independent): P(w_j), about
+   S_d(w_j) Gamma(K, 1/K) for K segments.
+3. Only the band w >= :data:`BAND_START` pi is used (the signal's power, even
+   differenced, sits below it), without the bins near mains frequencies (50, 60 Hz and
+   harmonics, folded into the sampled band: pick-up is a line, not noise).
+4. An AR(p) noise, S(w) = sigma_w^2 / |1 - sum phi_l e^{-i l w}|^2, is fitted to P by
+   Whittle's likelihood, sum_j [ln S_d(w_j) + P_j / S_d(w_j)], with sigma_w^2 profiled in
+   closed form; p in 0 .. :data:`MAX_SPECTRAL_ORDER` by BIC.
+
+The sample index is the time axis: a jittered or slightly irregular clock changes the
+smooth signal by (slope x jitter), far below the noise, and the noise itself is a sequence
+of samples.  Cost: O(n log SEGMENT).  The relative standard error of the variance,
+:attr:`SpectralNoise.variance_rel_sd`, is about sqrt(1.5 / (K M)) for M bins (1.5: the Hann
+window's equivalent noise bandwidth in bins); the verdict's variance test adds it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pyactuator.inference.noise import ARNoise, noise_floor
+
+__all__ = ["spectral_noise", "SpectralNoise", "mains_bins", "SPECTRAL_SOURCE", "DIFFERENCE_ORDER",
+           "SEGMENT", "BAND_START", "STEP_GUARD", "MAX_SPECTRAL_ORDER", "MAINS_HZ"]
+
+#: Order k of the differences (removes polynomials of degree < k; the noise gains |2 sin(w/2)|^(2k)).
+DIFFERENCE_ORDER = 2
+#: Samples per Welch segment (fewer when the record is short: at least 32).
+SEGMENT = 256
+#: Lowest normalised frequency w / pi of the band used.
+BAND_START = 0.1
+#: Samples left out on each side of a drive step.
+STEP_GUARD = 4
+#: Largest AR order fitted to the spectrum.
+MAX_SPECTRAL_ORDER = 4
+#: Mains frequencies whose harmonics (up to :data:`MAINS_HARMONICS`) are left out of the band.
+MAINS_HZ = (50.0, 60.0)
+MAINS_HARMONICS = 5
+#: ``source`` of a spectral estimate.
+SPECTRAL_SOURCE = "high-difference spectrum (model-free)"
+#: Hann window's equivalent noise bandwidth in bins.
+_HANN_ENBW = 1.5
+
+
+@dataclass(frozen=True)
+class SpectralNoise:
+    """The AR noise fitted to the spectrum, and how well its variance is known."""
+
+    noise: ARNoise
+    variance_rel_sd: float        # relative standard error of the marginal variance
+    segments: int
+    bins: int
+
+
+def _usable_runs(y: np.ndarray, steps: np.ndarray, guard: int) -> list[tuple[int, int]]:
+    """(first, end) of the runs of finite samples at least ``guard`` samples from any step."""
+    ok = np.isfinite(y)
+    for s in np.asarray(steps, dtype=int):
+        ok[max(s - guard, 0): s + guard] = False
+    edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def _segments(y: np.ndarray, runs: list[tuple[int, int]], length: int, k: int) -> np.ndarray:
+    """Stack of k-th differences of consecutive ``length``-sample pieces of every run."""
+    pieces = []
+    for a, b in runs:
+        count = (b - a) // length
+        if count:
+            block = y[a: a + count * length].reshape(count, length)
+            pieces.append(np.diff(block, n=k, axis=1))
+    return np.vstack(pieces) if pieces else np.zeros((0, length - k))
+
+
+def mains_bins(freqs_norm: np.ndarray, sample_rate_Hz: float, width: float) -> np.ndarray:
+    """Mask of the normalised frequencies (w / pi) within ``width`` of a mains harmonic
+    folded into [0, 1] (aliasing of a sampled line)."""
+    bad = np.zeros(freqs_norm.shape, dtype=bool)
+    if not (sample_rate_Hz > 0 and math.isfinite(sample_rate_Hz)):
+        return bad
+    for f0 in MAINS_HZ:
+        for h in range(1, MAINS_HARMONICS + 1):
+            f = (h * f0) % sample_rate_Hz
+            f = min(f, sample_rate_Hz - f)
+            bad |= np.abs(freqs_norm - 2.0 * f / sample_rate_Hz) <= width
+    return bad
+
+
+def _windowed_difference_gain(w: np.ndarray, win: np.ndarray, k: int) -> np.ndarray:
+    """Expected tapered periodogram of the k-th difference of unit white noise at ``w``:
+    sum over lags tau of c(tau) r(tau) cos(w tau) / sum win^2, with c(tau) = (-1)^tau
+    binom(2k, k + tau) the autocovariance of the differenced noise and r the window's
+    lag products (exact; |2 sin(w/2)|^(2k) convolved with the window's kernel)."""
+    gain = np.zeros_like(w)
+    for tau in range(-k, k + 1):
+        c = (-1) ** abs(tau) * math.comb(2 * k, k + tau)
+        r = float(win[abs(tau):] @ win[: win.size - abs(tau)])
+        gain += c * r * np.cos(w * tau)
+    return gain / float(win @ win)
+
+
+def _whittle(phi: np.ndarray, P: np.ndarray, E: np.ndarray) -> tuple[float, np.ndarray, float]:
+    """(objective, gradient, sigma_w^2) of M ln(mean(P g)) - sum ln g, g = |1 - E phi|^2:
+    Whittle's -ln L of the band with sigma_w^2 profiled (constants dropped)."""
+    A = 1.0 - E @ phi
+    g = np.abs(A) ** 2
+    dg = -2.0 * np.real(np.conj(A)[:, None] * E)          # d g_j / d phi_l
+    Pg = float(P @ g)
+    obj = P.size * math.log(max(Pg / P.size, 1e-300)) - float(np.sum(np.log(g)))
+    grad = P.size * (P @ dg) / Pg - np.sum(dg / g[:, None], axis=0)
+    return obj, grad, Pg / P.size
+
+
+def _ar_from_pacf(kappa: np.ndarray) -> np.ndarray:
+    """AR coefficients of the partial autocorrelations ``kappa`` (|kappa| < 1: stationary) by
+    the Durbin-Levinson recursion."""
+    phi = np.zeros(0)
+    for k in kappa:
+        phi = np.r_[phi - k * phi[::-1], k]
+    return phi
+
+
+def _fit_order(u0: np.ndarray, P: np.ndarray, E: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """(u, phi, sigma_w^2, objective) of the AR(len(u0)) Whittle fit, from ``u0``.
+
+    Over a partial band the profiled objective cannot tell phi from its reciprocal (same
+    spectral shape): the coordinates are u = atanh(partial autocorrelations), which keeps
+    every trial stationary; BFGS with the chain rule through the recursion."""
+    p = u0.size
+    if p == 0:
+        obj, _, s2 = _whittle(np.zeros(0), P, E[:, :0])
+        return u0, np.zeros(0), s2, obj
+    from scipy.optimize import minimize
+
+    Ep = E[:, :p]
+
+    def f(u):
+        phi = _ar_from_pacf(np.tanh(u))
+        obj, grad, _ = _whittle(phi, P, Ep)
+        J = np.empty((p, p))
+        for i in range(p):
+            du = np.zeros(p)
+            du[i] = 1e-7
+            J[:, i] = (_ar_from_pacf(np.tanh(u + du)) - phi) / 1e-7
+        return obj, J.T @ grad
+
+    res = minimize(f, u0, jac=True, method="BFGS", options={"gtol": 1e-7 * P.size, "maxiter": 100})
+    u = np.clip(np.asarray(res.x, dtype=float), -3.0, 3.0)
+    phi = _ar_from_pacf(np.tanh(u))
+    obj, _, s2 = _whittle(phi, P, Ep)
+    return u, phi, s2, obj
+
+
+def spectral_noise(y: np.ndarray, steps: np.ndarray = (), sample_rate_Hz: float = math.nan,
+                   max_order: int = MAX_SPECTRAL_ORDER) -> SpectralNoise:
+    """AR noise of one channel's samples ``y`` from the spectrum of their k-th differences
+    (module docstring).  ``steps`` are sample indices of drive steps (left out with a guard),
+    ``sample_rate_Hz`` places the mains lines.  Raises ValueError with fewer than 4 usable
+    segments of 32 samples.  Noise-free data give white noise at :func:`noise_floor`."""
+    y = np.asarray(y, dtype=float)
+    k = DIFFERENCE_ORDER
+    runs = _usable_runs(y, np.asarray(steps, dtype=int), STEP_GUARD)
+    usable = sum(b - a for a, b in runs)
+    length = int(min(SEGMENT, max(32, 2 ** int(math.log2(max(usable // 8, 1))))))
+    D = _segments(y, runs, length, k)
+    if D.shape[0] < 4:
+        raise ValueError(f"{usable} usable samples: too few for a spectral noise estimate "
+                         f"(at least 4 runs of {length} samples away from the drive steps)")
+    m = D.shape[1]
+    win = np.hanning(m + 2)[1:-1]
+    F = np.fft.rfft((D - D.mean(axis=1, keepdims=True)) * win, axis=1)
+    P = np.mean(np.abs(F) ** 2, axis=0) / float(win @ win)
+    w = np.arange(P.size) * 2.0 * math.pi / m
+    band = (w >= BAND_START * math.pi) & ~mains_bins(w / math.pi, sample_rate_Hz, 2.5 * 2.0 / m)
+    band[-1] = band[-1] and m % 2 == 1            # the Nyquist bin of an even segment is real: skip it
+    gain = _windowed_difference_gain(w[band], win, k)
+    Pb = P[band] / gain
+    E = np.exp(-1j * np.outer(w[band], np.arange(1, max_order + 1)))
+    floor = noise_floor(y)
+    best = None
+    n_eff = D.shape[0] * band.sum() / _HANN_ENBW
+    u = np.zeros(0)
+    for p in range(max_order + 1):
+        u, phi, s2, obj = _fit_order(np.r_[u, 0.0][:p], Pb, E)
+        bic = 2.0 * D.shape[0] / _HANN_ENBW * obj + p * math.log(max(n_eff, 2.0))
+        if best is None or bic < best[0] - 1e-9:
+            best = (bic, phi, s2)
+    _, phi, s2 = best
+    rel_sd = math.sqrt(_HANN_ENBW / max(D.shape[0] * band.sum(), 1))
+    noise = ARNoise(tuple(float(v) for v in phi), float(math.sqrt(s2)), int(usable), SPECTRAL_SOURCE)
+    if not (math.isfinite(noise.sigma_w) and noise.sigma >= floor):
+        noise = ARNoise((), floor, int(usable), SPECTRAL_SOURCE + " at the noise floor")
+    return SpectralNoise(noise, rel_sd, int(D.shape[0]), int(band.sum()))
