@@ -36,10 +36,12 @@ def register(sub) -> None:
     p.add_argument("--effects", default="all", metavar="all|NAME,...",
                    help="candidate effects: all (default: every registered effect not in the model) or a "
                    "comma-separated list")
-    p.add_argument("--steps", type=positive_int, default=1, metavar="K",
-                   help="add up to K effects stepwise, refitting after each (default 1)")
-    p.add_argument("--max-nfev", type=positive_int, default=300, metavar="N",
-                   help="model-evaluation budget of each linear fit (default 300; a fifth for non-linear fits)")
+    p.add_argument("--steps", type=positive_int, default=None, metavar="K",
+                   help="add effects stepwise while one is decisive (delta BIC < -10 with determined parameters), "
+                   "at most K (default 3); --steps 1 is a single step")
+    p.add_argument("--max-nfev", type=positive_int, default=None, metavar="N",
+                   help="hard model-evaluation budget of each linear fit (a fifth for non-linear fits); default: "
+                   "300, and a fit that hits it while its BIC still falls goes on from where it stopped")
     p.add_argument("--out", metavar="FITTED.toml",
                    help="write the chosen model (fitted baseline + chosen effects at their fitted values, as "
                    "[effects.NAME] tables) for --params of compare, simulate, fit, ...")
@@ -90,8 +92,9 @@ def _diagnose_spectra(args: argparse.Namespace, model, inputs, effects: str) -> 
     if args.drive_hold is not None:
         raise ParameterError(f"--drive-hold {args.drive_hold}: reads the voltage of time records, and every file is "
                              "an impedance spectrum (drop --drive-hold)")
-    res = diagnose_impedance(spectra, model, effects=effects, cells=args.cells, steps=args.steps,
-                             layout=args.layout, impedance_noise=args.z_noise, max_nfev=min(args.max_nfev, 100))
+    res = diagnose_impedance(spectra, model, effects=effects, cells=args.cells,
+                             steps=args.steps if args.steps is not None else 3, layout=args.layout,
+                             impedance_noise=args.z_noise, max_nfev=min(args.max_nfev or 100, 100))
     print(res.summary())
     _write_model_and_json(res.final.model, res, args)
     return 0

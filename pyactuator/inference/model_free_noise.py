@@ -12,7 +12,8 @@ and strain time constants (>= tens of ms), the noise from one sample to the next
    neighbours are left out: the record is cut into the runs that remain.
 2. Welch's average of Hann-tapered periodograms of segments of :data:`SEGMENT` samples of d
    (non-overlapping, so the segments are nearly independent): P(w_j), about
-   S_d(w_j) Gamma(K, 1/K) for K segments.
+   S_d(w_j) Gamma(K, 1/K) for K segments.  A segment whose band power is an outlier
+   (a transient the guard missed: an undetected step, a glitch) is left out.
 3. Only the band w >= :data:`BAND_START` pi is used (the signal's power, even
    differenced, sits below it), without the bins near mains frequencies (50, 60 Hz and
    harmonics, folded into the sampled band: pick-up is a line, not noise).
@@ -52,6 +53,9 @@ MAX_SPECTRAL_ORDER = 4
 #: Mains frequencies whose harmonics (up to :data:`MAINS_HARMONICS`) are left out of the band.
 MAINS_HZ = (50.0, 60.0)
 MAINS_HARMONICS = 5
+#: A segment whose band power exceeds the median by this many of its standard deviations
+#: holds a transient, not noise, and is left out.
+OUTLIER_SDS = 6.0
 #: ``source`` of a spectral estimate.
 SPECTRAL_SOURCE = "high-difference spectrum (model-free)"
 #: Hann window's equivalent noise bandwidth in bins.
@@ -100,6 +104,17 @@ def mains_bins(freqs_norm: np.ndarray, sample_rate_Hz: float, width: float) -> n
             f = min(f, sample_rate_Hz - f)
             bad |= np.abs(freqs_norm - 2.0 * f / sample_rate_Hz) <= width
     return bad
+
+
+def _ordinary_segments(Pband: np.ndarray) -> np.ndarray:
+    """Mask of the segments whose band power is not an outlier: a transient the guard missed
+    (a step not read from the voltage column, a glitch, a kink) puts broadband power into one
+    segment.  Each segment's band power has a relative sd of about sqrt(ENBW / bins); a
+    segment more than :data:`OUTLIER_SDS` of those above the median is left out."""
+    power = Pband.sum(axis=1)
+    med = float(np.median(power))
+    rel_sd = math.sqrt(_HANN_ENBW / max(Pband.shape[1], 1))
+    return power <= med * (1.0 + OUTLIER_SDS * rel_sd)
 
 
 def _windowed_difference_gain(w: np.ndarray, win: np.ndarray, k: int) -> np.ndarray:
@@ -185,10 +200,15 @@ def spectral_noise(y: np.ndarray, steps: np.ndarray = (), sample_rate_Hz: float 
     m = D.shape[1]
     win = np.hanning(m + 2)[1:-1]
     F = np.fft.rfft((D - D.mean(axis=1, keepdims=True)) * win, axis=1)
-    P = np.mean(np.abs(F) ** 2, axis=0) / float(win @ win)
-    w = np.arange(P.size) * 2.0 * math.pi / m
+    w = np.arange(F.shape[1]) * 2.0 * math.pi / m
     band = (w >= BAND_START * math.pi) & ~mains_bins(w / math.pi, sample_rate_Hz, 2.5 * 2.0 / m)
     band[-1] = band[-1] and m % 2 == 1            # the Nyquist bin of an even segment is real: skip it
+    Pk = np.abs(F) ** 2 / float(win @ win)
+    kept = _ordinary_segments(Pk[:, band])
+    if kept.sum() < 4:
+        raise ValueError(f"{usable} usable samples: too few ordinary segments for a spectral noise estimate")
+    D = D[kept]
+    P = np.mean(Pk[kept], axis=0)
     gain = _windowed_difference_gain(w[band], win, k)
     Pb = P[band] / gain
     E = np.exp(-1j * np.outer(w[band], np.arange(1, max_order + 1)))

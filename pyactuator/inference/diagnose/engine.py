@@ -8,6 +8,7 @@ judged on the same likelihood and their BIC are comparable).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import multiprocessing
 import os
@@ -21,15 +22,18 @@ from pyactuator.errors import FitError, ParameterError, SimulationError
 from pyactuator.inference.compare import _as_list, _as_model
 from pyactuator.inference.diagnose.features import residual_features
 from pyactuator.inference.diagnose.result import CandidateResult, Diagnosis, Step
+from pyactuator.inference.diagnose.selection import base_shift, budget_note, decide
 from pyactuator.inference.diagnose.thresholds import (
     _ALPHA,
     _C,
     _R,
+    BUDGET_CONTINUATIONS,
+    DEFAULT_MAX_NFEV,
+    DEFAULT_STEP_CAP,
     DELTA_BIC_THRESHOLD,
     LINEAR_FTOL,
     MAX_RELATIVE_UNCERTAINTY,
     MIN_CONTRIBUTION_SIGMA,
-    MIN_STRUCTURE_SHARE,
     NONLINEAR_DIFF_STEP,
     NONLINEAR_FTOL,
     SCREEN_MIN_CHI2,
@@ -57,8 +61,10 @@ class DiagnosisEngine:
     """Fits and screens with fixed data, noise models, instrument and evaluation bookkeeping."""
 
     def __init__(self, meas, cells: int, layout: str, progress, max_nfev: int, channels,
-                 drive_hold: str | None, instrument: Instrument, workers: int | str = 1):
+                 drive_hold: str | None, instrument: Instrument, workers: int | str = 1,
+                 hard_budget: bool = True):
         self.meas = meas
+        self.hard_budget = hard_budget      # False: a fit stopped by its budget goes on (warm start)
         self.workers = workers
         self.cells = cells
         self.layout = layout
@@ -94,17 +100,30 @@ class DiagnosisEngine:
         return opts
 
     def fit(self, model: ActuatorModel, free: list[str], label: str):
-        """Fit ``free`` (and the instrument nuisances) of ``model``; delays start at the baseline's."""
-        inst = Instrument(self.instrument.offsets, self.instrument.drive_delay, self.instrument.sensor_time_s,
-                          self.instrument.fixed, self.instrument.fixed_delays, self.delays)
-        res = fit_model(self.meas, model, free, instrument=inst, **self._options(model, label))
+        """Fit ``free`` (and the instrument nuisances) of ``model``; delays start at the baseline's.
+
+        Without a hard budget, a fit that stops at its evaluation budget while its BIC still
+        falls goes on from where it stopped, up to :data:`BUDGET_CONTINUATIONS` times; the
+        number of continuations is ``res.continued`` (``res.status`` stays "max_nfev" when
+        the last one hit the budget too)."""
+        inst = dataclasses.replace(self.instrument, start_delays=self.delays)
+        res = _not_interrupted(fit_model(self.meas, model, free, instrument=inst, **self._options(model, label)))
         self.nfev += res.nfev
-        return _not_interrupted(res)
+        continued = 0
+        while res.status == "max_nfev" and not self.hard_budget and continued < BUDGET_CONTINUATIONS:
+            more = _not_interrupted(fit_model(self.meas, res.model, free, instrument=inst,
+                                              **self._options(res.model, f"{label} (continued)")))
+            self.nfev += more.nfev
+            continued += 1
+            if not more.bic < res.bic:
+                break
+            res = more
+        res.continued = continued
+        return res
 
     def at(self, model: ActuatorModel):
         """``model`` evaluated (no physics fitted; offsets profiled, delays at the baseline's)."""
-        inst = Instrument(self.instrument.offsets, False, self.instrument.sensor_time_s, self.instrument.fixed,
-                          self.delays, ())
+        inst = dataclasses.replace(self.instrument, drive_delay=False, fixed_delays=self.delays, start_delays=())
         opts = self._options(model, "evaluation")
         opts["max_nfev"] = 1
         res = fit_model(self.meas, model, [], instrument=inst, **opts)
@@ -235,9 +254,10 @@ def _invisible(name, eff, base_fit, on, note, peak, nfev, t0) -> CandidateResult
                            "not visible", [note], nfev, time.perf_counter() - t0, eff.signature, None, peak)
 
 
-def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, base_verdict, nfev: int, t0: float,
+def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, nfev: int, t0: float,
            sample_interval_s: float) -> CandidateResult:
-    """Significance of a fitted candidate: BIC, convergence, identifiability, relevance, resolution."""
+    """Significance of a fitted candidate (:func:`~.selection.decide`): BIC, fit status,
+    identifiability, resolution; the share of the baseline's excess chi^2 it removes is reported."""
     extra = _effect_free(eff)
     ident, notes = _identifiable(res, extra)
     contribution = _contribution(engine, res, eff)
@@ -247,32 +267,22 @@ def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, base_verdict,
             notes.append(f"its largest contribution to any sample is {contribution:.2g} sigma "
                          f"(< {MIN_CONTRIBUTION_SIGMA:g}): below the noise")
     delta = float(res.bic - base_fit.bic)
-    converged = res.status == "converged"
-    if not converged:
-        notes.insert(0, f"fit {res.status}")
+    budget = budget_note(res.status, getattr(res, "continued", 0))
     base_chi2 = 2.0 * base_fit.cost
     excess = base_chi2 - (base_fit.n_residuals - base_fit.n_fitted)
     share = (base_chi2 - 2.0 * res.cost) / excess if excess > 0 else 0.0
-    relevant = (not base_verdict.explained) and share >= MIN_STRUCTURE_SHARE
-    if delta < DELTA_BIC_THRESHOLD and base_verdict.explained:
-        notes.append("the baseline's residual is already consistent with the noise: nothing is missing")
-    elif delta < DELTA_BIC_THRESHOLD and not relevant:
-        notes.append(f"removes {100 * share:.2g} % of the excess chi^2 the baseline leaves (at least "
-                     f"{100 * MIN_STRUCTURE_SHARE:g} % needed): it bends to something else")
     artefact = _unresolvable(res, eff, sample_interval_s)
-    status = res.status
-    if artefact and delta < DELTA_BIC_THRESHOLD:
-        notes.insert(0, artefact)
-        status = "not resolvable"
-    significant = bool(delta < DELTA_BIC_THRESHOLD and converged and ident and relevant and not artefact)
-    if delta >= DELTA_BIC_THRESHOLD:
-        notes.insert(0, f"delta BIC {delta:.3g} >= {DELTA_BIC_THRESHOLD:g}")
+    shift = base_shift(base_fit, res, [n for n in (_R, _C, _ALPHA) if n in base_fit.values], against="previous")
+    largest = max((v for v in shift.values() if math.isfinite(v)), default=math.nan)
+    significant, reason = decide(delta, res.status, ident, artefact, largest)
+    status = "not resolvable" if artefact and delta < DELTA_BIC_THRESHOLD else res.status
+    notes = [reason] + notes + ([budget] if budget else [])
     return CandidateResult(name, dict(res.values), dict(res.uncertainties), dict(res.nrmse), float(res.bic), delta,
                            significant, ident, status, notes, nfev, time.perf_counter() - t0, eff.signature, res,
-                           contribution, share)
+                           contribution, share, bool(budget), reason)
 
 
-def _candidate(engine, name, base_fit, base_model, free, base_r, base_verdict, dt) -> CandidateResult:
+def _candidate(engine, name, base_fit, base_model, free, base_r, dt) -> CandidateResult:
     from pyactuator.model.effects import get_effect
 
     eff = get_effect(name)
@@ -288,7 +298,7 @@ def _candidate(engine, name, base_fit, base_model, free, base_r, base_verdict, d
         return CandidateResult(name, {}, {}, {}, math.nan, math.nan, False, False, "error",
                                [f"{type(exc).__name__}: {exc}"], engine.nfev - nfev0, time.perf_counter() - t0,
                                eff.signature, None)
-    return _judge(engine, name, eff, res, base_fit, base_verdict, engine.nfev - nfev0, t0, dt)
+    return _judge(engine, name, eff, res, base_fit, engine.nfev - nfev0, t0, dt)
 
 
 #: What a forked candidate process needs (set in the parent right before the pool forks).
@@ -336,9 +346,8 @@ def _run_candidates(engine: DiagnosisEngine, base_fit, base_model: ActuatorModel
     (:func:`candidate_workers`).  The results do not depend on where they ran."""
     global _JOB
     base_r = whitened_vector(base_fit)
-    base_verdict = residual_verdict(base_fit)
     dt = min(m.sample_step_s for m in engine.meas)
-    args = (base_fit, base_model, free, base_r, base_verdict, dt)
+    args = (base_fit, base_model, free, base_r, dt)
     workers = candidate_workers(engine.workers, len(names))
     for i, name in enumerate(names):
         engine.report(stage="candidate", effect=name, index=i + 1, total=len(names), step=step)
@@ -423,20 +432,29 @@ def _drop_redundant(engine: DiagnosisEngine, fit, added: list[str], base_effects
 
 
 def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[str], names: list[str], steps: int):
-    """The stepwise path: add the best significant effect while the residual is not noise; after
-    each addition, drop an earlier effect that has become redundant (bidirectional stepwise)."""
+    """The stepwise path (:mod:`~.selection`): add the best candidate taken while one is, at
+    most ``steps`` times; after each addition, drop an earlier effect that has become
+    redundant (bidirectional stepwise).  Returns (steps, first round, added, chosen fit,
+    whether the last step examined took nothing)."""
     step_list = [Step(0, list(model.effect_names), None, base)]
     current_fit, current_model, current_free = base, model, list(free)
     remaining, first_round, added = list(names), None, []
+    exhausted = not remaining
     for s in range(1, int(steps) + 1):
-        if not remaining or (first_round is not None and residual_verdict(current_fit).explained):
+        if not remaining:
+            exhausted = True
             break
         cands = _run_candidates(engine, current_fit, current_model, current_free, remaining, s)
         step_list[-1].candidates = cands
         first_round = cands if first_round is None else first_round
         best = next((c for c in cands if c.significant), None)
         if best is None:
+            exhausted = True
             break
+        for c in cands:
+            if c.significant and c is not best:
+                c.reason = f"significant, but {best.effect} is stronger (delta BIC {best.delta_bic:.4g})"
+                c.notes.insert(0, c.reason)
         added.append(best.effect)
         current_fit = best.fit
         remaining = [n for n in remaining if n != best.effect]
@@ -446,13 +464,66 @@ def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[st
             added.remove(dropped)
             step_list.append(Step(s, list(current_fit.model.effect_names), None, current_fit, dropped=dropped))
         current_model, current_free = current_fit.model, list(current_fit.free)
-    return step_list, first_round or [], added, current_fit
+    return step_list, first_round or [], added, current_fit, exhausted
+
+
+def _with_instrument_terms(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[str], notes: list[str]):
+    """The baseline refitted with the mains lines and zero drifts its residual asks for
+    (:func:`~.nuisance_search.search_nuisances`); every later fit carries them."""
+    from pyactuator.inference.diagnose.nuisance_search import search_nuisances
+
+    channels: list[str] = []
+    for w in base.whitened_residuals:
+        channels += [c for c in w if c not in channels]
+    terms, found = search_nuisances(base, channels)
+    if not terms:
+        return base
+    engine.instrument = dataclasses.replace(engine.instrument, linear=terms)
+    notes += found
+    refit = engine.fit(model, free, label="baseline with instrument terms")
+    engine.noise = _noise_without_terms(engine, refit)
+    refit = engine.fit(model, free, label="baseline with instrument terms")
+    engine.remember(refit)
+    return refit
+
+
+def _noise_without_terms(engine: DiagnosisEngine, fit) -> list[dict]:
+    """Each channel's noise estimated again from the data minus the fitted lines and drift
+    (a line left in the data is taken for coloured noise by the estimate)."""
+    from pyactuator.inference.fit import noise_from_data
+    from pyactuator.inference.fit.linear_nuisances import nuisance_columns
+
+    out = []
+    for m, inst, noise in zip(engine.meas, fit.instrument, fit.noise):
+        d = dict(noise)
+        for c, term in inst.terms.items():
+            y = m.channels()[c] - nuisance_columns(engine.instrument.linear, c, m.t_s) @ np.asarray(term["values"])
+            d[c] = noise_from_data(m, y, c, engine.drive_hold)
+        out.append(d)
+    return out
+
+
+def _path_notes(step_list: list[Step], shift: dict[str, float], exhausted: bool, cap: int) -> list[str]:
+    """What a user must know about the path: the base parameters' move at the last step, a
+    step cap that stopped it, budgets hit."""
+    notes = []
+    moved = {k: v for k, v in shift.items() if math.isfinite(v) and v > 2.0}
+    if moved:
+        notes.append("the last step moved the base parameters by " + ", ".join(
+            f"{k} {v:.3g} sigma" for k, v in moved.items()) + " (in the final fit's uncertainties)")
+    if not exhausted:
+        notes.append(f"the step cap ({cap}) was reached with every step taking an effect: a further one was "
+                     "not tried (raise --steps to try)")
+    hit = sorted({c.effect for st in step_list for c in (st.candidates or []) if c.budget_hit})
+    if hit:
+        notes.append("evaluation budget hit by: " + ", ".join(hit))
+    return notes
 
 
 @one_blas_thread
-def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: int = 10, steps: int = 1,
+def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: int = 10, steps: int | None = None,
              progress: Callable[[dict], Any] | None = None, *, layout: str = "centred",
-             channels: Sequence[str] | None = None, max_nfev: int = 300, drive_hold: str | None = None,
+             channels: Sequence[str] | None = None, max_nfev: int | None = None, drive_hold: str | None = None,
              instrument: Instrument | None = None, workers: int | str = "auto") -> Diagnosis:
     """Which effect is the model missing?  (Procedure and thresholds: :mod:`pyactuator.inference.diagnose`.)
 
@@ -464,14 +535,19 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
     effects : "all" (every registered effect not in the model) or a list / comma-separated
         string of effect names.
     cells : finite-difference cells N of the fitted models.
-    steps : at most this many effects are added stepwise (>= 1).
+    steps : at most this many effects are added stepwise (>= 1; default
+        :data:`~.thresholds.DEFAULT_STEP_CAP`): the path goes on while a candidate is taken
+        (:mod:`~.selection`); ``steps=1`` is a single step.
     progress : called with a dict at each stage (``stage`` "baseline", "candidate" with
         ``effect``, ``index``, ``total``, ``step``; "fit" with ``label`` and ``fit_nfev``;
         "done"), plus ``nfev`` and ``elapsed_s``.
     layout : ladder layout.
     channels : channels to use (default every one present).
     max_nfev : model-evaluation budget of each linear fit (a fifth of it, at least 20, for a
-        non-linear fit: one evaluation costs 20-50 times more).
+        non-linear fit: one evaluation costs 20-50 times more), a hard cap.  Not given: the
+        budget is :data:`~.thresholds.DEFAULT_MAX_NFEV` and a fit that hits it while its BIC
+        still falls goes on from where it stopped (:meth:`DiagnosisEngine.fit`).  Either way
+        a candidate that hit its budget says so (``budget_hit``).
     drive_hold : overrides the files' reading of the voltage column ("auto", "zoh", "linear").
     instrument : the recording's nuisances (default: offsets and drive delay fitted).
     workers : processes for the candidates of a step ("auto": one per CPU; forked, and only
@@ -481,14 +557,19 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
     t_start = time.perf_counter()
     meas = _as_list(measurements)
     model = _as_model(model)
+    steps = DEFAULT_STEP_CAP if steps is None else steps
     if int(steps) < 1:
         raise ParameterError(f"steps = {steps!r}: must be >= 1")
+    if max_nfev is not None and int(max_nfev) < 1:
+        raise ParameterError(f"max_nfev = {max_nfev!r}: must be >= 1")
     if int(cells) < 1:
         raise ParameterError(f"cells = {cells!r}: must be >= 1")
     names, notes = _candidate_names(model, effects)
-    engine = DiagnosisEngine(meas, int(cells), layout, progress, int(max_nfev),
+    engine = DiagnosisEngine(meas, int(cells), layout, progress,
+                             int(max_nfev) if max_nfev is not None else DEFAULT_MAX_NFEV,
                              list(channels) if channels is not None else None, drive_hold,
-                             instrument if instrument is not None else Instrument(), workers)
+                             instrument if instrument is not None else Instrument(), workers,
+                             hard_budget=max_nfev is not None)
     free = baseline_free(meas, model)
     start_model = model
     engine.report(stage="baseline", free=list(free))
@@ -496,15 +577,18 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
         model = _free_model_effects(engine, model, free, notes)
     base = engine.fit(model, free, label="baseline")
     engine.remember(base)
+    base = _with_instrument_terms(engine, base, model, free, notes)
     notes += [w for w in base.warnings if "noise-free" in w]     # noise at its floor (e.g. simulated data)
     nominal = engine.at(start_model)                # the start parameters, nuisances fitted
     if base.status != "converged":
         notes.append(f"the baseline fit ended with status {base.status!r}: {base.message}")
-    step_list, first_round, added, chosen = _stepwise(engine, base, model, free, names, steps)
+    step_list, first_round, added, chosen, exhausted = _stepwise(engine, base, model, free, names, int(steps))
     # the first effect of the chosen model (a first-round favourite that later effects made
     # redundant is not what is missing)
     missing = added[0] if added else None
     verdict = residual_verdict(chosen)
+    shift = base_shift(step_list[-2].fit, chosen, list(free)) if len(step_list) > 1 else {}
+    notes += _path_notes(step_list, shift, exhausted, int(steps))
     base_verdict = residual_verdict(base) if chosen is not base else verdict
     feats = residual_features(meas, base, chosen, outside=not verdict.explained)
     if len(meas) > 1 and not verdict.explained:
@@ -517,4 +601,5 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
                      added_effects=added, residual_test=verdict.channels,
                      baseline_residual_test=base_verdict.channels, features=feats, steps=step_list,
                      noise=engine.noise, measurements=meas, nfev=engine.nfev,
-                     elapsed_s=time.perf_counter() - t_start, notes=notes, layout=layout, nominal=nominal)
+                     elapsed_s=time.perf_counter() - t_start, notes=notes, layout=layout, nominal=nominal,
+                     step_cap=int(steps), last_step_shift=shift, search_complete=exhausted)

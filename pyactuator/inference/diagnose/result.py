@@ -54,8 +54,13 @@ class CandidateResult:
     signature: str = ""
     fit: Any = field(default=None, repr=False)
     contribution_sigma: float = math.nan
-    #: Share of the baseline's structure (whitened residual tests' excess) the effect removes.
+    #: Share of the baseline's excess chi^2 (chi^2 - (n - k) of its whitened residual) the
+    #: effect removes (reported; not a condition of significance).
     structure_share: float = math.nan
+    #: The fit stopped at its evaluation budget (its BIC can only fall further).
+    budget_hit: bool = False
+    #: Why it was taken or left, by the rule that decided (:mod:`~.selection`).
+    reason: str = ""
 
     def to_dict(self) -> dict:
         """The docs/formats.md candidate object, plus extra keys."""
@@ -65,7 +70,7 @@ class CandidateResult:
             "uncertainty": self.uncertainties, "bic": self.bic, "identifiable": bool(self.identifiable),
             "status": self.status, "notes": self.notes, "nfev": self.nfev, "elapsed_s": self.elapsed_s,
             "signature": self.signature, "contribution_sigma": self.contribution_sigma,
-            "structure_share": self.structure_share,
+            "structure_share": self.structure_share, "budget_hit": bool(self.budget_hit), "reason": self.reason,
         })
 
 
@@ -114,7 +119,8 @@ class Step:
                           "nrmse": self.nrmse, "bic": self.bic,
                           "delta_bic": (self.bic - previous_bic) if previous_bic is not None else None,
                           "fitted": self.fit.values, "uncertainty": self.fit.uncertainties,
-                          "chi2_reduced": self.fit.chi2_reduced, "status": self.fit.status})
+                          "chi2_reduced": self.fit.chi2_reduced, "status": self.fit.status,
+                          "candidates": [c.to_dict() for c in self.candidates or []]})
 
 
 @dataclass
@@ -148,6 +154,13 @@ class Diagnosis:
     layout: str = "centred"
     #: The starting model with only the instrument nuisances fitted (its error before any fit).
     nominal: Any = field(default=None, repr=False)
+    #: Most effects the path could add (``steps``).
+    step_cap: int = 1
+    #: |move| of each base parameter at the last step, in the final fit's uncertainties.
+    last_step_shift: dict = field(default_factory=dict)
+    #: True when the last step examined took no candidate (the search ended by evidence,
+    #: not by the cap).
+    search_complete: bool = True
 
     def error_path(self) -> dict[str, dict[str, float]]:
         """NRMSE per channel of the nominal model, the baseline fit, the chosen model and pure noise."""
@@ -190,6 +203,9 @@ class Diagnosis:
             "baseline_instrument": {(f.source or f"measurement {k}"): f.to_dict()
                                     for k, f in enumerate(self.baseline.instrument)},
             "free": self.free,
+            "step_cap": self.step_cap,
+            "last_step_shift_sigma": self.last_step_shift,
+            "search_complete": bool(self.search_complete),
             "cells": self.cells,
             "model_evaluations": self.nfev,
             "elapsed_s": self.elapsed_s,

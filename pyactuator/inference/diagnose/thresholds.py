@@ -9,9 +9,16 @@ SCREEN_MIN_CHI2 = 1.0
 #: An effect without parameters is identifiable only when its own contribution (with the fitted
 #: parameters, against the same model without it) reaches this many noise sigmas at some sample.
 MIN_CONTRIBUTION_SIGMA = 1.0
-#: A significant candidate must remove at least this share of the excess chi^2 of the
-#: baseline's whitened residual (chi^2 - (n - k): what it leaves beyond the noise).
+#: The share of the excess chi^2 of the baseline's whitened residual (chi^2 - (n - k)) a
+#: candidate removes is reported against this value; it is no longer a condition of
+#: significance (:mod:`~pyactuator.inference.diagnose.selection`).
 MIN_STRUCTURE_SHARE = 0.05
+#: Effects added stepwise at most, when ``steps`` is not given.
+DEFAULT_STEP_CAP = 3
+#: Evaluation budget of a linear fit when the user gives none (a fifth for non-linear fits).
+DEFAULT_MAX_NFEV = 300
+#: Continuations of a fit that hit that default budget while its BIC still fell.
+BUDGET_CONTINUATIONS = 3
 #: Largest relative standard uncertainty of an identifiable effect parameter.
 MAX_RELATIVE_UNCERTAINTY = 0.5
 #: A residual feature is reported when its statistic exceeds this many standard errors.
@@ -29,3 +36,6 @@ LINEAR_FTOL = 1e-6
 _R, _C, _ALPHA = "through_resistance_ohm", "capacitance_F", "strain_to_charge_m3_C"
 
 
+#: A candidate with delta BIC < 0 that moves a base parameter by at least this many of its
+#: uncertainties (in the model without it) is taken (:mod:`~pyactuator.inference.diagnose.selection`).
+SHIFT_SIGMA = 5.0

@@ -129,7 +129,7 @@ from pyactuator.model.parameters import ActuatorParameters
 from pyactuator.solvers.threads import one_blas_thread
 
 __all__ = ["fit_model", "FitResult", "FreeParameter", "DEFAULT_BOUND_FACTOR", "channel_label", "Instrument",
-           "InstrumentFit", "NOISE_MODES", "residual_noise"]
+           "InstrumentFit", "NOISE_MODES", "residual_noise", "noise_from_data"]
 
 #: Noise readings: ``auto`` (white pass, then AR(p) of the residual and a GLS refit), ``white``.
 NOISE_MODES = ("auto", "white")
@@ -165,11 +165,20 @@ def _noise_of(meas: Measurement, drive, y: np.ndarray, given, channel: str, mode
         except ValueError:
             pass                                          # too little between the switches: the spectrum
     try:
-        return spectral_noise(y, drive.steps, 1.0 / drive.dt_s).noise
+        steps = drive.steps if drive.hold == "auto" else meas.sampled_drive("auto").steps
+        return spectral_noise(y, steps, 1.0 / drive.dt_s).noise
     except ValueError as exc:
         notes.append(f"{where} {channel}: {exc}; noise estimated from the residual of a first fit instead "
                      "(it absorbs any misfit of the model)")
     return _white_noise_of(y, given, channel)
+
+
+def noise_from_data(meas: Measurement, y: np.ndarray, channel: str, drive_hold: str | None = None,
+                    notes: list[str] | None = None) -> ARNoise:
+    """The noise of ``y`` (one channel of ``meas``, e.g. with instrument terms removed) from
+    the data alone, by the rule of ``noise="auto"`` (:func:`_noise_of`)."""
+    return _noise_of(meas, meas.sampled_drive(drive_hold), np.asarray(y, dtype=float), None, channel, "auto",
+                     [] if notes is None else notes)
 
 
 def _files(meas: list[Measurement], model: ActuatorModel, channels, weights_list, noise_list,
@@ -213,14 +222,14 @@ def residual_noise(problem: FitProblem, ev: Evaluation, source: str = "residual"
     channels whose noise was given or estimated from the data alone keep it."""
     notes = [] if notes is None else notes
     out = []
-    for f, o, off in zip(problem.files, ev.outputs, ev.offsets):
+    for k, (f, o) in enumerate(zip(problem.files, ev.outputs)):
         d = {}
         for c in f.channels:
             if f.noise[c].source != "second differences":       # given, or from the data alone
                 d[c] = f.noise[c]
                 continue
             mk = f.masks[c]
-            r = o[c][mk] + off[c] - f.data[c][mk]
+            r = (o[c] + ev.nuisance(problem, k, c))[mk] - f.data[c][mk]
             try:
                 model = fit_ar(r, source=source)
             except ValueError as exc:
@@ -374,18 +383,37 @@ def _uncertainties(problem: FitProblem, run: Optimisation, status: str, chi2_red
 def _instrument(problem: FitProblem, ev: Evaluation, unc: Uncertainties | None, chi2_red: float) -> list[InstrumentFit]:
     delays = problem.delays(ev.x)
     out = []
-    for f, off, delay in zip(problem.files, ev.offsets, delays):
-        offset_u = {}
+    for k, (f, off, delay) in enumerate(zip(problem.files, ev.offsets, delays)):
+        offset_u, terms = {}, {}
         for c in f.channels:
             one = f.white_constant[c]
             fitted = problem.instrument.fits_offset(c)
             offset_u[c] = float(math.sqrt(chi2_red / float(one @ one))) if fitted and chi2_red > 0 else math.nan
+            if c in f.white_basis:
+                offset_u[c], terms[c] = _linear_terms(problem, f, c, ev.terms[k][c], chi2_red)
         delay_u = math.nan
         if f.fits_delay and unc is not None:
             delay_u = float(unc.sigma_x[problem.delay_slot[id(f)]])
         out.append(InstrumentFit(f.source, f.drive.hold, dict(off), offset_u, delay, delay_u,
-                                 problem.instrument.sensor_time_s))
+                                 problem.instrument.sensor_time_s, terms))
     return out
+
+
+def _linear_terms(problem: FitProblem, f, c: str, beta: np.ndarray, chi2_red: float) -> tuple[float, dict]:
+    """(offset uncertainty, the channel's linear terms as reported) from the profiled basis:
+    cov = chi2_red (R^T R)^-1 (offset first when it is fitted)."""
+    from pyactuator.inference.fit.linear_nuisances import describe_terms
+
+    _, R, has_offset, _ = f.white_basis[c]
+    Rinv = np.linalg.inv(R)
+    sd = np.sqrt(max(chi2_red, 0.0) * np.sum(Rinv**2, axis=1))
+    offset_u = float(sd[0]) if has_offset else math.nan
+    sd_terms = sd[1:] if has_offset else sd
+    scale, unit = (1e6, "uA") if c == "current_A" else (1e6, "um")
+    lin = problem.instrument.linear
+    return offset_u, {"labels": lin.labels(c), "values": [float(v) for v in beta],
+                      "uncertainties": [float(v) for v in sd_terms],
+                      "text": describe_terms(lin, c, beta, f.meas.t_s, scale, unit)}
 
 
 def _goodness(problem: FitProblem, ev: Evaluation):
@@ -393,12 +421,12 @@ def _goodness(problem: FitProblem, ev: Evaluation):
     residuals, model_outs, whitened = [], [], []
     pooled: dict[str, list] = {}
     log_det, at = 0.0, 0
-    for f, o, off in zip(problem.files, ev.outputs, ev.offsets):
+    for k, (f, o) in enumerate(zip(problem.files, ev.outputs)):
         rr, mo, wr = {}, {}, {}
         for c in f.channels:
             mk = f.masks[c]
             n = int(mk.sum())
-            mo[c] = o[c] + off[c]
+            mo[c] = o[c] + ev.nuisance(problem, k, c)
             rr[c] = np.where(mk, mo[c] - f.data[c], np.nan)
             wr[c] = ev.residual[at: at + n]
             at += n

@@ -27,6 +27,7 @@ from typing import Mapping
 import numpy as np
 
 from pyactuator.errors import ParameterError
+from pyactuator.inference.fit.linear_nuisances import LinearNuisances
 
 __all__ = ["Instrument", "InstrumentFit", "first_order_lag", "INSTRUMENT_KEYS"]
 
@@ -52,6 +53,9 @@ class Instrument:
     #: (``start_delays``) of files whose drive has unknown switch instants (NaN: none given).
     fixed_delays: tuple[float, ...] = ()
     start_delays: tuple[float, ...] = ()
+    #: Mains lines and zero drifts per channel, profiled with the offsets
+    #: (:mod:`pyactuator.inference.fit.linear_nuisances`; none by default).
+    linear: LinearNuisances = field(default_factory=LinearNuisances)
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.fixed if k not in INSTRUMENT_KEYS]
@@ -103,6 +107,8 @@ class InstrumentFit:
     drive_delay_s: float
     drive_delay_uncertainty_s: float
     sensor_time_s: float
+    #: Fitted linear terms per channel: {"labels", "values", "uncertainties", "text"}.
+    terms: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """The ``instrument`` block of one file (DESIGN section 5 keys, plus uncertainties)."""
@@ -116,6 +122,8 @@ class InstrumentFit:
         out["drive_delay_s"] = self.drive_delay_s
         out["drive_delay_s_uncertainty"] = self.drive_delay_uncertainty_s
         out["sensor_time_s"] = self.sensor_time_s
+        if self.terms:
+            out["linear_terms"] = self.terms
         return out
 
     def describe(self) -> str:
@@ -131,6 +139,8 @@ class InstrumentFit:
                          + (f" +/- {u * 1e3:.2g}" if math.isfinite(u) else ""))
         if self.sensor_time_s > 0:
             parts.append(f"sensor lag {self.sensor_time_s * 1e3:.3g} ms (given)")
+        for c, term in self.terms.items():
+            parts += [f"{c} {t}" for t in term.get("text", [])]
         return f"{self.source or 'measurement'} [{self.drive_hold}]: " + (", ".join(parts) or "nothing fitted")
 
 

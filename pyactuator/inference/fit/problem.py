@@ -56,6 +56,9 @@ class FileData:
     outputs: list[str]                          # solver outputs needed
     fits_delay: bool = False                    # the drive delay of this file is a coordinate
     white_constant: dict[str, np.ndarray] = field(default_factory=dict)
+    #: Per channel with profiled columns: (Q, R, has_offset, raw columns at every sample):
+    #: Q R = the whitened columns [1 (when the offset is fitted), linear terms].
+    white_basis: dict[str, tuple] = field(default_factory=dict)
 
     @property
     def source(self) -> str:
@@ -76,6 +79,17 @@ class Evaluation:
     offsets: list[dict[str, float]]
     residual: np.ndarray                        # whitened, offsets profiled
     spectra: list[dict[str, np.ndarray]] = field(default_factory=list)   # impedance records' model (complex)
+    #: Coefficients of each file's and channel's linear instrument terms (empty: none).
+    terms: list[dict[str, np.ndarray]] = field(default_factory=list)
+
+    def nuisance(self, problem: "FitProblem", k: int, channel: str) -> np.ndarray | float:
+        """Offset plus linear terms of file k's ``channel`` at every sample (what the fit adds
+        to the model)."""
+        off = self.offsets[k][channel]
+        beta = self.terms[k].get(channel) if self.terms else None
+        if beta is None or not beta.size:
+            return off
+        return off + problem.files[k].white_basis[channel][3] @ beta
 
     @property
     def cost(self) -> float:
@@ -108,6 +122,21 @@ class FitProblem:
         for f in files:
             for c in f.channels:
                 f.white_constant[c] = f.noise[c].whiten(np.ones(int(f.masks[c].sum())))
+                self._profiled_basis(f, c)
+
+    def _profiled_basis(self, f: FileData, c: str) -> None:
+        """Q, R of the whitened profiled columns of one channel (offset and linear terms)."""
+        from pyactuator.inference.fit.linear_nuisances import nuisance_columns
+
+        X = nuisance_columns(self.instrument.linear, c, f.meas.t_s)
+        has_offset = self.instrument.fits_offset(c)
+        if not X.shape[1]:
+            f.white_basis.pop(c, None)
+            return
+        mk = f.masks[c]
+        cols = np.column_stack(([np.ones(int(mk.sum()))] if has_offset else []) + [X[mk]])
+        Q, R = np.linalg.qr(f.noise[c].whiten(cols))
+        f.white_basis[c] = (Q, R, has_offset, X)
 
     # ------------------------------------------------------------------ coordinates
     @property
@@ -117,8 +146,10 @@ class FitProblem:
 
     @property
     def n_offsets(self) -> int:
-        """Number of profiled offsets (counted as fitted parameters in the BIC)."""
-        return sum(1 for f in self.files for c in f.channels if self.instrument.fits_offset(c))
+        """Number of profiled offsets and linear instrument terms (counted as fitted
+        parameters in the BIC)."""
+        return sum(int(self.instrument.fits_offset(c)) + self.instrument.linear.count(c)
+                   for f in self.files for c in f.channels)
 
     def start(self) -> np.ndarray:
         """x of the start point (delays at half a sample unless given)."""
@@ -199,39 +230,55 @@ class FitProblem:
 
     # ------------------------------------------------------------------ residuals
     def residual(self, outputs: list[dict[str, np.ndarray]],
-                 spectra: Sequence[dict[str, np.ndarray]] = ()) -> tuple[np.ndarray, list[dict[str, float]]] | None:
-        """(whitened residual with offsets profiled, offsets per file) or None if not finite;
-        the impedance records' part (``spectra``) follows the time records'."""
-        parts, offsets = [], []
+                 spectra: Sequence[dict[str, np.ndarray]] = ()) -> tuple | None:
+        """(whitened residual with offsets and linear terms profiled, offsets per file, linear
+        terms' coefficients per file) or None if not finite; the impedance records' part
+        (``spectra``) follows the time records'."""
+        parts, offsets, terms = [], [], []
         for f, o in zip(self.files, outputs):
-            off = {}
+            off, beta = {}, {}
             for c in f.channels:
-                w, off[c] = self._channel_residual(f, c, o[c])
+                w, off[c], b = self._channel_residual(f, c, o[c])
+                if b is not None:
+                    beta[c] = b
                 parts.append(w)
             offsets.append(off)
+            terms.append(beta)
         if self.impedance:
             parts.append(impedance_residual(self.impedance, spectra))
         r = np.concatenate(parts) if parts else np.zeros(0)
-        return (r, offsets) if np.all(np.isfinite(r)) else None
+        return (r, offsets, terms) if np.all(np.isfinite(r)) else None
 
-    def _channel_residual(self, f: FileData, c: str, model_y: np.ndarray) -> tuple[np.ndarray, float]:
+    def _channel_residual(self, f: FileData, c: str, model_y: np.ndarray) -> tuple[np.ndarray, float, Any]:
         mk = f.masks[c]
         w = f.noise[c].whiten(model_y[mk] - f.data[c][mk])
+        basis = f.white_basis.get(c)
+        fixed = 0.0 if self.instrument.fits_offset(c) else self.instrument.fixed_offset(c)
+        if fixed:
+            w = w + fixed * f.white_constant[c]
+        if basis is not None:
+            Q, R, has_offset, _ = basis
+            coef = Q.T @ w
+            beta = -np.linalg.solve(R, coef)
+            w = w - Q @ coef
+            return (w, float(beta[0]), beta[1:]) if has_offset else (w, fixed, beta)
         if not self.instrument.fits_offset(c):
-            offset = self.instrument.fixed_offset(c)
-            return (w + offset * f.white_constant[c], offset) if offset else (w, 0.0)
+            return w, fixed, None
         one = f.white_constant[c]
         offset = -float(one @ w) / float(one @ one)
-        return w + offset * one, offset
+        return w + offset * one, offset, None
 
     def project_offsets(self, column: list[dict[str, np.ndarray]]) -> np.ndarray:
         """A Jacobian column given as raw per-channel model derivatives, whitened and with
-        the profiled offsets' directions removed (what d residual / d parameter is)."""
+        the profiled offsets' and linear terms' directions removed (d residual / d parameter)."""
         parts = [np.zeros(0)]
         for f, o in zip(self.files, column):
             for c in f.channels:
                 w = f.noise[c].whiten(o[c][f.masks[c]])
-                if self.instrument.fits_offset(c):
+                basis = f.white_basis.get(c)
+                if basis is not None:
+                    w = w - basis[0] @ (basis[0].T @ w)
+                elif self.instrument.fits_offset(c):
                     one = f.white_constant[c]
                     w = w - (float(one @ w) / float(one @ one)) * one
                 parts.append(w)
@@ -247,7 +294,7 @@ class FitProblem:
         if res is None:
             self.failed_evaluations += 1
             return None
-        return Evaluation(x.copy(), sim[0], res[1], res[0], sim[1])
+        return Evaluation(x.copy(), sim[0], res[1], res[0], sim[1], res[2])
 
     def evaluate_delay_step(self, base: Evaluation, x: np.ndarray) -> Evaluation | None:
         """The problem at ``x``, which differs from ``base.x`` in one file's drive delay only:
@@ -272,7 +319,7 @@ class FitProblem:
         if res is None:
             self.failed_evaluations += 1
             return None
-        return Evaluation(x.copy(), outs, res[1], res[0], base.spectra)
+        return Evaluation(x.copy(), outs, res[1], res[0], base.spectra, res[2])
 
     def alpha_column(self, ev: Evaluation) -> np.ndarray:
         """d residual / d ln(alpha): the displacements scale with alpha, the current does not."""

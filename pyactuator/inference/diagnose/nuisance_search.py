@@ -1,0 +1,125 @@
+"""Which linear instrument terms a recording needs: mains lines and a drifting zero, by evidence.
+
+Mains pick-up and a sensor's drifting zero are instrument, not physics
+(:mod:`pyactuator.inference.fit.linear_nuisances`).  Left in, they make every residual test
+fail and a slow physical candidate bend to a trend.  So after the baseline fit, on its
+whitened residual, per channel (pooled over files):
+
+* **lines**: for each mains harmonic h f0 (f0 = 50 and 60 Hz, h = 1 .. :data:`HARMONICS`),
+  the frequency within +/- :data:`LINE_SEARCH_HZ` that captures most of the residual's
+  power (a DAQ clock is not exact), on the real time stamps (so a line above the Nyquist
+  frequency is found where it folds); taken when it lowers the BIC by more than
+  :data:`NUISANCE_DELTA_BIC` counting three parameters (sine, cosine, frequency).  A line
+  that folds to within 3 / T of zero frequency is left to the offset and the drift.
+* **drift**: Legendre polynomials P_1 .. P_d of the time, d up to :data:`MAX_DRIFT_ORDER`,
+  the order by the same BIC rule.
+
+The gain is computed at the baseline's physics with the terms profiled (a linear
+projection: no refit per trial); the diagnosis then refits with the terms taken, and every
+later fit carries them.  Cost: O(n) per trial frequency.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pyactuator.inference.fit.linear_nuisances import LinearNuisances, nuisance_columns
+
+__all__ = ["search_nuisances", "HARMONICS", "MAX_DRIFT_ORDER", "NUISANCE_DELTA_BIC", "LINE_SEARCH_HZ"]
+
+#: Mains harmonics tried (of 50 and 60 Hz).
+HARMONICS = 3
+#: Highest drift order tried.
+MAX_DRIFT_ORDER = 2
+#: A term is taken when it lowers the BIC by more than this.
+NUISANCE_DELTA_BIC = 10.0
+#: Half-width of the frequency search around each mains harmonic [Hz].
+LINE_SEARCH_HZ = 0.3
+
+
+def _gain(parts: list[tuple], columns) -> float:
+    """chi^2 removed by profiling ``columns(t)`` (raw, per file) off the whitened residuals
+    ``parts`` = [(t, whitened residual, noise, offset basis Q0)], on top of the offset."""
+    total = 0.0
+    for t, w, noise, Q0 in parts:
+        Xw = noise.whiten(columns(t))
+        if Q0 is not None:
+            Xw = Xw - Q0 @ (Q0.T @ Xw)
+        Q, R = np.linalg.qr(Xw)
+        keep = np.abs(np.diag(R)) > 1e-8 * max(float(np.max(np.abs(np.diag(R)))), 1e-300)
+        if keep.any():
+            Q = Q[:, keep]
+            c = Q.T @ w
+            total += float(c @ c)
+    return total
+
+
+def _channel_parts(fit, channel: str) -> list[tuple]:
+    out = []
+    for m, w, noise in zip(fit.measurements, fit.whitened_residuals, fit.noise):
+        if channel not in w:
+            continue
+        y = m.channels()[channel]
+        mk = np.isfinite(y)
+        one = noise[channel].whiten(np.ones(int(mk.sum())))
+        Q0 = (one / np.linalg.norm(one))[:, None]
+        out.append((m.t_s[mk], np.asarray(w[channel], dtype=float), noise[channel], Q0))
+    return out
+
+
+def _folds_to_zero(f: float, fs: float, span_s: float) -> bool:
+    alias = abs(f - fs * round(f / fs))
+    return alias < 3.0 / span_s
+
+
+def _best_line(parts, f0: float, n: int) -> tuple[float, float]:
+    """(frequency, chi^2 gain) of the best line within LINE_SEARCH_HZ of f0."""
+    span = max(float(p[0][-1] - p[0][0]) for p in parts)
+    step = 0.25 / span
+    grid = np.arange(f0 - LINE_SEARCH_HZ, f0 + LINE_SEARCH_HZ + step / 2, step)
+
+    def gain(f):
+        return _gain(parts, lambda t: np.column_stack([np.sin(2 * math.pi * f * t), np.cos(2 * math.pi * f * t)]))
+
+    g = np.array([gain(f) for f in grid])
+    k = int(np.argmax(g))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+    from scipy.optimize import minimize_scalar
+
+    res = minimize_scalar(lambda f: -gain(f), bounds=(lo, hi), method="bounded", options={"xatol": step * 1e-3})
+    return (float(res.x), -float(res.fun)) if -res.fun > g[k] else (float(grid[k]), float(g[k]))
+
+
+def search_nuisances(fit, channels: list[str]) -> tuple[LinearNuisances, list[str]]:
+    """The linear instrument terms the baseline ``fit``'s residual asks for (module
+    docstring), and one note per term taken."""
+    terms, notes = LinearNuisances(), []
+    for c in channels:
+        parts = _channel_parts(fit, c)
+        if not parts:
+            continue
+        n = sum(p[1].size for p in parts)
+        fs = 1.0 / float(np.median(np.diff(parts[0][0])))
+        span = float(parts[0][0][-1] - parts[0][0][0])
+        lines = []
+        for f0 in (50.0, 60.0):
+            for h in range(1, HARMONICS + 1):
+                if _folds_to_zero(h * f0, fs, span):
+                    continue
+                f, g = _best_line(parts, h * f0, n)
+                if g - 3 * math.log(n) > NUISANCE_DELTA_BIC:
+                    lines.append(f)
+        order, best = 0, 0.0
+        for d in range(1, MAX_DRIFT_ORDER + 1):
+            cols = LinearNuisances({}, {c: d})
+            g = _gain(parts, lambda t, cols=cols, c=c: nuisance_columns(cols, c, t))
+            if g - best - (d - order) * math.log(n) > NUISANCE_DELTA_BIC:
+                order, best = d, g
+        if lines or order:
+            terms = terms.with_terms(c, tuple(lines), order)
+            what = [f"a {f:.4g} Hz line" for f in lines] + ([f"a zero drift of order {order}"] if order else [])
+            notes.append(f"{c}: the residual holds {' and '.join(what)}: fitted as instrument terms (mains pick-up "
+                         "and sensor drift are not physics)")
+    return terms, notes
