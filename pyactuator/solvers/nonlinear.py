@@ -100,7 +100,7 @@ INTEGRATORS = ("Radau",)
 SPARSE_MIN_STATES = 150
 #: More breakpoints than this are not restarted at individually (measured drives): the
 #: integration runs through them with max_step no longer than their spacing.
-MAX_RESTARTS = 2000
+MAX_RESTARTS = 200
 #: Relative tolerance to which node_lumping compares the circuit's coefficients.
 LUMP_RTOL = 1e-10
 #: Stages of the Radau IIA collocation that integrates the circuit alone (mechanics="modal").
@@ -968,8 +968,7 @@ class NonlinearSolver:
                 dense, end = (lambda tt, pieces=pieces: dense_values(pieces, tt)), pieces[-1].Y[:, -1]
                 steps = np.array([p.t0 for p in pieces[1:]])
             else:
-                dense, end, st = self._radau_segment(sys_, seg_v, a, b, u, atol_c, drive, dt_out)
-                steps = dense.ts[1:-1]
+                dense, end, st, steps = self._smooth_segment(sys_, seg_v, a, b, u, atol_c, drive, dt_out, knots)
             if tol is None:
                 tg = _hold_points(knots, self.hold_step_s)
                 ug = dense(tg)
@@ -985,6 +984,23 @@ class NonlinearSolver:
             stats["segments"] += 1
         stats["lumped_states"] = int(u.size)
         return np.concatenate(times), np.concatenate(values, axis=1), stats
+
+    def _smooth_segment(self, sys_, seg_v, a, b, u, atol, drive, dt_out, knots) -> tuple:
+        """(dense output, state at b or None, counts, step times) of one segment that is not
+        split at the drive's kinks (a sampled smooth drive: a kink per sample): the whole
+        trajectory by one banded Newton problem (:func:`~pyactuator.solvers.trajectory.integrate_trajectory`)
+        on the kinks and output times when the drive is piecewise linear, else (or when its
+        error estimate refuses) scipy's Radau."""
+        if drive.exact_pwl:
+            from pyactuator.solvers.trajectory import integrate_trajectory
+
+            grid = np.unique(np.r_[a, knots[(knots > a) & (knots < b)], drive.kinks[(drive.kinks > a) & (drive.kinks < b)],
+                                   b])
+            done = integrate_trajectory(sys_, grid, drive.values(grid), u, self.rtol, atol)
+            if done is not None:
+                return done[0], None, done[1], grid[1:-1]
+        dense, end, st = self._radau_segment(sys_, seg_v, a, b, u, atol, drive, dt_out)
+        return dense, end, st, dense.ts[1:-1]
 
     def _radau_segment(self, sys_, seg_v, a, b, u, atol, drive, dt_out) -> tuple:
         """(dense output, state at b, counts) of one scipy Radau run of ``sys_`` on [a, b] [s]."""

@@ -1,0 +1,131 @@
+"""Whole-record implicit integration of a small non-linear circuit under a sampled smooth drive.
+
+A sine, a triangle or a measured drive read linearly between its samples has a kink at
+every sample: a step-by-step integrator (scipy's Radau, or one collocation run per
+interval) then takes a Python-level step per sample and costs seconds per evaluation.
+Here the whole trajectory is one Newton problem, solved in compiled code:
+
+* the trapezoidal rule on the knots t_0 .. t_N (every sample and kink; the drive is linear
+  between them), x_{k+1} - x_k - h_k/2 (f_k + f_{k+1}) = 0 for k = 0 .. N-1, with f the
+  circuit's right-hand side (:class:`~pyactuator.solvers.nonlinear.ElectricalSystem`);
+* Newton's method on all x_1 .. x_N at once: the Jacobian is block lower bidiagonal
+  (blocks I - h_k/2 J_{k+1} and -(I + h_k/2 J_k)), solved as a banded system by LAPACK
+  (:func:`scipy.linalg.solve_banded`), O(N n^3);
+* one Richardson step: the grid with every interval halved, and
+  x = x_{h/2} + (x_{h/2} - x_h) / 3 on the knots, which cancels the rule's h^2 error term
+  (error O(h^4)); |x_{h/2} - x_h| / 3 estimates the error of x_{h/2}, and the result is
+  refused (None) when that estimate exceeds :data:`MAX_TRAPEZOID_ERROR` of the state's
+  scale: the caller then integrates step by step.
+
+The dense output is the cubic Hermite interpolant of x and f on the knots (error
+h^4 x''''/384, far below the tolerance for intervals much shorter than the circuit's time
+constants).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["integrate_trajectory", "MAX_TRAPEZOID_ERROR"]
+
+#: Largest error estimate of the halved-grid trapezoidal solution, relative to the state's
+#: scale, for which one Richardson step is trusted (h^2 term dominant).
+MAX_TRAPEZOID_ERROR = 1e-3
+#: Newton iterations at most per grid.
+MAX_NEWTON = 25
+
+
+def _jacobians(system, X: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """d rhs / dx at every column of X: (N, n, n)."""
+    A = system.A
+    if not system.K:
+        return np.broadcast_to(A, (X.shape[1],) + A.shape)
+    acc = system.Pc[:, -1:]
+    dacc = system.K * system.Pc[:, -1:]
+    for k in range(system.K - 2, -1, -1):
+        acc = system.Pc[:, k:k + 1] + X * acc
+        dacc = (k + 1) * system.Pc[:, k:k + 1] + X * dacc
+    C = system.C_s[:, None] + X * acc
+    dC = dacc
+    g = A @ X + system.B[:, None] * V[None, :]
+    ratio = (system.C_s[:, None] / C).T                     # (N, n)
+    J = ratio[:, :, None] * A[None, :, :]
+    idx = np.arange(A.shape[0])
+    J[:, idx, idx] -= (g * system.C_s[:, None] * dC / C**2).T
+    return J
+
+
+def _banded(J: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """LAPACK band storage of the block lower-bidiagonal Newton matrix for x_1 .. x_N."""
+    N1, n = J.shape[0] - 1, J.shape[1]
+    eye = np.eye(n)
+    D = eye[None] - 0.5 * h[:, None, None] * J[1:]                 # d/dx_{k+1} of row k
+    L = -(eye[None] + 0.5 * h[1:, None, None] * J[1:-1])           # d/dx_k of row k (k >= 1)
+    lower, upper = 2 * n - 1, n - 1
+    ab = np.zeros((lower + upper + 1, N1 * n))
+    a, b = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    k = np.arange(N1)[:, None, None]
+    rows, cols = k * n + a, k * n + b
+    ab[upper + rows - cols, cols] = D
+    if N1 > 1:
+        k = np.arange(1, N1)[:, None, None]
+        rows, cols = k * n + a, (k - 1) * n + b
+        ab[upper + rows - cols, cols] = L
+    return ab, lower, upper
+
+
+def _trapezoid(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, guess: np.ndarray,
+               scale: np.ndarray, rtol: float, stats: dict) -> np.ndarray | None:
+    """States (n, N+1) on the grid t by the trapezoidal rule, Newton from ``guess``."""
+    from scipy.linalg import solve_banded
+
+    h = np.diff(t)
+    X = guess.copy()
+    X[:, 0] = x0
+    for _ in range(MAX_NEWTON):
+        F = system.rhs_many(X, V)
+        R = X[:, 1:] - X[:, :-1] - 0.5 * h[None, :] * (F[:, 1:] + F[:, :-1])
+        ab, lower, upper = _banded(_jacobians(system, X, V), h)
+        dx = solve_banded((lower, upper), ab, R.T.reshape(-1), check_finite=False)
+        X[:, 1:] -= dx.reshape(-1, X.shape[0]).T
+        stats["newton_iterations"] = stats.get("newton_iterations", 0) + 1
+        if not np.all(np.isfinite(X)):
+            return None
+        if np.max(np.abs(dx.reshape(-1, X.shape[0]).T) / scale[:, None]) <= 1e-3 * rtol:
+            return X
+    return None
+
+
+def integrate_trajectory(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, rtol: float,
+                         atol: np.ndarray):
+    """(dense output, stats) of ``system`` from ``x0`` over the knots ``t`` with the drive
+    ``V`` there (linear between), by the module docstring's scheme; None when the error
+    estimate or Newton's method refuses."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    t = np.asarray(t, dtype=float)
+    V = np.asarray(V, dtype=float)
+    n = x0.size
+    Vmax = max(float(np.max(np.abs(V))), 1e-12)
+    scale = np.maximum(np.full(n, Vmax), np.asarray(atol, dtype=float) / max(rtol, 1e-300))
+    stats: dict = {"trajectory_grids": 2}
+    coarse = _trapezoid(system, t, V, x0, np.zeros((n, t.size)), scale, rtol, stats)
+    if coarse is None:
+        return None
+    tf = np.empty(2 * t.size - 1)
+    tf[0::2], tf[1::2] = t, 0.5 * (t[:-1] + t[1:])
+    Vf = np.empty_like(tf)
+    Vf[0::2], Vf[1::2] = V, 0.5 * (V[:-1] + V[1:])
+    guess = np.empty((n, tf.size))
+    guess[:, 0::2], guess[:, 1::2] = coarse, 0.5 * (coarse[:, :-1] + coarse[:, 1:])
+    fine = _trapezoid(system, tf, Vf, x0, guess, scale, rtol, stats)
+    if fine is None:
+        return None
+    err = np.abs(fine[:, 0::2] - coarse) / 3.0
+    stats["trapezoid_error"] = float(np.max(err / scale[:, None]))
+    if stats["trapezoid_error"] > MAX_TRAPEZOID_ERROR:
+        return None
+    X = fine[:, 0::2] + (fine[:, 0::2] - coarse) / 3.0
+    F = system.rhs_many(X, V)
+    spline = CubicHermiteSpline(t, X.T, F.T)
+    return (lambda tt: spline(np.asarray(tt, dtype=float)).T), stats

@@ -1,0 +1,88 @@
+"""Whole-record Newton integration of the non-linear circuit under a sampled smooth drive
+(pyactuator.solvers.trajectory), against references that are not it:
+
+* the full physical state vector (circuit + beam) integrated by scipy's Radau at rtol 1e-10
+  (``mechanics="ivp"``), on a 100 Hz sampled sine (a kink at every sample);
+* with beta = 0, the linear modal solver (exact for a piecewise-linear drive);
+* its own convergence: the trapezoidal rule with one Richardson step is O(h^4).
+
+Achieved when written (solver rtol 1e-8): 3.0e-9 / 6.4e-9 of the peak (current / tip)
+against Radau with identical cells, 3.3e-9 / 7.4e-9 with 20 ohm/sq (10 node classes):
+tolerance 8e-8; beta = 0 against the linear solver at the fits' rtol 1e-6: 7.8e-12 /
+2.1e-10, tolerance 2e-9; observed orders 4.05 and 5.09.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pyactuator.model.actuator import ActuatorModel
+from pyactuator.model.parameters import preset
+from pyactuator.model.waveforms import PiecewiseLinear
+from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
+from pyactuator.solvers.native import NativeSolver
+from pyactuator.solvers.nonlinear import NonlinearSolver
+from pyactuator.solvers.trajectory import integrate_trajectory
+
+NAMES = ["current_A", "tip_displacement_m"]
+
+
+def sampled_sine(rate_Hz: float, duration_s: float = 8.0):
+    t = np.arange(int(duration_s * rate_Hz) + 1) / rate_Hz
+    v = 1.5 * np.sin(2 * np.pi * 0.25 * t) * (t > 0.5)
+    return PiecewiseLinear(t, v), t
+
+
+def peak_errors(a: dict, b: dict) -> dict:
+    return {n: float(np.max(np.abs(a[n] - b[n])) / np.max(np.abs(b[n]))) for n in NAMES}
+
+
+def _model(beta: float, sheet: float = 0.0):
+    p = preset("paper-9375x2000x200").with_effect_parameters("nonlinear_capacitance", beta_1_V2=beta)
+    return ActuatorModel(p.replace(sheet_resistance_ohm_sq=sheet), ["nonlinear_capacitance"]).discretise(10)
+
+
+@pytest.mark.parametrize("sheet", [0.0, 20.0])
+def test_sampled_sine_against_the_full_state_integration(sheet):
+    disc = _model(0.3, sheet)
+    wave, t = sampled_sine(100.0)
+    ref = NonlinearSolver(disc, mechanics="ivp", rtol=1e-10).response(wave, t, NAMES)
+    fast = NonlinearSolver(disc, rtol=1e-8)
+    out = fast.response(wave, t, NAMES)
+    assert "newton_iterations" in fast.last_stats             # the trajectory path ran
+    err = peak_errors(out, ref)
+    assert max(err.values()) < 8e-8, err
+
+
+def test_without_the_non_linearity_it_is_the_linear_solver():
+    disc = _model(0.0)
+    wave, t = sampled_sine(100.0)
+    lin = NativeSolver(ActuatorModel(preset("paper-9375x2000x200")).discretise(10)).response(wave, t, NAMES)
+    out = NonlinearSolver(disc, method="ivp", **FIT_NONLINEAR_OPTIONS).response(wave, t, NAMES)
+    err = peak_errors(out, lin)
+    assert max(err.values()) < 2e-9, err
+
+
+def test_fourth_order_in_the_knot_spacing():
+    """The lumped circuit of identical cells (one state) under one piecewise-linear drive (a
+    sine sampled every 20 ms) on knots 20, 10 and 5 ms apart: the error against the 1.25 ms
+    solution falls by at least 2^3.5 per halving (fourth order)."""
+    solver = NonlinearSolver(_model(0.3))
+    sys_ = solver.circuit
+    errs = []
+    fine = None
+    tp = np.arange(0.0, 4.0 + 1e-9, 0.04)
+    vp = 1.5 * np.sin(2 * np.pi * 0.25 * tp)
+    for h in (1.25e-3, 0.04, 0.02, 0.01):
+        t = np.arange(0.0, 4.0 + h / 2, h)
+        V = np.interp(t, tp, vp)
+        dense, _ = integrate_trajectory(sys_, t, V, np.zeros(1), 1e-10, np.full(1, 1e-10))
+        tt = np.linspace(0.0, 4.0, 81)
+        if fine is None:
+            fine = dense(tt)
+        else:
+            errs.append(float(np.max(np.abs(dense(tt) - fine))))
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    print("errors", errs, "observed orders", orders)
+    assert np.all(orders > 3.5), (errs, orders)
