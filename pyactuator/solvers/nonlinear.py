@@ -994,8 +994,8 @@ class NonlinearSolver:
         if drive.exact_pwl:
             from pyactuator.solvers.trajectory import integrate_trajectory
 
-            grid = np.unique(np.r_[a, knots[(knots > a) & (knots < b)], drive.kinks[(drive.kinks > a) & (drive.kinks < b)],
-                                   b])
+            kinks = drive.kinks[(drive.kinks > a) & (drive.kinks < b)]
+            grid = np.unique(np.r_[a, knots[(knots > a) & (knots < b)], kinks, b])
             done = integrate_trajectory(sys_, grid, drive.values(grid), u, self.rtol, atol)
             if done is not None:
                 return done[0], None, done[1], grid[1:-1]
