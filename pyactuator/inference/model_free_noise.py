@@ -223,7 +223,7 @@ def spectral_noise(y: np.ndarray, steps: np.ndarray = (), sample_rate_Hz: float 
             best = (bic, phi, s2)
     _, phi, s2 = best
     rel_sd = math.sqrt(_HANN_ENBW / max(D.shape[0] * band.sum(), 1))
-    noise = ARNoise(tuple(float(v) for v in phi), float(math.sqrt(s2)), int(usable), SPECTRAL_SOURCE)
+    noise = ARNoise(tuple(float(v) for v in phi), float(math.sqrt(s2)), int(usable), SPECTRAL_SOURCE, rel_sd)
     if not (math.isfinite(noise.sigma_w) and noise.sigma >= floor):
         noise = ARNoise((), floor, int(usable), SPECTRAL_SOURCE + " at the noise floor")
     return SpectralNoise(noise, rel_sd, int(D.shape[0]), int(band.sum()))

@@ -71,6 +71,19 @@ class ARNoise:
     sigma_w: float
     n: int = 0
     source: str = "given"
+    #: Relative standard error of the estimated innovation variance (NaN: sqrt(2 / n) for an
+    #: estimate from n samples, 0 for given noise): :attr:`variance_uncertainty`.
+    variance_rel_sd: float = math.nan
+
+    @property
+    def variance_uncertainty(self) -> float:
+        """Relative standard error of sigma_w^2: the stated one, else sqrt(2 / n) of the
+        samples it was estimated from (0 when given or at the noise floor)."""
+        if math.isfinite(self.variance_rel_sd):
+            return float(self.variance_rel_sd)
+        if self.source in ("given",) or self.source.startswith("noise floor") or self.n <= 0:
+            return 0.0
+        return math.sqrt(2.0 / self.n)
 
     @property
     def order(self) -> int:
@@ -135,7 +148,8 @@ class ARNoise:
     def to_dict(self) -> dict:
         """JSON-ready description."""
         return {"model": f"AR({self.order})", "phi": list(self.phi), "sigma_innovation": self.sigma_w,
-                "sigma_marginal": self.sigma, "samples": self.n, "source": self.source}
+                "sigma_marginal": self.sigma, "samples": self.n, "source": self.source,
+                "variance_relative_uncertainty": self.variance_uncertainty}
 
 
 def robust_white_noise(y: np.ndarray) -> ARNoise:

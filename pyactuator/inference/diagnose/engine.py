@@ -44,7 +44,10 @@ from pyactuator.model.actuator import ActuatorModel
 from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
 from pyactuator.solvers.threads import one_blas_thread
 
-__all__ = ["diagnose", "baseline_free", "DiagnosisEngine"]
+__all__ = ["diagnose", "baseline_free", "DiagnosisEngine", "DRIFT_CANDIDATE"]
+
+#: Name of the instrument candidate "a drifting sensor zero" in a step's candidate list.
+DRIFT_CANDIDATE = "zero_drift (instrument)"
 
 _FIT_ERRORS = (FitError, SimulationError, ParameterError, np.linalg.LinAlgError, ValueError)
 
@@ -433,30 +436,41 @@ def _drop_redundant(engine: DiagnosisEngine, fit, added: list[str], base_effects
 
 def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[str], names: list[str], steps: int):
     """The stepwise path (:mod:`~.selection`): add the best candidate taken while one is, at
-    most ``steps`` times; after each addition, drop an earlier effect that has become
-    redundant (bidirectional stepwise).  Returns (steps, first round, added, chosen fit,
-    whether the last step examined took nothing)."""
+    most ``steps`` physical effects; a drifting sensor zero competes as an instrument
+    candidate (not counted in ``steps``); after each addition, drop an earlier effect that
+    has become redundant (bidirectional stepwise).  Returns (steps, first round, added,
+    chosen fit, whether the last step examined took nothing)."""
     step_list = [Step(0, list(model.effect_names), None, base)]
     current_fit, current_model, current_free = base, model, list(free)
     remaining, first_round, added = list(names), None, []
-    exhausted = not remaining
-    for s in range(1, int(steps) + 1):
-        if not remaining:
-            exhausted = True
+    exhausted, s = False, 0
+    while True:
+        if len(added) >= int(steps):
             break
-        cands = _run_candidates(engine, current_fit, current_model, current_free, remaining, s)
+        t0 = time.perf_counter()
+        cands = _run_candidates(engine, current_fit, current_model, current_free, remaining, s + 1) if remaining else []
+        drift = _drift_candidate(engine, current_fit, current_model, current_free, t0)
+        if drift is not None:
+            cands = sorted(cands + [drift[2]], key=lambda c: (not math.isfinite(c.delta_bic),
+                                                              c.delta_bic if math.isfinite(c.delta_bic) else 0.0))
         step_list[-1].candidates = cands
         first_round = cands if first_round is None else first_round
         best = next((c for c in cands if c.significant), None)
         if best is None:
             exhausted = True
             break
+        s += 1
         for c in cands:
             if c.significant and c is not best:
                 c.reason = f"significant, but {best.effect} is stronger (delta BIC {best.delta_bic:.4g})"
                 c.notes.insert(0, c.reason)
-        added.append(best.effect)
         current_fit = best.fit
+        if best.effect == DRIFT_CANDIDATE:
+            engine.instrument = drift[0]
+            step_list.append(Step(s, list(current_fit.model.effect_names), None, current_fit,
+                                  instrument="zero drift"))
+            continue
+        added.append(best.effect)
         remaining = [n for n in remaining if n != best.effect]
         step_list.append(Step(s, list(current_fit.model.effect_names), best.effect, current_fit))
         current_fit, dropped = _drop_redundant(engine, current_fit, added, len(model.effects))
@@ -468,23 +482,48 @@ def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[st
 
 
 def _with_instrument_terms(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[str], notes: list[str]):
-    """The baseline refitted with the mains lines and zero drifts its residual asks for
-    (:func:`~.nuisance_search.search_nuisances`); every later fit carries them."""
-    from pyactuator.inference.diagnose.nuisance_search import search_nuisances
+    """The baseline refitted with the mains lines its residual holds
+    (:func:`~.nuisance_search.search_lines`), the noise estimated again without them;
+    every later fit carries them."""
+    from pyactuator.inference.diagnose.nuisance_search import search_lines
 
-    channels: list[str] = []
-    for w in base.whitened_residuals:
-        channels += [c for c in w if c not in channels]
-    terms, found = search_nuisances(base, channels)
-    if not terms:
+    terms, found = search_lines(base, engine.instrument.linear)
+    if not found:
         return base
     engine.instrument = dataclasses.replace(engine.instrument, linear=terms)
     notes += found
-    refit = engine.fit(model, free, label="baseline with instrument terms")
+    refit = engine.fit(model, free, label="baseline with mains lines")
     engine.noise = _noise_without_terms(engine, refit)
-    refit = engine.fit(model, free, label="baseline with instrument terms")
+    refit = engine.fit(model, free, label="baseline with mains lines")
     engine.remember(refit)
     return refit
+
+
+def _drift_candidate(engine: DiagnosisEngine, fit, model: ActuatorModel, free: list[str], t0: float):
+    """(new instrument, fit with a zero drift on the channels whose residual holds one,
+    CandidateResult) or None (:func:`~.nuisance_search.search_drift`): an instrument term
+    weighed by the same BIC as the physical candidates."""
+    from pyactuator.inference.diagnose.nuisance_search import search_drift
+
+    terms, orders = search_drift(fit, engine.instrument.linear)
+    if not orders:
+        return None
+    keep = engine.instrument
+    engine.instrument = dataclasses.replace(keep, linear=terms)
+    try:
+        res = engine.fit(model, free, label="zero drift (instrument)")
+    finally:
+        engine.instrument = keep
+    delta = float(res.bic - fit.bic)
+    what = ", ".join(f"{c} order {d}" for c, d in orders.items())
+    taken = delta < DELTA_BIC_THRESHOLD
+    reason = (f"taken: delta BIC {delta:.4g} < {DELTA_BIC_THRESHOLD:g}: a drifting sensor zero ({what}), "
+              "instrument, not physics" if taken else f"left: delta BIC {delta:.4g} >= {DELTA_BIC_THRESHOLD:g}")
+    cand = CandidateResult(DRIFT_CANDIDATE, dict(res.values), dict(res.uncertainties), dict(res.nrmse),
+                           float(res.bic), delta, taken, True, res.status, [reason], res.nfev,
+                           time.perf_counter() - t0, "a slow trend of a channel's zero over the record", res,
+                           reason=reason)
+    return dataclasses.replace(keep, linear=terms), res, cand
 
 
 def _noise_without_terms(engine: DiagnosisEngine, fit) -> list[dict]:

@@ -534,7 +534,8 @@ def residual_features(measurements, fit, outside_fit=None, outside: bool = True)
     other = fit if outside_fit is None else outside_fit
     prefix = ""
     if other is not fit:
-        prefix = f"after adding {', '.join(e for e in other.model.effect_names if e not in fit.model.effect_names)}: "
+        extra = [e for e in other.model.effect_names if e not in fit.model.effect_names]
+        prefix = f"after adding {', '.join(extra)}: " if extra else "in the chosen model: "
     if outside:
         feats += _drift_features(meas, other, prefix)
         feats += _periodic_features(meas, other, prefix)

@@ -9,14 +9,19 @@ whitened residual, per channel (pooled over files):
   the frequency within +/- :data:`LINE_SEARCH_HZ` that captures most of the residual's
   power (a DAQ clock is not exact), on the real time stamps (so a line above the Nyquist
   frequency is found where it folds); taken when it lowers the BIC by more than
-  :data:`NUISANCE_DELTA_BIC` counting three parameters (sine, cosine, frequency).  A line
-  that folds to within 3 / T of zero frequency is left to the offset and the drift.
+  :data:`NUISANCE_DELTA_BIC` counting three parameters (sine, cosine, frequency) *and*
+  its gain is :data:`LINE_CONTRAST` times that of lines 1-3 Hz away (a missing effect's
+  misfit is broad: it has power at every frequency).  A line that folds to within 3 / T of
+  zero frequency is left to the offset and the drift; a harmonic that folds onto one
+  already tried is not tried twice.
 * **drift**: Legendre polynomials P_1 .. P_d of the time, d up to :data:`MAX_DRIFT_ORDER`,
   the order by the same BIC rule.
 
-The gain is computed at the baseline's physics with the terms profiled (a linear
-projection: no refit per trial); the diagnosis then refits with the terms taken, and every
-later fit carries them.  Cost: O(n) per trial frequency.
+The gain is computed at a fit's physics with the terms profiled (a linear projection: no
+refit per trial).  Lines are searched once, on the baseline (:func:`search_lines`); a
+drift can also be a physical misfit, so :func:`search_drift` proposes it and the diagnosis
+weighs it as a candidate against the physical ones at every step.  Cost: O(n) per trial
+frequency.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ import numpy as np
 
 from pyactuator.inference.fit.linear_nuisances import LinearNuisances, nuisance_columns
 
-__all__ = ["search_nuisances", "HARMONICS", "MAX_DRIFT_ORDER", "NUISANCE_DELTA_BIC", "LINE_SEARCH_HZ"]
+__all__ = ["search_lines", "search_drift", "HARMONICS", "MAX_DRIFT_ORDER", "NUISANCE_DELTA_BIC", "LINE_SEARCH_HZ"]
 
 #: Mains harmonics tried (of 50 and 60 Hz).
 HARMONICS = 3
@@ -35,6 +40,9 @@ HARMONICS = 3
 MAX_DRIFT_ORDER = 2
 #: A term is taken when it lowers the BIC by more than this.
 NUISANCE_DELTA_BIC = 10.0
+#: A line's gain must exceed this many times the median gain of lines 1-3 Hz away (a line,
+#: not a broad misfit that has power at every frequency).
+LINE_CONTRAST = 10.0
 #: Half-width of the frequency search around each mains harmonic [Hz].
 LINE_SEARCH_HZ = 0.3
 
@@ -74,52 +82,88 @@ def _folds_to_zero(f: float, fs: float, span_s: float) -> bool:
     return alias < 3.0 / span_s
 
 
-def _best_line(parts, f0: float, n: int) -> tuple[float, float]:
-    """(frequency, chi^2 gain) of the best line within LINE_SEARCH_HZ of f0."""
+def _line_gain(parts, f: float) -> float:
+    return _gain(parts, lambda t: np.column_stack([np.sin(2 * math.pi * f * t), np.cos(2 * math.pi * f * t)]))
+
+
+def _best_line(parts, f0: float) -> tuple[float, float, float]:
+    """(frequency, chi^2 gain, background gain) of the best line within LINE_SEARCH_HZ of
+    f0; the background is the median gain of lines 1-3 Hz away, where a broad misfit has
+    as much power as at f0 and a mains line none."""
     span = max(float(p[0][-1] - p[0][0]) for p in parts)
     step = 0.25 / span
     grid = np.arange(f0 - LINE_SEARCH_HZ, f0 + LINE_SEARCH_HZ + step / 2, step)
-
-    def gain(f):
-        return _gain(parts, lambda t: np.column_stack([np.sin(2 * math.pi * f * t), np.cos(2 * math.pi * f * t)]))
-
-    g = np.array([gain(f) for f in grid])
+    g = np.array([_line_gain(parts, f) for f in grid])
     k = int(np.argmax(g))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
     from scipy.optimize import minimize_scalar
 
-    res = minimize_scalar(lambda f: -gain(f), bounds=(lo, hi), method="bounded", options={"xatol": step * 1e-3})
-    return (float(res.x), -float(res.fun)) if -res.fun > g[k] else (float(grid[k]), float(g[k]))
+    res = minimize_scalar(lambda f: -_line_gain(parts, f), bounds=(lo, hi), method="bounded",
+                          options={"xatol": step * 1e-3})
+    f, gain = (float(res.x), -float(res.fun)) if -res.fun > g[k] else (float(grid[k]), float(g[k]))
+    offsets = np.r_[-np.linspace(1.0, 3.0, 6), np.linspace(1.0, 3.0, 6)]
+    background = float(np.median([_line_gain(parts, f + d) for d in offsets]))
+    return f, gain, background
 
 
-def search_nuisances(fit, channels: list[str]) -> tuple[LinearNuisances, list[str]]:
-    """The linear instrument terms the baseline ``fit``'s residual asks for (module
-    docstring), and one note per term taken."""
-    terms, notes = LinearNuisances(), []
-    for c in channels:
+def _alias(f: float, fs: float) -> float:
+    """The frequency [Hz] a line at f appears at when sampled at fs."""
+    a = f % fs
+    return min(a, fs - a)
+
+
+def _channels(fit) -> list[str]:
+    out: list[str] = []
+    for w in fit.whitened_residuals:
+        out += [c for c in w if c not in out]
+    return out
+
+
+def search_lines(fit, base: LinearNuisances | None = None) -> tuple[LinearNuisances, list[str]]:
+    """``base`` with the mains lines ``fit``'s residual asks for (module docstring), and one
+    note per channel with lines.  Lines are sharp: no physical misfit of a drive far below
+    the mains frequency makes one, so they are searched once, on the baseline."""
+    terms, notes = base or LinearNuisances(), []
+    for c in _channels(fit):
         parts = _channel_parts(fit, c)
-        if not parts:
-            continue
         n = sum(p[1].size for p in parts)
         fs = 1.0 / float(np.median(np.diff(parts[0][0])))
         span = float(parts[0][0][-1] - parts[0][0][0])
-        lines = []
+        lines, seen = [], []
         for f0 in (50.0, 60.0):
             for h in range(1, HARMONICS + 1):
-                if _folds_to_zero(h * f0, fs, span):
-                    continue
-                f, g = _best_line(parts, h * f0, n)
-                if g - 3 * math.log(n) > NUISANCE_DELTA_BIC:
+                alias = _alias(h * f0, fs)
+                if _folds_to_zero(h * f0, fs, span) or any(abs(alias - a) < 2 * LINE_SEARCH_HZ for a in seen):
+                    continue                 # at zero frequency, or on top of a harmonic already tried
+                seen.append(alias)
+                f, g, background = _best_line(parts, h * f0)
+                if g - 3 * math.log(n) > NUISANCE_DELTA_BIC and g > LINE_CONTRAST * max(background, 1.0):
                     lines.append(f)
+        if lines:
+            terms = terms.with_terms(c, tuple(lines), int(terms.drift_order.get(c, 0)))
+            notes.append(f"{c}: the residual holds " + " and ".join(f"a {f:.4g} Hz line" for f in lines)
+                         + ": fitted as instrument terms (mains pick-up, not physics)")
+    return terms, notes
+
+
+def search_drift(fit, base: LinearNuisances) -> tuple[LinearNuisances, dict[str, int]]:
+    """``base`` with a drift of the order ``fit``'s residual asks for on each channel that has
+    none yet, and those orders.  A slow trend can also be a physical misfit (an effect
+    missing from the start of the record on): the diagnosis offers the drift as a
+    candidate beside the physical ones, judged by the same BIC (:mod:`~.engine`)."""
+    terms, found = base, {}
+    for c in _channels(fit):
+        if base.drift_order.get(c, 0):
+            continue
+        parts = _channel_parts(fit, c)
+        n = sum(p[1].size for p in parts)
         order, best = 0, 0.0
         for d in range(1, MAX_DRIFT_ORDER + 1):
             cols = LinearNuisances({}, {c: d})
             g = _gain(parts, lambda t, cols=cols, c=c: nuisance_columns(cols, c, t))
             if g - best - (d - order) * math.log(n) > NUISANCE_DELTA_BIC:
                 order, best = d, g
-        if lines or order:
-            terms = terms.with_terms(c, tuple(lines), order)
-            what = [f"a {f:.4g} Hz line" for f in lines] + ([f"a zero drift of order {order}"] if order else [])
-            notes.append(f"{c}: the residual holds {' and '.join(what)}: fitted as instrument terms (mains pick-up "
-                         "and sensor drift are not physics)")
-    return terms, notes
+        if order:
+            terms = terms.with_terms(c, tuple(base.lines_Hz.get(c, ())), order)
+            found[c] = order
+    return terms, found

@@ -102,6 +102,8 @@ class Step:
     candidates: list[CandidateResult] = field(default_factory=list, repr=False)
     #: An earlier effect this step removed because the later ones made it redundant.
     dropped: str | None = None
+    #: An instrument term this step added (e.g. "zero drift"), not physics.
+    instrument: str | None = None
 
     @property
     def nrmse(self) -> dict[str, float]:
@@ -116,6 +118,7 @@ class Step:
     def to_dict(self, previous_bic: float | None = None) -> dict:
         """JSON-ready dict."""
         return _jsonable({"index": self.index, "effects": self.effects, "added": self.added, "dropped": self.dropped,
+                          "instrument_added": self.instrument,
                           "nrmse": self.nrmse, "bic": self.bic,
                           "delta_bic": (self.bic - previous_bic) if previous_bic is not None else None,
                           "fitted": self.fit.values, "uncertainty": self.fit.uncertainties,
@@ -291,6 +294,8 @@ class Diagnosis:
 def _step_label(step) -> str:
     if step.added:
         return "+" + step.added
+    if step.instrument:
+        return "+" + step.instrument + " (instrument)"
     return "-" + step.dropped + " (redundant)" if step.dropped else "baseline"
 
 

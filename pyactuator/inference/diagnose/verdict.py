@@ -6,7 +6,9 @@ from the data alone), which is white with unit variance when the model is right.
 channel, pooled over files:
 
 1. **variance**: chi^2 against a chi-square with n - (the channel's share of the fitted
-   parameters) degrees of freedom (only a residual *larger* than the noise fails);
+   parameters) degrees of freedom (only a residual *larger* than the noise fails), its
+   excess scaled down by sqrt(1 + u^2 dof / 2) for a noise variance estimated with relative
+   uncertainty u (:attr:`~pyactuator.inference.noise.ARNoise.variance_uncertainty`);
 2. **whiteness**: the Ljung-Box Q over :data:`~pyactuator.inference.noise.LJUNG_BOX_LAGS`
    lags, summed over files, against a chi-square;
 3. **drive-synchronous structure** (drives with steps): the residual of each half period
@@ -120,13 +122,16 @@ def fold_statistic(w: np.ndarray, steps: np.ndarray, levels: np.ndarray) -> tupl
 
 
 def _channel_tests(channel: str, parts: list[np.ndarray], folds: list[tuple[float, int]], fitted_share: float,
-                   level: float) -> ChannelTests:
+                   level: float, noise_rel_sd: float = 0.0) -> ChannelTests:
     from pyactuator.inference.noise import chi2_dist
 
     n = sum(p.size for p in parts)
     chi2 = float(sum(p @ p for p in parts))
     dof = max(n - fitted_share, 1.0)
-    p_var = float(chi2_dist.sf(chi2, dof))
+    # the noise variance is itself estimated (relative sd noise_rel_sd): the excess of chi^2
+    # is judged against sqrt(2 dof + (dof noise_rel_sd)^2), not sqrt(2 dof)
+    widen = math.sqrt(1.0 + noise_rel_sd**2 * dof / 2.0)
+    p_var = float(chi2_dist.sf(dof + (chi2 - dof) / widen, dof))
     usable = [p for p in parts if p.size > LJUNG_BOX_LAGS + 1]
     q = float(sum(ljung_box(p) for p in usable))
     q_dof = LJUNG_BOX_LAGS * len(usable)
@@ -148,14 +153,17 @@ def residual_verdict(fit, alpha: float = VERDICT_ALPHA) -> Verdict:
     n_all = sum(p.size for w in fit.whitened_residuals for p in w.values()) or 1
     out = []
     for c in channels:
-        parts, folds = [], []
+        parts, folds, rel = [], [], []
         for k, w in enumerate(fit.whitened_residuals):
             if c not in w:
                 continue
             parts.append(np.asarray(w[c], dtype=float))
             folds.append(_file_fold(fit, k, c, parts[-1]))
+            rel.append(fit.noise[k][c].variance_uncertainty if k < len(fit.noise) and c in fit.noise[k] else 0.0)
         share = fit.n_fitted * sum(p.size for p in parts) / n_all
-        out.append(_channel_tests(c, parts, folds, share, level))
+        sizes = np.array([p.size for p in parts], dtype=float)
+        pooled_rel = float(np.sqrt(np.sum((sizes / sizes.sum()) ** 2 * np.asarray(rel) ** 2)))
+        out.append(_channel_tests(c, parts, folds, share, level, pooled_rel))
     return Verdict(out, alpha)
 
 

@@ -252,8 +252,14 @@ def test_structure_outside_the_candidates_is_not_explained(outside):
     assert d.residual_explained is False
     assert not all(t.consistent for t in d.residual_test)
     if outside == "displacement_drift":
+        # a creeping sensor zero is instrument: named as a zero drift, no physical effect added;
+        # D (1 - exp(-t / tau)) is no polynomial of order <= 2, so structure stays, and the
+        # feature says where (displacement, the same trend in both half periods)
+        assert d.added_effects == []
+        assert any(s.instrument == "zero drift" for s in d.steps)
+        assert "tip_displacement_m zero drift" in d.chosen.instrument[0].describe()
         f = next(f for f in d.features if f.name == "displacement_drift")
-        assert f.effects == [] and f.value > 0
+        assert f.effects == []
     else:
         f = next(f for f in d.features if f.name == "periodic_disturbance")
         assert f.effects == []

@@ -120,6 +120,20 @@ def _dicts(features):
     return [f.to_dict() for f in features]
 
 
+def _same(new, old):
+    """Feature lists equal: names and effects exactly, values and z to 1e-4 relative.  The
+    exponential tail fits got analytic Jacobians after the move (commit 944da78), so the two
+    functions stop their iterative fits at different points within curve_fit's tolerance:
+    up to 7.2e-6 relative seen (ion_diffusion's slow tail) when this was written; the bit-for-
+    bit comparison this test made before failed since that commit."""
+    a, b = _dicts(new), _dicts(old)
+    assert [(f["name"], f["effects"]) for f in a] == [(f["name"], f["effects"]) for f in b]
+    for x, y in zip(a, b):
+        for k in ("value", "z"):
+            assert x[k] == pytest.approx(y[k], rel=1e-4), (x["name"], k)
+    return True
+
+
 # ---------------------------------------------------------------------------- same as before the move
 @pytest.mark.slow
 def test_features_are_those_of_the_function_before_the_move(fitted):
@@ -127,10 +141,10 @@ def test_features_are_those_of_the_function_before_the_move(fitted):
     if old is None:
         pytest.skip(f"git history with commit {BEFORE} not available")
     for name, (meas, base, chosen) in fitted.items():
-        assert _dicts(residual_features(meas, base)) == _dicts(old(meas, base)), name
+        assert _same(residual_features(meas, base), old(meas, base)), name
         if chosen is not base:          # the outside features on the chosen model: "after adding ..."
             new = residual_features(meas, base, chosen)
-            assert _dicts(new) == _dicts(old(meas, base, chosen)), name
+            assert _same(new, old(meas, base, chosen)), name
             assert all(f.text.startswith("after adding leakage: ") for f in new if f.name == "periodic_disturbance")
 
 
