@@ -145,7 +145,9 @@ def test_features_are_those_of_the_function_before_the_move(fitted):
         if chosen is not base:          # the outside features on the chosen model: "after adding ..."
             new = residual_features(meas, base, chosen)
             assert _same(new, old(meas, base, chosen)), name
-            assert all(f.text.startswith("after adding leakage: ") for f in new if f.name == "periodic_disturbance")
+            # the prefix names what the chosen model adds: leakage, or only instrument terms
+            prefix = "after adding leakage: " if chosen.model.effect_names else "in the chosen model: "
+            assert all(f.text.startswith(prefix) for f in new if f.name == "periodic_disturbance")
 
 
 def test_features_name_the_recorded_effects(fitted):
