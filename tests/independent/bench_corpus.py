@@ -218,7 +218,9 @@ def dac_drive(spec: dict, record_s: float, glitch: dict | None = None) -> tuple[
     k = np.arange(int(math.ceil((record_s - t_on) / step)) + 1)
     tb = t_on + k * step
     tb = tb[tb < record_s]
-    levels = np.round(waveform(spec, tb - t_on) / spec["dac_lsb_V"]) * spec["dac_lsb_V"]
+    levels = waveform(spec, tb - t_on)
+    if spec["dac_lsb_V"] > 0:                  # 0: no quantisation (tests)
+        levels = np.round(levels / spec["dac_lsb_V"]) * spec["dac_lsb_V"]
     if glitch is not None:
         j = int(round((glitch["time_s"] - t_on) / step))
         levels[j] = glitch["level_V"]
@@ -494,13 +496,13 @@ def _simulate_bench(truth, sensor_time_s, t, breaks, levels, duration_s):
 
 # ----------------------------------------------------------------------------- records
 
-def generate_bench_record(case: str, seed: int, noise_free: bool = False) -> tuple[dict, dict]:
-    """One record: (columns, {"truth", "instrument", "drive"}).  ``noise_free`` keeps every
-    draw (truth, drive, sampling instants, sensor lag, glitch) but adds no noise, offsets,
-    mains or drift."""
+def bench_setup(case: str, seed: int) -> dict:
+    """Every draw of record (case, seed), without simulating: truth, drive spec, instrument,
+    sampling instants, DAC breakpoints and levels, duration, and the rng (positioned for the
+    noise draws)."""
     if case not in CASES:
         raise ValueError(f"case {case!r}: unknown; allowed: {', '.join(CASES)}")
-    effects, kind, profile, _ = CASES[case]
+    _, kind, profile, _ = CASES[case]
     rate, n, _ = PROFILES[profile]
     duration = (n - 1) / rate
     rng = record_rng(case, seed)
@@ -508,18 +510,41 @@ def generate_bench_record(case: str, seed: int, noise_free: bool = False) -> tup
     spec = draw_drive(kind, rng, duration)
     inst = draw_instrument(case, rng, spec)
     t = sample_times(inst, rng)
+    inst["samples"] = int(t.size)
     breaks, levels = dac_drive(spec, duration, inst.get("glitch"))
-    cols = simulate_bench(truth, inst["sensor_time_s"], t, breaks, levels, duration)
-    meta = {"truth": truth, "instrument": inst, "drive": spec}
-    m = t.size
-    inst["samples"] = int(m)
+    return {"truth": truth, "drive": spec, "instrument": inst, "t": t, "breaks": breaks,
+            "levels": levels, "duration_s": duration, "rng": rng}
+
+
+def generate_bench_record(case: str, seed: int, noise_free: bool = False,
+                          keep: tuple[str, ...] = ()) -> tuple[dict, dict]:
+    """One record: (columns, {"truth", "instrument", "drive"}).  ``noise_free`` keeps every
+    draw (truth, drive, sampling instants, sensor lag, glitch) but adds no noise, offsets,
+    mains or drift, except the deterministic nuisances named in ``keep`` ("mains",
+    "displacement_drift")."""
+    su = bench_setup(case, seed)
+    inst = su["instrument"]
+    cols = simulate_bench(su["truth"], inst["sensor_time_s"], su["t"], su["breaks"], su["levels"],
+                          su["duration_s"])
+    meta = {"truth": su["truth"], "instrument": inst, "drive": su["drive"]}
     if noise_free:
         inst.update(current_offset_A=0.0, displacement_offset_m=0.0)
-        inst["noise"] = {"model": "none"}
+        inst["noise"] = {"model": "none", "drawn": inst["noise"]}
         for k in ("mains", "displacement_drift"):
-            inst.pop(k, None)
+            if k not in keep:
+                inst.pop(k, None)
+        add_deterministic(cols, inst)
         return cols, meta
+    add_noise(cols, inst, su["rng"])
+    add_deterministic(cols, inst)
+    return cols, meta
+
+
+def add_noise(cols: dict, inst: dict, rng: np.random.Generator) -> None:
+    """Voltage read-back noise, current and tip offsets and AR(1) noise (the current's scaled
+    by s0 sqrt(1 + (i / i_ref)^2) of the true current when heteroscedastic), in place."""
     nz = inst["noise"]
+    m = cols["time_s"].size
     cols["voltage_V"] = cols["voltage_V"] + rng.standard_normal(m) * nz["sigma_voltage_V"]
     i_noise = gen.ar1(rng, m, nz["phi_current"], 1.0)
     if "current_ref_A" in nz:
@@ -527,16 +552,22 @@ def generate_bench_record(case: str, seed: int, noise_free: bool = False) -> tup
     else:
         i_noise *= nz["sigma_current_A"]
     cols["current_A"] = cols["current_A"] + inst["current_offset_A"] + i_noise
+    cols["tip_displacement_m"] = (cols["tip_displacement_m"] + inst["displacement_offset_m"]
+                                  + gen.ar1(rng, m, nz["phi_tip"], nz["sigma_tip_m"]))
+
+
+def add_deterministic(cols: dict, inst: dict) -> None:
+    """Add the mains pick-up (the true sinusoid at the sampling instants, aliased as it falls)
+    to the current and the zero drift (t / T or (t / T)^2) to the displacement, if present."""
+    t = cols["time_s"]
     if "mains" in inst:
         mn = inst["mains"]
         cols["current_A"] = cols["current_A"] + mn["amplitude_A"] * np.sin(2 * np.pi * mn["frequency_Hz"] * t
                                                                             + mn["phase_rad"])
-    tip = cols["tip_displacement_m"] + inst["displacement_offset_m"] + gen.ar1(rng, m, nz["phi_tip"], nz["sigma_tip_m"])
     if "displacement_drift" in inst:
         dr = inst["displacement_drift"]
-        tip = tip + dr["total_m"] * (t / dr["over_s"]) ** (1 if dr["shape"] == "linear" else 2)
-    cols["tip_displacement_m"] = tip
-    return cols, meta
+        cols["tip_displacement_m"] = (cols["tip_displacement_m"]
+                                      + dr["total_m"] * (t / dr["over_s"]) ** (1 if dr["shape"] == "linear" else 2))
 
 
 def drive_text(spec: dict) -> str:
