@@ -94,8 +94,8 @@ CASES = {
     "sine-leakage+strain_lag": (("leakage", "strain_lag"), "sine", "100Hz", ("mains50", "drift_linear")),
     "multisine-surface_resistance+ion_diffusion": (("surface_resistance", "ion_diffusion"), "multisine",
                                                    "100Hz", ("heteroscedastic",)),
-    "triangle-surface_resistance+strain_lag": (("surface_resistance", "strain_lag"), "triangle", "200Hz",
-                                               ("jitter",)),
+    "square-surface_resistance+strain_lag": (("surface_resistance", "strain_lag"), "square", "200Hz",
+                                             ("jitter",)),
     "multisine-leakage+strain_lag+surface_resistance": (("leakage", "strain_lag", "surface_resistance"),
                                                         "multisine", "1kHz", ("mains50", "dropped")),
     "sine-other_size": ((), "sine", "200Hz", ("mains60",)),
@@ -104,6 +104,23 @@ CASES = {
     "steps-voltage_leakage": (("voltage_leakage",), "steps", "100Hz", ("mains50",)),
     "square-back_relaxation": (("back_relaxation",), "square", "200Hz", ("heteroscedastic",)),
 }
+
+#: Per-case ranges replacing EFFECT_RANGES' (calibrated with benchmarks/calibrate_bench_corpus.py:
+#: these cases' weakest effect is expected at delta BIC -20 .. -100, the others stronger).
+CASE_RANGES = {
+    "triangle-leakage": {"leakage": {"leakage_resistance_ohm": (17000.0, 26000.0)}},
+    "sine-leakage+strain_lag": {"leakage": {"leakage_resistance_ohm": (18000.0, 27000.0)}},
+    "multisine-strain_lag": {"strain_lag": {"strain_lag_time_s": (0.011, 0.017)}},
+    "sine-nonlinear_capacitance": {"nonlinear_capacitance": {"beta_1_V2": (0.066, 0.10)}},
+    "triangle-ion_diffusion": {"ion_diffusion": {"diffusion_fraction": (0.15, 0.21), "diffusion_time_s": (4.0, 7.0)}},
+    "multisine-surface_resistance+ion_diffusion": {"surface_resistance": {"sheet_resistance_ohm_sq": (18.0, 28.0)}},
+    "square-surface_resistance+strain_lag": {"surface_resistance": {"sheet_resistance_ohm_sq": (80.0, 110.0)}},
+}
+
+
+def effect_ranges(case: str, effect: str) -> dict:
+    """Uniform ranges of ``effect``'s values in ``case`` (CASE_RANGES, else EFFECT_RANGES)."""
+    return CASE_RANGES.get(case, {}).get(effect, EFFECT_RANGES[effect])
 
 
 def case_category(case: str) -> str:
@@ -142,7 +159,7 @@ def draw_truth(case: str, rng: np.random.Generator, duration_s: float) -> dict:
         truth["scatter"]["young_modulus_Pa"] = 1.0
         truth["young_modulus_Pa"] = gen.NOMINAL["young_modulus_Pa"]
     for effect in effects:
-        values = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in EFFECT_RANGES[effect].items()}
+        values = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in effect_ranges(case, effect).items()}
         if effect == "ion_diffusion":
             values["diffusion_capacitance_F"] = values["diffusion_fraction"] * truth["capacitance_F"]
         if effect in ("capacitance_drift", "resistance_drift"):
@@ -407,11 +424,12 @@ def _cell_rhs_factory(truth: dict, duration_s: float):
 
 
 def cell_rk4(truth: dict, grid: np.ndarray, breaks: np.ndarray, levels: np.ndarray,
-             duration_s: float, substeps: int = 1) -> dict:
+             duration_s: float, substeps: int = 1, max_step_s: float = DAC_STEP_S) -> dict:
     """Whole-sample charge q [C] and dq/dt [A] (left / right) on ``grid`` (which holds every
-    breakpoint) by classical RK4 over each grid interval (constant drive inside), ``substeps``
-    steps per interval; the intervals are <= 1 ms against time constants >= 1 s, so the
-    local error is of order (h / tau)^5 / 120 ~ 1e-17 of the charge."""
+    breakpoint) by classical RK4 over each grid interval (constant drive inside), at least
+    ``substeps`` steps per interval and steps of at most ``max_step_s``: steps <= 1 ms against
+    time constants >= 1 s make the local error of order (h / tau)^5 / 120 ~ 1e-17 of the
+    charge."""
     rhs, volt = _cell_rhs_factory(truth, duration_s)
     seg = np.searchsorted(breaks, grid, side="right") - 1
     v_right = levels[np.clip(seg, 0, None)]
@@ -421,8 +439,9 @@ def cell_rk4(truth: dict, grid: np.ndarray, breaks: np.ndarray, levels: np.ndarr
     tl, vr = grid.tolist(), v_right.tolist()
     for n in range(grid.size - 1):
         t0, V = tl[n], vr[n]
-        h = (tl[n + 1] - t0) / substeps
-        for m in range(substeps):
+        steps = max(substeps, math.ceil((tl[n + 1] - t0) / max_step_s - 1e-6))
+        h = (tl[n + 1] - t0) / steps
+        for m in range(steps):
             t = t0 + m * h
             k1 = rhs(t, qq, V)
             k2 = rhs(t + 0.5 * h, qq + 0.5 * h * k1, V)

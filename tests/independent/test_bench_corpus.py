@@ -73,7 +73,7 @@ def test_dac_sine_single_rc_matches_discrete_closed_form_and_phasor():
     i, _ = current_and_charge(tr, t, breaks, levels)
     ref = staircase_rc_closed_form(tr, spec, t)
     scale = np.abs(ref).max()
-    assert np.abs(i - ref).max() / scale < 2e-13            # achieved 1.2e-14
+    assert np.abs(i - ref).max() / scale < 2e-13            # achieved 2.4e-14
     # continuous phasor, after the transient (t > 21 s = 15 RC).  Known O(T) terms: the held
     # level is the sine delta = t - t_k late (t_k the last DAC update), and the capacitor
     # follows the sine T / 2 late (the staircase's mean delay); left is O((w T)^2).
@@ -88,11 +88,11 @@ def test_dac_sine_single_rc_matches_discrete_closed_form_and_phasor():
     amp_ref = A * w * C / math.sqrt(1 + wt**2)
     phase_ref = math.atan2(1.0, wt)                              # the current leads the voltage
     assert abs(amp / amp_ref - 1) < 2 * w * T                    # achieved 1.5e-4 (w T = 1.3e-3)
-    assert abs(phase - phase_ref) < 2 * w * T                    # achieved 6.6e-4 rad
+    assert abs(phase - phase_ref) < 2 * w * T                    # achieved 8.8e-4 rad
     delta = s - T * np.floor(s / T + 1e-9)
     v_c = A / (1 + wt**2) * (np.sin(w * (s - T / 2)) - wt * np.cos(w * (s - T / 2)))
     i_pred = (A * np.sin(w * (s - delta)) - v_c) / R
-    assert np.abs(i[late] - i_pred).max() / amp_ref < 2e-5      # achieved 1.5e-6 ~ (w T)^2
+    assert np.abs(i[late] - i_pred).max() / amp_ref < 3e-6      # achieved 2.4e-7 ~ (w T)^2 / 6
 
 
 def test_dac_staircase_converges_to_continuous_sine_at_first_order():
@@ -112,8 +112,9 @@ def test_dac_staircase_converges_to_continuous_sine_at_first_order():
         exact = C * A / (1 + (w * tau) ** 2) * (np.sin(w * s) - w * tau * np.cos(w * s) + w * tau * np.exp(-s / tau))
         errs.append(np.abs(q - exact).max() / (C * A))
     order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
-    assert np.all(np.abs(order - 1.0) < 0.02), order           # achieved 0.99999-1.00000
-    assert errs[2] < 2e-3                                      # 1 ms: 4.0e-4 of C A (w T / 2 / sqrt(1 + (w tau)^2))
+    assert np.all(np.abs(order - 1.0) < 0.003), order          # achieved 1.00008-1.00029
+    # |V_stair - V| <= A w T and the RC passes at most that: |dq| <= C A w T (1 ms: 1.26e-3)
+    assert errs[2] <= 2 * np.pi * 0.2 * 1e-3                   # achieved 3.33e-4 of C A
 
 
 # ----------------------------------------------------------------------------- against generator.py
@@ -134,7 +135,7 @@ def test_vectorised_pipeline_equals_generator_pipeline():
     tip = g.chain_response(g.tip_chain(tr, 1e-3), grid, el["q"], el["dq_left"], el["dq_right"])
     ei = np.abs(cols["current_A"] - el["current"][at]).max() / np.abs(el["current"]).max()
     et = np.abs(cols["tip_displacement_m"] - tip[at]).max() / np.abs(tip).max()
-    assert ei < 1e-12 and et < 1e-12                          # achieved 1.1e-14 / 2.3e-14
+    assert ei < 1e-14 and et < 1e-14                          # achieved 8.3e-16 / 8.3e-16
 
 
 def test_break_state_filter_equals_recursion():
@@ -169,8 +170,8 @@ def test_rk4_path_linear_matches_exact_staircase():
     rk = bc.cell_rk4(tr, grid, breaks, levels, 15.0)
     at = np.searchsorted(grid, t)
     i, q = current_and_charge(tr, t, breaks, levels)
-    assert np.abs(rk["current"][at] - i).max() / np.abs(i).max() < 1e-12    # achieved 4.6e-15
-    assert np.abs(rk["q"][at] - q).max() / np.abs(q).max() < 1e-12          # achieved 1.5e-15
+    assert np.abs(rk["current"][at] - i).max() / np.abs(i).max() < 5e-13    # achieved 3.6e-14
+    assert np.abs(rk["q"][at] - q).max() / np.abs(q).max() < 5e-13          # achieved 5.4e-14
 
 
 def test_rk4_nonlinear_capacitance_matches_generator_dop853():
@@ -179,10 +180,10 @@ def test_rk4_nonlinear_capacitance_matches_generator_dop853():
     breaks, levels = g.square_drive(0.0042)
     breaks, levels = breaks[breaks < 12.0], levels[: np.sum(breaks < 12.0)]
     grid = np.union1d(t, breaks)
-    rk = bc.cell_rk4(tr, grid, breaks, levels, 12.0, substeps=10)
+    rk = bc.cell_rk4(tr, grid, breaks, levels, 12.0)              # 1 ms steps
     x = g.charges_ode(g.build_ladder(tr), grid, breaks, levels)
     q_ref = tr["capacitance_F"] * (x[0] + 0.35 * x[0] ** 3 / 3)
-    assert np.abs(rk["q"] - q_ref).max() / (tr["capacitance_F"] * 1.5) < 2e-11    # achieved 2.2e-12
+    assert np.abs(rk["q"] - q_ref).max() / (tr["capacitance_F"] * 1.5) < 5e-11    # achieved 5.1e-12 (DOP853's)
 
 
 def test_drifting_resistance_matches_one_cell_closed_form():
@@ -198,10 +199,10 @@ def test_drifting_resistance_matches_one_cell_closed_form():
     v = V - V * ((1 + g_rate * grid) / (1 + g_rate * t0)) ** (-1.0 / (g_rate * R * C))
     v = np.where(grid >= t0, v, 0.0)
     i_ref = np.where(grid >= t0, (V - v) / (R * (1 + g_rate * grid)), 0.0)
-    assert np.abs(rk["current"] - i_ref).max() / (V / R) < 1e-11          # achieved 1.0e-13
+    assert np.abs(rk["current"] - i_ref).max() / (V / R) < 2e-13          # achieved 1.9e-14
     # and the whole 240-cell record path reduces to the same single cell
     cols = bc.simulate_bench(dict(tr, cells=240), 0.0, t, breaks, levels, T)
-    assert np.abs(cols["current_A"] - i_ref[np.searchsorted(grid, t)]).max() / (V / R) < 1e-11
+    assert np.abs(cols["current_A"] - i_ref[np.searchsorted(grid, t)]).max() / (V / R) < 2e-13
 
 
 def test_voltage_leakage_plateau():
@@ -215,7 +216,7 @@ def test_voltage_leakage_plateau():
         cols = bc.simulate_bench(tr, 0.0, t, np.array([0.0, 1.0]), np.array([0.0, V]), 60.0)
         leak = V / R_cc * (1 + (V / V0) ** 2)
         ref = np.where(t >= 1.0, leak + V / R * np.exp(-(t - 1.0) / (R * C)), 0.0)
-        assert np.abs(cols["current_A"] - ref).max() / abs(V / R) < 1e-12   # achieved 3.6e-15
+        assert np.abs(cols["current_A"] - ref).max() / abs(V / R) < 3e-14   # achieved 2.4e-15
         assert abs(cols["current_A"][-1] / leak - 1) < 1e-12
 
 
