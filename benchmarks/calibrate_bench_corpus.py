@@ -65,8 +65,13 @@ def noise_models(inst: dict, current: np.ndarray):
     return out
 
 
-def fit_chi2(meas, params, effects, truth, noise, cells):
-    """(chi2, n, seconds, status) of pyactuator's fit with ``effects`` (starts at the truth)."""
+#: Number of values of each outside effect (for its k ln n).
+OUTSIDE_K = {"resistance_drift": 1, "capacitance_drift": 1, "voltage_leakage": 2, "back_relaxation": 2}
+
+
+def fit_chi2(meas, params, effects, truth, noise, cells, drive_hold=None):
+    """(chi2, n, seconds, status) of pyactuator's fit with ``effects`` (starts at the truth;
+    an effect the truth does not have starts at pyactuator's default value)."""
     from pyactuator.inference.fit import fit_model
     from pyactuator.model.actuator import ActuatorModel
 
@@ -76,9 +81,10 @@ def fit_chi2(meas, params, effects, truth, noise, cells):
     for e in effects:
         for name, value in EFFECT_PARAMS[e].items():
             free.append(name)
-            start[name] = float(value(truth))
+            if e in truth["effects"]:
+                start[name] = float(value(truth))
     t0 = time.perf_counter()
-    res = fit_model(meas, model, free, cells=cells, start=start, noise=[noise])
+    res = fit_model(meas, model, free, cells=cells, start=start, noise=[noise], drive_hold=drive_hold)
     chi2 = sum(float(np.nansum(r**2)) for r in res.whitened_residuals[0].values())
     return chi2, res.n_residuals, time.perf_counter() - t0, res.status
 
@@ -98,11 +104,30 @@ def calibrate(case: str, seed: int, cells: int) -> dict:
     truth = meta["truth"]
     effects = [e for e in bc.CASES[case][0] if e in EFFECT_PARAMS]
     noise = noise_models(meta["instrument"], cols["current_A"])
-    chi2_t, n, sec_t, st_t = fit_chi2(meas, params, effects, truth, noise, cells)
-    row = {"case": case, "n": n, "chi2_true": chi2_t, "seconds": sec_t, "status": st_t, "reduced": {}}
+    from pyactuator.errors import MeasurementError
+
+    hold = None
+    try:
+        chi2_t, n, sec_t, st_t = fit_chi2(meas, params, effects, truth, noise, cells)
+    except MeasurementError as err:      # the "auto" drive reading refuses some staircases
+        print(f"  {case}: {err}; fitted with drive_hold = linear", flush=True)
+        hold = "linear"
+        chi2_t, n, sec_t, st_t = fit_chi2(meas, params, effects, truth, noise, cells, hold)
+    row = {"case": case, "n": n, "chi2_true": chi2_t, "seconds": sec_t, "status": st_t, "reduced": {},
+           "drive_hold": hold or "auto"}
+    if bc.case_category(case) == "outside":
+        # chi2_true is pyactuator's base model here; a model with the outside effect (k values,
+        # chi2 ~ 0) would win by -chi2 + k ln n over it, and over base + each pyactuator effect:
+        k = sum(OUTSIDE_K[e] for e in bc.CASES[case][0])
+        row["outside_vs_base"] = -chi2_t + k * math.log(n)
+        row["with_effect"] = {}
+        for e in EFFECT_PARAMS:
+            chi2_e, _, sec, st = fit_chi2(meas, params, [e], truth, noise, cells, hold)
+            row["with_effect"][e] = {"chi2": chi2_e, "seconds": sec, "status": st}
+        return row
     for e in effects:
         fewer = [x for x in effects if x != e]
-        chi2_r, _, sec, st = fit_chi2(meas, params, fewer, truth, noise, cells)
+        chi2_r, _, sec, st = fit_chi2(meas, params, fewer, truth, noise, cells, hold)
         k = len(EFFECT_PARAMS[e])
         row["reduced"][e] = {"chi2": chi2_r, "delta_bic": chi2_t - chi2_r + k * math.log(n),
                              "seconds": sec, "status": st}
@@ -112,11 +137,15 @@ def calibrate(case: str, seed: int, cells: int) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     default = [c for c in bc.CASES if bc.case_category(c) in ("single", "double", "triple")]
+    ap.add_argument("--all", action="store_true", help="every case: controls (chi2 of the true model) "
+                    "and outside cases (base model and base + each pyactuator effect) too")
     ap.add_argument("--cases", nargs="+", default=default, choices=list(bc.CASES), metavar="CASE")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cells", type=int, default=10)
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args(argv)
+    if args.all:
+        args.cases = list(bc.CASES)
     from pyactuator.solvers.threads import single_blas_thread
 
     rows = []
@@ -126,6 +155,9 @@ def main(argv=None) -> int:
             row = calibrate(case, args.seed, args.cells)
             rows.append(row)
             red = "  ".join(f"{e}: {r['delta_bic']:.4g} ({r['chi2']:.4g})" for e, r in row["reduced"].items())
+            if "outside_vs_base" in row:
+                red = f"outside model vs base: {row['outside_vs_base']:.4g}; chi2 with " + ", ".join(
+                    f"{e}: {r['chi2']:.4g}" for e, r in row["with_effect"].items())
             print(f"{case:48s} {row['n']:6d} {row['chi2_true']:10.4g}  {red}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")

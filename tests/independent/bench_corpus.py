@@ -109,6 +109,7 @@ CASES = {
 #: these cases' weakest effect is expected at delta BIC -20 .. -100, the others stronger).
 CASE_RANGES = {
     "triangle-leakage": {"leakage": {"leakage_resistance_ohm": (17000.0, 26000.0)}},
+    "sine-surface_resistance": {"surface_resistance": {"sheet_resistance_ohm_sq": (30.0, 45.0)}},
     "sine-leakage+strain_lag": {"leakage": {"leakage_resistance_ohm": (18000.0, 27000.0)}},
     "multisine-strain_lag": {"strain_lag": {"strain_lag_time_s": (0.011, 0.017)}},
     "sine-nonlinear_capacitance": {"nonlinear_capacitance": {"beta_1_V2": (0.066, 0.10)}},

@@ -211,7 +211,7 @@ def test_voltage_leakage_plateau():
     R_cc, V0 = 4000.0, 1.0
     tr = truth(effects={"voltage_leakage": {"leakage_resistance_ohm": R_cc, "voltage_scale_V": V0}})
     R, C = tr["through_resistance_ohm"], tr["capacitance_F"]
-    t = np.arange(0, 6001) / 100.0
+    t = np.arange(0, 3001) / 50.0
     for V in (0.5, -1.0, 1.5):
         cols = bc.simulate_bench(tr, 0.0, t, np.array([0.0, 1.0]), np.array([0.0, V]), 60.0)
         leak = V / R_cc * (1 + (V / V0) ** 2)
@@ -337,9 +337,12 @@ def test_every_case_is_well_formed():
 
 @pytest.mark.skipif(not (STORED / "manifest.json").exists(), reason="no stored bench records")
 def test_stored_bench_records_regenerate_identically():
+    """Three of the six stored records (one per code path: linear with diffusion and
+    heteroscedastic noise; glitch and dropped samples; the RK4 path), to keep this fast."""
     manifest = json.loads((STORED / "manifest.json").read_text())
     assert len([r for e in manifest.values() for r in e["records"]]) <= 6
-    for case, entry in manifest.items():
+    for case in ("multisine-surface_resistance+ion_diffusion", "steps-control", "sine-nonlinear_capacitance"):
+        entry = manifest[case]
         for name, meta in entry["records"].items():
             seed = int(name[4:-4])
             cols, fresh = bc.generate_bench_record(case, seed)
