@@ -59,7 +59,7 @@ EFFECT_RANGES = {
     "back_relaxation": {"fraction": (0.2, 0.3), "time_s": (3.0, 6.0)},
     "capacitance_drift": {"relative_rise": (0.10, 0.20)},
     "resistance_drift": {"relative_rise": (0.15, 0.30)},
-    "voltage_leakage": {"leakage_resistance_ohm": (3000.0, 5000.0), "voltage_scale_V": (0.8, 1.2)},
+    "voltage_leakage": {"leakage_resistance_ohm": (8000.0, 12000.0), "voltage_scale_V": (2.0, 2.5)},
 }
 PYACTUATOR_EFFECTS = ("leakage", "surface_resistance", "ion_diffusion", "strain_lag",
                       "nonlinear_capacitance")
@@ -108,14 +108,25 @@ CASES = {
 #: Per-case ranges replacing EFFECT_RANGES' (calibrated with benchmarks/calibrate_bench_corpus.py:
 #: these cases' weakest effect is expected at delta BIC -20 .. -100, the others stronger).
 CASE_RANGES = {
-    "triangle-leakage": {"leakage": {"leakage_resistance_ohm": (17000.0, 26000.0)}},
-    "sine-surface_resistance": {"surface_resistance": {"sheet_resistance_ohm_sq": (30.0, 45.0)}},
-    "sine-leakage+strain_lag": {"leakage": {"leakage_resistance_ohm": (18000.0, 27000.0)}},
-    "multisine-strain_lag": {"strain_lag": {"strain_lag_time_s": (0.011, 0.017)}},
-    "sine-nonlinear_capacitance": {"nonlinear_capacitance": {"beta_1_V2": (0.066, 0.10)}},
-    "triangle-ion_diffusion": {"ion_diffusion": {"diffusion_fraction": (0.15, 0.21), "diffusion_time_s": (4.0, 7.0)}},
+    "triangle-leakage": {"leakage": {"leakage_resistance_ohm": (42000.0, 55000.0)}},
+    "sine-surface_resistance": {"surface_resistance": {"sheet_resistance_ohm_sq": (32.0, 40.0)}},
+    "sine-leakage+strain_lag": {"leakage": {"leakage_resistance_ohm": (18000.0, 23000.0)}},
+    "multisine-strain_lag": {"strain_lag": {"strain_lag_time_s": (0.011, 0.015)}},
+    "sine-nonlinear_capacitance": {"nonlinear_capacitance": {"beta_1_V2": (0.07, 0.095)}},
+    "triangle-ion_diffusion": {"ion_diffusion": {"diffusion_fraction": (0.15, 0.19), "diffusion_time_s": (4.0, 7.0)}},
     "multisine-surface_resistance+ion_diffusion": {"surface_resistance": {"sheet_resistance_ohm_sq": (18.0, 28.0)}},
     "square-surface_resistance+strain_lag": {"surface_resistance": {"sheet_resistance_ohm_sq": (80.0, 110.0)}},
+}
+
+#: Per-case drive ranges (amplitude, frequency or first multisine tone) of the weak cases: their
+#: detectability depends strongly on the drive (e.g. beta's on A^3), so it is held narrow there.
+CASE_DRIVE = {
+    "triangle-leakage": {"amplitude_V": (1.2, 1.3), "frequency_Hz": (0.14, 0.17)},
+    "sine-surface_resistance": {"amplitude_V": (1.3, 1.4), "frequency_Hz": (0.30, 0.34)},
+    "triangle-ion_diffusion": {"amplitude_V": (1.2, 1.3), "frequency_Hz": (0.15, 0.17)},
+    "sine-nonlinear_capacitance": {"amplitude_V": (1.0, 1.06), "frequency_Hz": (0.06, 0.09)},
+    "sine-leakage+strain_lag": {"amplitude_V": (1.3, 1.4), "frequency_Hz": (0.15, 0.20)},
+    "multisine-strain_lag": {"amplitude_V": (1.1, 1.3), "frequency_Hz": (0.07, 0.09)},
 }
 
 
@@ -173,17 +184,19 @@ def draw_truth(case: str, rng: np.random.Generator, duration_s: float) -> dict:
 
 # ----------------------------------------------------------------------------- drive
 
-def draw_drive(kind: str, rng: np.random.Generator, duration_s: float) -> dict:
+def draw_drive(kind: str, rng: np.random.Generator, duration_s: float, case: str = "") -> dict:
     """Waveform parameters (amplitude 1-1.5 V; frequencies 0.05-0.5 Hz, at least about 1.5
-    periods in the record) and the DAC start offset (0, 1 ms) from t = REST_S."""
+    periods in the record; narrower for the cases in CASE_DRIVE) and the DAC start offset
+    (0, 1 ms) from t = REST_S."""
     drive_s = duration_s - REST_S
-    spec = {"kind": kind, "amplitude_V": float(rng.uniform(1.0, 1.5)),
+    over = CASE_DRIVE.get(case, {})
+    spec = {"kind": kind, "amplitude_V": float(rng.uniform(*over.get("amplitude_V", (1.0, 1.5)))),
             "dac_step_s": DAC_STEP_S, "dac_lsb_V": DAC_LSB_V}
     f_lo = max(0.05, 1.5 / drive_s)
     if kind in ("sine", "triangle"):
-        spec["frequency_Hz"] = float(rng.uniform(f_lo, min(0.5, max(0.25, 4 * f_lo))))
+        spec["frequency_Hz"] = float(rng.uniform(*over.get("frequency_Hz", (f_lo, min(0.5, max(0.25, 4 * f_lo))))))
     elif kind == "multisine":
-        f1 = float(rng.uniform(max(0.05, 1.2 / drive_s), 0.12))
+        f1 = float(rng.uniform(*over.get("frequency_Hz", (max(0.05, 1.2 / drive_s), 0.12))))
         spec["frequencies_Hz"] = [f1 * r for r in (1.0, math.sqrt(5.0), math.pi)]
     elif kind == "square":
         spec["half_period_s"] = round(float(rng.uniform(1.0, min(5.0, drive_s / 3))) / DAC_STEP_S) * DAC_STEP_S
@@ -527,7 +540,7 @@ def bench_setup(case: str, seed: int) -> dict:
     duration = (n - 1) / rate
     rng = record_rng(case, seed)
     truth = draw_truth(case, rng, duration)
-    spec = draw_drive(kind, rng, duration)
+    spec = draw_drive(kind, rng, duration, case)
     inst = draw_instrument(case, rng, spec)
     t = sample_times(inst, rng)
     inst["samples"] = int(t.size)
