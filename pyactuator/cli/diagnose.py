@@ -157,7 +157,10 @@ def _run_diagnose(args: argparse.Namespace) -> int:
                    layout=args.layout, max_nfev=args.max_nfev, drive_hold=args.drive_hold,
                    instrument=instrument_from_args(args))
     print(res.summary())
-    _write_model_and_json(res.chosen.model, res, args)
+    model, why = res.output_model()
+    if args.out and why:
+        print(f"--out: {why}")
+    _write_model_and_json(model, res, args)
     if args.plot_steps:
         from pyactuator.plotting import save_figure
         from pyactuator.plotting.diagnose import steps_plot

@@ -81,6 +81,15 @@ def _usable_runs(y: np.ndarray, steps: np.ndarray, guard: int) -> list[tuple[int
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
 
 
+def _segment_length(runs: list[tuple[int, int]], usable: int) -> int:
+    """The longest of SEGMENT, SEGMENT / 2, ... (>= 32, <= usable / 8) whose segments cover
+    at least 80 % of the usable samples (steps and kinks cut the record into runs)."""
+    length = int(min(SEGMENT, max(32, 2 ** int(math.log2(max(usable // 8, 1))))))
+    while length > 32 and sum((b - a) // length * length for a, b in runs) < 0.8 * usable:
+        length //= 2
+    return length
+
+
 def _segments(y: np.ndarray, runs: list[tuple[int, int]], length: int, k: int) -> np.ndarray:
     """Stack of k-th differences of consecutive ``length``-sample pieces of every run."""
     pieces = []
@@ -192,7 +201,7 @@ def spectral_noise(y: np.ndarray, steps: np.ndarray = (), sample_rate_Hz: float 
     k = DIFFERENCE_ORDER
     runs = _usable_runs(y, np.asarray(steps, dtype=int), STEP_GUARD)
     usable = sum(b - a for a, b in runs)
-    length = int(min(SEGMENT, max(32, 2 ** int(math.log2(max(usable // 8, 1))))))
+    length = _segment_length(runs, usable)
     D = _segments(y, runs, length, k)
     if D.shape[0] < 4:
         raise ValueError(f"{usable} usable samples: too few for a spectral noise estimate "

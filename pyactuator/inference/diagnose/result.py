@@ -165,6 +165,21 @@ class Diagnosis:
     #: not by the cap).
     search_complete: bool = True
 
+    def output_model(self) -> tuple[ActuatorModel, str]:
+        """(model, sentence) for ``--out``: the chosen model, unless the starting values have
+        the higher likelihood on the data (same noise models and instrument, so -2 ln L
+        differs by chi^2 alone): then the starting model.  The sentence gives both models'
+        per-channel NRMSE."""
+        chosen = self.chosen
+        if self.nominal is None or not math.isfinite(self.nominal.cost):
+            return chosen.model, ""
+        both = (f"NRMSE chosen {_fmt_nrmse(chosen.nrmse)}; start values {_fmt_nrmse(self.nominal.nrmse)}")
+        if self.nominal.cost < chosen.cost:
+            return self.nominal.model, (f"the start values fit the data better than the chosen model (chi^2 "
+                                        f"{2 * self.nominal.cost:.6g} < {2 * chosen.cost:.6g}): written instead; "
+                                        + both)
+        return chosen.model, both
+
     def error_path(self) -> dict[str, dict[str, float]]:
         """NRMSE per channel of the nominal model, the baseline fit, the chosen model and pure noise."""
         out = {"baseline": dict(self.baseline.nrmse), "chosen": dict(self.chosen.nrmse), "noise": self.noise_nrmse()}

@@ -165,12 +165,29 @@ def _noise_of(meas: Measurement, drive, y: np.ndarray, given, channel: str, mode
         except ValueError:
             pass                                          # too little between the switches: the spectrum
     try:
-        steps = drive.steps if drive.hold == "auto" else meas.sampled_drive("auto").steps
-        return spectral_noise(y, steps, 1.0 / drive.dt_s).noise
+        return spectral_noise(y, _drive_transients(meas, drive), 1.0 / drive.dt_s).noise
     except ValueError as exc:
         notes.append(f"{where} {channel}: {exc}; noise estimated from the residual of a first fit instead "
                      "(it absorbs any misfit of the model)")
     return _white_noise_of(y, given, channel)
+
+
+#: A sample where the drive's second difference exceeds this many of its noise sigmas is a
+#: kink (a ramp's corner, a glitch): the response changes slope there, and the spectral
+#: noise estimate leaves it out with the steps.
+KINK_SIGMAS = 8.0
+
+
+def _drive_transients(meas: Measurement, drive) -> np.ndarray:
+    """Sample indices of the drive's steps and kinks (left out of a spectral noise estimate)."""
+    steps = drive.steps if drive.hold == "auto" else meas.sampled_drive("auto").steps
+    v = np.asarray(meas.voltage_V, dtype=float)
+    if v.size < 3:
+        return np.asarray(steps, dtype=int)
+    d2 = np.abs(np.diff(v, 2))
+    floor = max(float(drive.noise_V), 1e-12 * float(np.max(np.abs(v))), 1e-15)
+    kinks = np.flatnonzero(d2 > KINK_SIGMAS * math.sqrt(6.0) * floor) + 1
+    return np.union1d(np.asarray(steps, dtype=int), kinks)
 
 
 def noise_from_data(meas: Measurement, y: np.ndarray, channel: str, drive_hold: str | None = None,
