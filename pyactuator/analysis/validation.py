@@ -25,13 +25,16 @@ __all__ = ["Check", "CASES", "TOLERANCES", "run_validation", "observed_order", "
 
 EB_ROOTS = (1.8751040687, 4.6940911330, 7.8547574382)
 
-#: Bounds of the rows, about 10x what is reached (in brackets) so that a regression shows.
+#: Bounds of the rows, about 10x what is reached (in brackets) so that a regression shows.  For
+#: the rows at round-off level the bracket is the worst over OpenBLAS's Haswell, Zen, Sandybridge,
+#: Nehalem and Prescott kernels, one or two threads and numpy with or without its AVX2 loops
+#: (README.md, "Where the test suite is known to pass").
 TOLERANCES = {
     "rc_native": 1e-10,              # max |i - exact| / peak [6.9e-12]
     "rc_ngspice": 5e-6,              # [3.6e-7: ngspice's own integration]
     "rc_peak": 1e-10,                # simulated peak current vs eq. 3.1, relative [< 7e-12]
     "line_order": {"centred": 2e-3, "forward": 0.15},   # |order - 2| [1.3e-4], |order - 1| [1.5e-2]
-    "static_curvature": 5e-13,       # [4e-14]
+    "static_curvature": 2e-12,       # [2.0e-13 with the Prescott kernels, 9e-14 with Haswell]
     "static_tip_error": 1e-4,        # discretisation error at N = 80 [7.8e-5]
     "static_tip_order": 1e-4,        # [5.9e-6]
     "mode_error": (5e-4, 2e-3, 2e-3),        # at N = 160 [3.3e-5, 1.7e-4, 3.5e-4]
@@ -40,8 +43,8 @@ TOLERANCES = {
     "cross_check": {"square": 1e-5, "measured PWL": 2e-4},   # [8.1e-7], [1.5e-5]
     "convergence_order": 0.25,       # [3.2e-2]
     "coupling_ratio": 1e-6,          # tip(N=40) / tip(N=10) [2.7e-7]
-    "coupling_readings": 1e-14,      # paper / curvature = 6 dx / h [1.3e-16: rounding]
-    "native_step": 3e-12,            # [2.3e-13: rounding]
+    "coupling_readings": 1e-14,      # paper / curvature = 6 dx / h [6.3e-16: rounding]
+    "native_step": 3e-12,            # [1.7e-15 here, 2.3e-13 when written: rounding]
     "cosim_step": 1e-6,              # [7.6e-8]
 }
 

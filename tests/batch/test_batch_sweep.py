@@ -27,6 +27,8 @@ GRID = ["length_m=6e-3:12e-3:3", "capacitance_F=-1e-3:2e-3:2"]
 
 
 def _same(a, b):
+    # bit-for-bit: both tables are the same computation on the same machine (one sweep point by
+    # the in-process path and by a Dask worker, or a table and its CSV, written with every digit)
     assert a.keys == b.keys and a.metrics == b.metrics and a.errors == b.errors
     for n in a.keys + a.metrics:
         np.testing.assert_array_equal(a.columns[n], b.columns[n], err_msg=n)

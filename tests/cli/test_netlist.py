@@ -28,5 +28,7 @@ def test_make_netlists_recipe_rewrites_the_committed_files_unchanged(tmp_path):
     assert proc.returncode == 0, proc.stderr
     written = sorted(p.name for p in tmp_path.iterdir())
     assert written == sorted(PAPER_NETLISTS) == sorted(p.name for p in (ROOT / "netlists").glob("*.cir"))
+    # text equality is right here: the element values are correctly rounded scalar arithmetic on
+    # the parameters (products and quotients, no BLAS, LAPACK or libm) written with repr
     for name in written:
         assert (tmp_path / name).read_text() == (ROOT / "netlists" / name).read_text(), name

@@ -56,7 +56,7 @@ def single_rc_errors() -> tuple[float, float]:
 
 def test_single_rc_step_is_exact_for_any_cell_count():
     ei, eq = single_rc_errors()
-    assert ei < 3e-14
+    assert ei < 7e-14             # 6.9e-15 with OpenBLAS's Prescott / Sandybridge kernels, 2.5e-15 with Haswell
     assert eq < 6e-14             # includes the plateau C V (t = 40 s = 30 R C)
 
 
@@ -120,14 +120,14 @@ def ion_diffusion_errors() -> tuple[float, float]:
 
 def test_ion_diffusion_closed_forms():
     e0, e1 = ion_diffusion_errors()
-    assert e0 < 1e-13
+    assert e0 < 3e-13             # 2.8e-14 with OpenBLAS's Prescott / Sandybridge kernels, 1.0e-14 with Haswell
     assert e1 < 1.5e-14
 
 
 def test_leakage_divides_the_voltage_behind_the_electrode_resistance():
     tr = truth(cells=50, leakage_resistance_ohm=3000.0, electrode_through_resistance_ohm=64.5)
     r = step(g.build_ladder(tr), np.linspace(0.0, 60.0, 601))
-    assert r["current"][-1] == pytest.approx(V / (64.5 + 3000.0), rel=2e-14)
+    assert r["current"][-1] == pytest.approx(V / (64.5 + 3000.0), rel=7e-14)        # achieved 7.1e-15
     assert r["q"][:, -1].sum() == pytest.approx(tr["capacitance_F"] * V * 3000.0 / 3064.5, rel=2e-14)
 
 
@@ -180,7 +180,10 @@ def test_ode_path_against_closed_forms():
     e = ode_errors()
     assert e["linear"] < 2e-11
     assert e["nonlinear"] < 2e-11
-    assert e["nonlinear_plateau"] < 1.5e-13
+    # DOP853 at rtol 1e-12 sets this error, not round-off: which steps the controller takes
+    # follows the last bits of the BLAS kernels (1.5e-14 here, 7.9e-13 with OpenBLAS's
+    # Prescott / Sandybridge kernels)
+    assert e["nonlinear_plateau"] < 8e-12
     assert e["drift"] < 1.5e-11
 
 
@@ -356,10 +359,28 @@ def test_corpus_layout():
             assert head[2] == "time_s,voltage_V,current_A,tip_displacement_m"
 
 
+#: Regenerated vs stored record, per channel, relative to the channel's peak.  The CSV holds
+#: %.9g, which rounds each value by at most 5e-9 of itself (so of the peak); the generator
+#: itself reproduces the physics to about 1e-12 on another BLAS / LAPACK build (README.md), far
+#: below that.  Worst achieved over the probes (OpenBLAS kernels, threads, numpy features,
+#: lowest numpy / scipy): 5.0e-9, the print rounding.
+RECORD_TOL = 1e-8
+
+
 @pytest.mark.parametrize("case, seed", [("surface_resistance+ion_diffusion", 1), ("nonlinear_capacitance", 2)])
-def test_stored_record_is_reproduced_bit_for_bit(case, seed):
+def test_stored_record_is_reproduced(case, seed):
     cols, meta = g.generate_record(case, seed)
-    assert g.csv_text(cols) == (RECORDS / case / f"seed{seed}.csv").read_text()
+    path = RECORDS / case / f"seed{seed}.csv"
+    # the header is fixed text (no computed number): identical
+    assert path.read_text().splitlines()[:3] == g.csv_text({k: v[:0] for k, v in cols.items()}).splitlines()
+    stored = np.loadtxt(path, delimiter=",", comments="#", skiprows=3)
+    for j, name in enumerate(("time_s", "voltage_V", "current_A", "tip_displacement_m")):
+        err = np.max(np.abs(cols[name] - stored[:, j])) / np.max(np.abs(stored[:, j]))
+        assert err <= RECORD_TOL, (name, err)
+    # the manifest entry is bit-for-bit: numpy's Generator draws and correctly rounded scalar
+    # arithmetic (uniform scaling, 1 + sigma z, clip, products), no BLAS or LAPACK; libm enters
+    # only the normal ziggurat's accept test (exp), which a last-bit difference could flip only
+    # for a draw within an ulp of the boundary
     assert json.loads(json.dumps(meta)) == manifest()[case]["records"][f"seed{seed}.csv"]
 
 

@@ -30,7 +30,7 @@ from pyactuator.errors import ParameterError
 from pyactuator.model.actuator import ActuatorModel, beam_displacement_operator
 from pyactuator.solvers.frequency import FrequencyResponse, frequency_response, log_frequencies
 from pyactuator.solvers.native import NativeSolver
-from pyactuator.solvers.transformer import TFCoupling
+from pyactuator.solvers.transformer import TFCoupling, coupling_voltage_map, tf_state_space
 
 F = np.logspace(-3, 3, 25)
 LINEAR_EFFECTS = ("leakage", "surface_resistance", "contact_resistance", "ion_diffusion", "strain_lag")
@@ -254,8 +254,27 @@ def test_transformer_back_coupling_is_small_and_vanishes_at_dc(paper):
     f = np.array([0.0, 1.0, 130.0])
     mse, tf = frequency_response(p, f, 6), frequency_response(p, f, 6, port="tf")
     change = np.abs(tf.impedance_ohm / mse.impedance_ohm - 1)
-    assert change[0] < 1e-13 and 0 < change[2] < 6e-8
-    assert abs(tf.tip_per_volt_m_V[0] / mse.tip_per_volt_m_V[0] - 1) < 1e-13
+    assert 0 < change[2] < 6e-8
+    # At 0 Hz both changes are zero in exact arithmetic; what is left is the round-off of the TF
+    # path's DC solve x = -A^-1 B (LU), whose relative error is about eps kappa, kappa the
+    # condition number of A with its rows and columns equilibrated (the states mix V, m and m/s).
+    # The DC current D + r . x then cancels (leakage current against the readout of the
+    # capacitor states), which multiplies that error by (|D| + sum |r_i x_i|) / |D + r . x|.
+    # Bounds: eps kappa cancellation for Z, eps kappa for the tip (a state, no cancellation).
+    # Achieved (worst over the OpenBLAS kernel / thread / numpy-feature probes, README.md):
+    # 2.8e-13 against a bound of 5.0e-12 for Z, 4.4e-15 against 3.3e-13 for the tip.
+    disc = ActuatorModel(p).discretise(6)
+    A, B, _ = tf_state_space(disc)
+    ns = len(disc.mna.state_nodes)
+    x = -np.linalg.solve(A, B)
+    R, D = disc.electrical_readouts()["current_A"]
+    r = R[0] @ (np.hstack([np.eye(ns), np.zeros((ns, A.shape[0] - ns))]) + coupling_voltage_map(disc))
+    cancellation = (abs(D[0]) + np.abs(r * x).sum()) / abs(D[0] + r @ x)
+    scaled = A / np.abs(A).max(axis=1)[:, None]
+    scaled = scaled / np.abs(scaled).max(axis=0)[None, :]
+    eps_kappa = np.finfo(float).eps * np.linalg.cond(scaled)
+    assert change[0] <= eps_kappa * cancellation, (change[0], eps_kappa, cancellation)
+    assert abs(tf.tip_per_volt_m_V[0] / mse.tip_per_volt_m_V[0] - 1) <= eps_kappa
     with pytest.raises(ParameterError, match="natively"):
         frequency_response(p, f, 6, solver="ngspice", port="tf")
 
