@@ -363,7 +363,7 @@ def test_corpus_layout():
 #: %.9g, which rounds each value by at most 5e-9 of itself (so of the peak); the generator
 #: itself reproduces the physics to about 1e-12 on another BLAS / LAPACK build (README.md), far
 #: below that.  Worst achieved over the probes (OpenBLAS kernels, threads, numpy features,
-#: lowest numpy / scipy): 5.0e-9, the print rounding.
+#: lowest numpy / scipy): 3.3e-9 (the voltage channel: print rounding, the same on every probe).
 RECORD_TOL = 1e-8
 
 

@@ -7,7 +7,8 @@ Measured when written (N = cells, relative errors, max over 1 mHz .. 1 kHz):
   leakage and R_e,t alike); forward layout 3.1e-2 .. 1.8e-3, order 1.01;
 * a sample without sheet resistance (every cell in parallel) matches its lumped closed form to 3e-14 at any N,
   ion diffusion's extra branch and strain lag's factor to 5e-16;
-* modal solution vs a dense solve of (j omega I - A) x = B on the state equations: 2e-11 (Z), 2e-9 (tip);
+* modal solution vs a dense (row- and column-equilibrated) solve of (j omega I - A) x = B on the state
+  equations: 9e-13 (Z), 2.5e-9 (tip);
   Z vs a sparse nodal solve of the circuit's elements written in the test (N = 100): 4e-11;
 * tip / V at 0 Hz vs the static cantilever alpha C L / (w h^2): 2e-14 (with leakage: its divider, 2e-14);
   every linear effect at once vs the end of a 600 s native step: 1e-15;
@@ -155,6 +156,11 @@ def test_impedance_equals_an_independent_nodal_solve(paper):
     assert err < 4e-10, err
 
 
+#: modal vs equilibrated dense solve, about 10x the worst over the BLAS probes (README.md):
+#: Z 8.9e-13, tip 2.5e-9 of its peak
+ZTOL, TIPTOL = 1e-11, 2e-8
+
+
 @pytest.mark.parametrize("effects", [LINEAR_EFFECTS, ("timoshenko", "contact_resistance")])
 def test_modal_solution_equals_a_dense_solve_of_the_state_equations(paper, effects):
     disc = ActuatorModel(paper, effects).discretise(6)
@@ -165,12 +171,24 @@ def test_modal_solution_equals_a_dense_solve_of_the_state_equations(paper, effec
     tip_row = beam_displacement_operator(disc.beam)[-1]
     z, tip = [], []
     for f in F:
-        x = np.linalg.solve(2j * np.pi * f * np.eye(B.size) - A, B)
+        x = equilibrated_solve(2j * np.pi * f * np.eye(B.size) - A, B)
         z.append(1.0 / (R[0] @ x[lay.electrical] + D[0]))
         tip.append(tip_row @ x[lay.displacements])
     z, tip = np.array(z), np.array(tip)
-    assert np.max(np.abs(resp.impedance_ohm / z - 1)) < 2e-10
-    assert np.max(np.abs(resp.tip_per_volt_m_V - tip)) < 2e-8 * np.max(np.abs(tip))
+    assert np.max(np.abs(resp.impedance_ohm / z - 1)) < ZTOL
+    assert np.max(np.abs(resp.tip_per_volt_m_V - tip)) < TIPTOL * np.max(np.abs(tip))
+
+
+def equilibrated_solve(M, b):
+    """x = M^-1 b by LU on M with its rows, then its columns, scaled to a largest entry of 1.
+
+    The states mix V, m and m/s: unscaled, (j omega I - A) of the Timoshenko beam has a
+    condition number of 5e16 at 1 mHz, and the unscaled dense reference was itself off by
+    3.8e-11 (OpenBLAS Haswell kernels) to 3.1e-10 (Sandybridge); scaled, 3e5."""
+    r = 1.0 / np.abs(M).max(axis=1)
+    Ms = M * r[:, None]
+    c = 1.0 / np.abs(Ms).max(axis=0)
+    return c * np.linalg.solve(Ms * c[None, :], b * r)
 
 
 def test_low_frequency_limit_is_the_static_cantilever(paper):
@@ -262,7 +280,8 @@ def test_transformer_back_coupling_is_small_and_vanishes_at_dc(paper):
     # capacitor states), which multiplies that error by (|D| + sum |r_i x_i|) / |D + r . x|.
     # Bounds: eps kappa cancellation for Z, eps kappa for the tip (a state, no cancellation).
     # Achieved (worst over the OpenBLAS kernel / thread / numpy-feature probes, README.md):
-    # 2.8e-13 against a bound of 5.0e-12 for Z, 4.4e-15 against 3.3e-13 for the tip.
+    # 3.0e-13 (Nehalem kernels; 2.8e-13 Haswell) against a bound of 5.0e-12 for Z, 2.2e-14 against
+    # 3.3e-13 for the tip.
     disc = ActuatorModel(p).discretise(6)
     A, B, _ = tf_state_space(disc)
     ns = len(disc.mna.state_nodes)
