@@ -17,7 +17,10 @@ and strain time constants (>= tens of ms), the noise from one sample to the next
 3. Only the band w >= :data:`BAND_START` pi is used (the signal's power, even
    differenced, sits below it), without the bins near mains frequencies (50, 60 Hz and
    harmonics, folded into the sampled band: pick-up is a line, not noise).
-4. An AR(p) noise, S(w) = sigma_w^2 / |1 - sum phi_l e^{-i l w}|^2, is fitted to P by
+4. When the differences' variance grows with the signal level (:func:`variance_profile`:
+   noise that grows with the current), they are divided by the fitted profile first,
+   and the noise model carries it (:attr:`~pyactuator.inference.noise.ARNoise.scale`).
+5. An AR(p) noise, S(w) = sigma_w^2 / |1 - sum phi_l e^{-i l w}|^2, is fitted to P by
    Whittle's likelihood, sum_j [ln S_d(w_j) + P_j / S_d(w_j)], with sigma_w^2 profiled in
    closed form; p in 0 .. :data:`MAX_SPECTRAL_ORDER` by BIC.
 
@@ -37,7 +40,7 @@ import numpy as np
 
 from pyactuator.inference.noise import ARNoise, noise_floor
 
-__all__ = ["spectral_noise", "SpectralNoise", "mains_bins", "SPECTRAL_SOURCE", "DIFFERENCE_ORDER",
+__all__ = ["spectral_noise", "SpectralNoise", "mains_bins", "variance_profile", "SPECTRAL_SOURCE", "DIFFERENCE_ORDER",
            "SEGMENT", "BAND_START", "STEP_GUARD", "MAX_SPECTRAL_ORDER", "MAINS_HZ"]
 
 #: Order k of the differences (removes polynomials of degree < k; the noise gains |2 sin(w/2)|^(2k)).
@@ -56,6 +59,9 @@ MAINS_HARMONICS = 5
 #: A segment whose band power exceeds the median by this many of its standard deviations
 #: holds a transient, not noise, and is left out.
 OUTLIER_SDS = 6.0
+#: Bins of the signal level for the heteroscedasticity test, and its threshold [standard errors].
+PROFILE_BINS = 5
+PROFILE_Z = 5.0
 #: ``source`` of a spectral estimate.
 SPECTRAL_SOURCE = "high-difference spectrum (model-free)"
 #: Hann window's equivalent noise bandwidth in bins.
@@ -90,15 +96,73 @@ def _segment_length(runs: list[tuple[int, int]], usable: int) -> int:
     return length
 
 
-def _segments(y: np.ndarray, runs: list[tuple[int, int]], length: int, k: int) -> np.ndarray:
-    """Stack of k-th differences of consecutive ``length``-sample pieces of every run."""
+def _segments(d: np.ndarray, runs: list[tuple[int, int]], length: int, k: int) -> np.ndarray:
+    """Stack of the k-th differences ``d`` (d[j] from samples j .. j+k) of consecutive
+    ``length``-sample pieces of every run of samples."""
+    m = length - k
     pieces = []
     for a, b in runs:
         count = (b - a) // length
-        if count:
-            block = y[a: a + count * length].reshape(count, length)
-            pieces.append(np.diff(block, n=k, axis=1))
-    return np.vstack(pieces) if pieces else np.zeros((0, length - k))
+        for i in range(count):
+            pieces.append(d[a + i * length: a + i * length + m])
+    return np.vstack(pieces) if pieces else np.zeros((0, m))
+
+
+def variance_profile(y: np.ndarray, d: np.ndarray, valid: np.ndarray) -> np.ndarray | None:
+    """Per-sample sigma multiplier sqrt(1 + (level - median y)^2 / y_ref^2) when the noise
+    of ``y`` grows with the signal, else None.
+
+    The squared k-th differences ``d`` (``valid`` where no step or NaN touches them) are
+    averaged in :data:`PROFILE_BINS` bins of (level - median)^2 at their central sample
+    (the level from the samples beside it, :func:`_level_beside`), and
+    a + b x fitted to the bin means by weighted least squares; heteroscedastic when the
+    top bin's mean exceeds the bottom bin's by :data:`PROFILE_Z` standard errors (each
+    bin mean's relative sd taken as sqrt(6 / count): the differences are correlated over
+    k + 1 samples)."""
+    k = y.size - d.size
+    level = _level_beside(y)
+    x = (level[k // 2: k // 2 + d.size] - np.nanmedian(y)) ** 2
+    ok = valid & np.isfinite(x) & np.isfinite(d)
+    if ok.sum() < 20 * PROFILE_BINS:
+        return None
+    q, x = d[ok] ** 2, x[ok]
+    edges = np.quantile(x, np.linspace(0.0, 1.0, PROFILE_BINS + 1))
+    idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, PROFILE_BINS - 1)
+    counts = np.bincount(idx, minlength=PROFILE_BINS).astype(float)
+    if counts.min() < 10:
+        return None
+    qm = np.bincount(idx, q, PROFILE_BINS) / counts
+    xm = np.bincount(idx, x, PROFILE_BINS) / counts
+    se = qm * np.sqrt(6.0 / counts)
+    if not qm[-1] - qm[0] > PROFILE_Z * math.hypot(se[-1], se[0]):
+        return None
+    W = counts / qm**2
+    A = np.column_stack([np.ones_like(xm), xm])
+    a, b = np.linalg.lstsq(A * np.sqrt(W)[:, None], qm * np.sqrt(W), rcond=None)[0]
+    if not (a > 0 and b > 0):
+        return None
+    return np.sqrt(1.0 + (b / a) * (np.where(np.isfinite(level), level, y) - np.nanmedian(y)) ** 2)
+
+
+def _level_beside(y: np.ndarray, half: int = 8, gap: int = 3) -> np.ndarray:
+    """The signal level at each sample: the mean of the samples 3 .. 8 away on both sides,
+    so that a sample's own noise (and its differences') does not enter its level (which
+    would make pure noise look heteroscedastic)."""
+    y = np.asarray(y, dtype=float)
+    z = np.where(np.isfinite(y), y, 0.0)
+    c = np.r_[0.0, np.cumsum(z)]
+    cnt = np.r_[0, np.cumsum(np.isfinite(y))]
+    n = y.size
+    i = np.arange(n)
+
+    def window(lo, hi):
+        lo, hi = np.clip(lo, 0, n), np.clip(hi, 0, n)
+        return c[hi] - c[lo], cnt[hi] - cnt[lo]
+
+    s1, n1 = window(i - half, i - gap + 1)
+    s2, n2 = window(i + gap, i + half + 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (s1 + s2) / (n1 + n2)
 
 
 def mains_bins(freqs_norm: np.ndarray, sample_rate_Hz: float, width: float) -> np.ndarray:
@@ -202,7 +266,14 @@ def spectral_noise(y: np.ndarray, steps: np.ndarray = (), sample_rate_Hz: float 
     runs = _usable_runs(y, np.asarray(steps, dtype=int), STEP_GUARD)
     usable = sum(b - a for a, b in runs)
     length = _segment_length(runs, usable)
-    D = _segments(y, runs, length, k)
+    d = np.diff(y, n=k)
+    valid = np.zeros(d.size, dtype=bool)
+    for a, b in runs:
+        valid[a: max(b - k, a)] = True
+    scale = variance_profile(y, d, valid)
+    if scale is not None:
+        d = d / scale[k // 2: k // 2 + d.size]
+    D = _segments(d, runs, length, k)
     if D.shape[0] < 4:
         raise ValueError(f"{usable} usable samples: too few for a spectral noise estimate "
                          f"(at least 4 runs of {length} samples away from the drive steps)")
@@ -232,7 +303,9 @@ def spectral_noise(y: np.ndarray, steps: np.ndarray = (), sample_rate_Hz: float 
             best = (bic, phi, s2)
     _, phi, s2 = best
     rel_sd = math.sqrt(_HANN_ENBW / max(D.shape[0] * band.sum(), 1))
-    noise = ARNoise(tuple(float(v) for v in phi), float(math.sqrt(s2)), int(usable), SPECTRAL_SOURCE, rel_sd)
+    finite_scale = None if scale is None else scale[np.isfinite(y)]
+    noise = ARNoise(tuple(float(v) for v in phi), float(math.sqrt(s2)), int(usable),
+                    SPECTRAL_SOURCE + (", heteroscedastic" if scale is not None else ""), rel_sd, finite_scale)
     if not (math.isfinite(noise.sigma_w) and noise.sigma >= floor):
         noise = ARNoise((), floor, int(usable), SPECTRAL_SOURCE + " at the noise floor")
     return SpectralNoise(noise, rel_sd, int(D.shape[0]), int(band.sum()))

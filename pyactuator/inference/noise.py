@@ -74,6 +74,9 @@ class ARNoise:
     #: Relative standard error of the estimated innovation variance (NaN: sqrt(2 / n) for an
     #: estimate from n samples, 0 for given noise): :attr:`variance_uncertainty`.
     variance_rel_sd: float = math.nan
+    #: Heteroscedastic noise: sigma multiplied by ``scale[t]`` at each (finite) sample t,
+    #: the process being scale x (stationary AR); None: the same sigma everywhere.
+    scale: np.ndarray | None = None
 
     @property
     def variance_uncertainty(self) -> float:
@@ -127,9 +130,14 @@ class ARNoise:
         return float(math.sqrt(max(var, 0.0)))
 
     def whiten(self, r: np.ndarray) -> np.ndarray:
-        """Innovations of ``r`` (along axis 0) divided by sigma_w; the first p samples are
-        divided by the marginal sigma.  Linear in r, so it applies to Jacobian columns."""
+        """Innovations of ``r`` (along axis 0; first divided by :attr:`scale` when the noise is
+        heteroscedastic) divided by sigma_w; the first p samples are divided by the marginal
+        sigma.  Linear in r, so it applies to Jacobian columns."""
         r = np.asarray(r, dtype=float)
+        if self.scale is not None:
+            if self.scale.shape[0] != r.shape[0]:
+                raise ValueError(f"heteroscedastic noise of {self.scale.shape[0]} samples applied to {r.shape[0]}")
+            r = r / (self.scale if r.ndim == 1 else self.scale[:, None])
         p = self.order
         out = np.empty_like(r)
         out[:p] = r[:p] / self.sigma
@@ -143,13 +151,20 @@ class ARNoise:
         """ln det(2 pi Sigma) of n samples under this model (exact for p = 0; the first p
         samples use the marginal variance)."""
         p = min(self.order, n)
-        return p * math.log(2 * math.pi * self.sigma**2) + (n - p) * math.log(2 * math.pi * self.sigma_w**2)
+        out = p * math.log(2 * math.pi * self.sigma**2) + (n - p) * math.log(2 * math.pi * self.sigma_w**2)
+        if self.scale is not None:
+            out += 2.0 * float(np.sum(np.log(self.scale[:n])))
+        return out
 
     def to_dict(self) -> dict:
         """JSON-ready description."""
-        return {"model": f"AR({self.order})", "phi": list(self.phi), "sigma_innovation": self.sigma_w,
-                "sigma_marginal": self.sigma, "samples": self.n, "source": self.source,
-                "variance_relative_uncertainty": self.variance_uncertainty}
+        out = {"model": f"AR({self.order})", "phi": list(self.phi), "sigma_innovation": self.sigma_w,
+               "sigma_marginal": self.sigma, "samples": self.n, "source": self.source,
+               "variance_relative_uncertainty": self.variance_uncertainty}
+        if self.scale is not None:
+            out["heteroscedastic"] = {"scale_min": float(np.min(self.scale)), "scale_max": float(np.max(self.scale)),
+                                      "meaning": "sigma grows with the signal: sigma_t = sigma x scale_t"}
+        return out
 
 
 def robust_white_noise(y: np.ndarray) -> ARNoise:

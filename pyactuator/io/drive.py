@@ -159,6 +159,29 @@ def _detect_steps(v: np.ndarray, noise_V: float) -> np.ndarray:
     return np.asarray(out, dtype=int)
 
 
+def _without_ramps(steps: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``steps`` without the runs of jumps closer than 3 samples that all go the same way: a
+    fast ramp sampled by a few points, read linearly between them (it is a ramp, not
+    several switches).  Close jumps of opposite signs stay (an undersampled switching)."""
+    if steps.size < 2:
+        return steps
+    sign = np.sign(v[steps] - v[steps - 1])
+    close = np.diff(steps) < 3
+    drop = np.zeros(steps.size, dtype=bool)
+    i = 0
+    while i < close.size:
+        if not close[i]:
+            i += 1
+            continue
+        j = i
+        while j < close.size and close[j]:
+            j += 1
+        if np.all(sign[i: j + 1] == sign[i]):
+            drop[i: j + 1] = True
+        i = j + 1
+    return steps[~drop]
+
+
 def _flat_levels(v: np.ndarray, steps: np.ndarray, noise_V: float) -> np.ndarray:
     """Each run between steps that is one constant level within the noise becomes its median."""
     out = v.copy()
@@ -206,7 +229,7 @@ def reconstruct_drive(t_s: np.ndarray, voltage_V: np.ndarray, hold: str = "auto"
     if hold == "zoh":
         steps = np.flatnonzero(np.diff(v) != 0) + 1
         return SampledDrive(t, v, "zoh", steps, v, noise, source)
-    steps = _detect_steps(v, noise)
+    steps = _without_ramps(_detect_steps(v, noise), v)
     if steps.size == 0:
         _check_smooth(v, source)
         return SampledDrive(t, v, "linear", steps, v, noise, source)

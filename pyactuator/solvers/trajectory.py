@@ -9,8 +9,9 @@ Here the whole trajectory is one Newton problem, solved in compiled code:
   between them), x_{k+1} - x_k - h_k/2 (f_k + f_{k+1}) = 0 for k = 0 .. N-1, with f the
   circuit's right-hand side (:class:`~pyactuator.solvers.nonlinear.ElectricalSystem`);
 * Newton's method on all x_1 .. x_N at once: the Jacobian is block lower bidiagonal
-  (blocks I - h_k/2 J_{k+1} and -(I + h_k/2 J_k)), solved as a banded system by LAPACK
-  (:func:`scipy.linalg.solve_banded`), O(N n^3);
+  (blocks I - h_k/2 J_{k+1} and -(I + h_k/2 J_k)), factorised as a banded matrix by
+  LAPACK (``dgbtrf``, O(N n^3)) and kept while the iterations contract by 4 or more
+  (chord iterations: ``dgbtrs`` only);
 * one Richardson step: the grid with every interval halved, and
   x = x_{h/2} + (x_{h/2} - x_h) / 3 on the knots, which cancels the rule's h^2 error term
   (error O(h^4)); |x_{h/2} - x_h| / 3 estimates the error of x_{h/2}, and the result is
@@ -23,6 +24,9 @@ constants).
 """
 
 from __future__ import annotations
+
+import functools
+import math
 
 import numpy as np
 
@@ -55,44 +59,82 @@ def _jacobians(system, X: np.ndarray, V: np.ndarray) -> np.ndarray:
     return J
 
 
-def _banded(J: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, int, int]:
-    """LAPACK band storage of the block lower-bidiagonal Newton matrix for x_1 .. x_N."""
-    N1, n = J.shape[0] - 1, J.shape[1]
-    eye = np.eye(n)
-    D = eye[None] - 0.5 * h[:, None, None] * J[1:]                 # d/dx_{k+1} of row k
-    L = -(eye[None] + 0.5 * h[1:, None, None] * J[1:-1])           # d/dx_k of row k (k >= 1)
-    lower, upper = 2 * n - 1, n - 1
-    ab = np.zeros((lower + upper + 1, N1 * n))
-    a, b = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    k = np.arange(N1)[:, None, None]
-    rows, cols = k * n + a, k * n + b
-    ab[upper + rows - cols, cols] = D
-    if N1 > 1:
-        k = np.arange(1, N1)[:, None, None]
-        rows, cols = k * n + a, (k - 1) * n + b
-        ab[upper + rows - cols, cols] = L
-    return ab, lower, upper
+class _BandedNewton:
+    """The block lower-bidiagonal Newton matrix of one grid in LAPACK's factorisation storage
+    (AB[kl + ku + i - j, j] = A[i, j], kl = 2n - 1, ku = n - 1), with the flat positions of
+    its blocks computed once; factorised by ``dgbtrf``, solved by ``dgbtrs``."""
+
+    def __init__(self, steps: int, n: int):
+        self.N1, self.n = steps, n
+        self.kl, self.ku = 2 * n - 1, n - 1
+        rows = 2 * self.kl + self.ku + 1
+        a, b = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        k = np.arange(steps)[:, None, None]
+        r, c = k * n + a, k * n + b
+        self.diag_at = ((self.kl + self.ku + r - c) * (steps * n) + c).ravel()
+        k = np.arange(1, steps)[:, None, None]
+        r, c = k * n + a, (k - 1) * n + b
+        self.sub_at = ((self.kl + self.ku + r - c) * (steps * n) + c).ravel()
+        self.shape = (rows, steps * n)
+
+    def factor(self, J: np.ndarray, h: np.ndarray):
+        """(lu, piv) of the matrix at the Jacobians ``J`` (N+1, n, n) and steps ``h``, or None."""
+        from scipy.linalg import lapack
+
+        eye = np.eye(self.n)
+        ab = np.zeros(self.shape)
+        flat = ab.reshape(-1)
+        flat[self.diag_at] = (eye[None] - 0.5 * h[:, None, None] * J[1:]).ravel()
+        if self.N1 > 1:
+            flat[self.sub_at] = (-(eye[None] + 0.5 * h[1:, None, None] * J[1:-1])).ravel()
+        lu, piv, info = lapack.dgbtrf(ab, self.kl, self.ku, overwrite_ab=1)
+        return (lu, piv) if info == 0 else None
+
+    def solve(self, factors, rhs: np.ndarray) -> np.ndarray:
+        """The Newton step for the residual ``rhs`` (flat, time-major)."""
+        from scipy.linalg import lapack
+
+        x, _ = lapack.dgbtrs(factors[0], self.kl, self.ku, rhs[:, None], factors[1])
+        return x[:, 0]
+
+
+@functools.lru_cache(maxsize=16)
+def _banded_newton(steps: int, n: int) -> _BandedNewton:
+    """The storage plan of a grid of ``steps`` intervals and ``n`` states (cached: every
+    evaluation of a fit integrates on the same grids)."""
+    return _BandedNewton(steps, n)
 
 
 def _trapezoid(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, guess: np.ndarray,
                scale: np.ndarray, rtol: float, stats: dict) -> np.ndarray | None:
-    """States (n, N+1) on the grid t by the trapezoidal rule, Newton from ``guess``."""
-    from scipy.linalg import solve_banded
-
+    """States (n, N+1) on the grid t by the trapezoidal rule: Newton from ``guess``, the
+    matrix factorised again only when an iteration contracts by less than 4 (chord
+    iterations otherwise)."""
     h = np.diff(t)
+    n = x0.size
     X = guess.copy()
     X[:, 0] = x0
+    newton = _banded_newton(h.size, n)
+    factors, last = None, math.inf
     for _ in range(MAX_NEWTON):
         F = system.rhs_many(X, V)
         R = X[:, 1:] - X[:, :-1] - 0.5 * h[None, :] * (F[:, 1:] + F[:, :-1])
-        ab, lower, upper = _banded(_jacobians(system, X, V), h)
-        dx = solve_banded((lower, upper), ab, R.T.reshape(-1), check_finite=False)
-        X[:, 1:] -= dx.reshape(-1, X.shape[0]).T
+        if factors is None:
+            factors = newton.factor(_jacobians(system, X, V), h)
+            stats["factorisations"] = stats.get("factorisations", 0) + 1
+            if factors is None:
+                return None
+        dx = newton.solve(factors, R.T.reshape(-1)).reshape(-1, n).T
+        X[:, 1:] -= dx
         stats["newton_iterations"] = stats.get("newton_iterations", 0) + 1
         if not np.all(np.isfinite(X)):
             return None
-        if np.max(np.abs(dx.reshape(-1, X.shape[0]).T) / scale[:, None]) <= 1e-3 * rtol:
+        size = float(np.max(np.abs(dx) / scale[:, None]))
+        if size <= 1e-3 * rtol:
             return X
+        if size > 0.25 * last:
+            factors = None                     # slow contraction: a fresh Jacobian
+        last = size
     return None
 
 

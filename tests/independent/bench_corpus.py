@@ -616,8 +616,14 @@ def drive_text(spec: dict) -> str:
 
 
 def nominal_toml(case: str) -> str:
-    """params.toml of a case: the paper's nominal sample for every case (other_size too)."""
-    return gen.NOMINAL_TOML
+    """params.toml of a case: the paper's nominal sample; for other_size, the sample's own
+    measured geometry (a user measures the length with calipers) with the paper's nominal
+    R, C and alpha, which are then 15-20 % off the truth."""
+    if not case.endswith("other_size"):
+        return gen.NOMINAL_TOML
+    length = gen.NOMINAL["length_m"] * OTHER_SIZE["length_m"]
+    return (gen.NOMINAL_TOML.replace("length_m = 9.375e-3", f"length_m = {length!r}")
+            .replace('name = "nominal-9375x2000x200"', f'name = "nominal-{length * 1e6:.0f}x2000x200"'))
 
 
 def csv_text(cols: dict, spec: dict) -> str:
