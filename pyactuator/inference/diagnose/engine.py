@@ -21,6 +21,12 @@ import numpy as np
 from pyactuator.errors import FitError, ParameterError, SimulationError
 from pyactuator.inference.compare import _as_list, _as_model
 from pyactuator.inference.diagnose.features import residual_features
+from pyactuator.inference.diagnose.instrument_candidates import (
+    DRIFT_CANDIDATE,
+    INSTRUMENT_CANDIDATES,
+    drift_candidate,
+    sensor_lag_candidate,
+)
 from pyactuator.inference.diagnose.result import CandidateResult, Diagnosis, Step
 from pyactuator.inference.diagnose.selection import base_shift, budget_note, decide
 from pyactuator.inference.diagnose.thresholds import (
@@ -45,9 +51,6 @@ from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
 from pyactuator.solvers.threads import one_blas_thread
 
 __all__ = ["diagnose", "baseline_free", "DiagnosisEngine", "DRIFT_CANDIDATE"]
-
-#: Name of the instrument candidate "a drifting sensor zero" in a step's candidate list.
-DRIFT_CANDIDATE = "zero_drift (instrument)"
 
 _FIT_ERRORS = (FitError, SimulationError, ParameterError, np.linalg.LinAlgError, ValueError)
 
@@ -123,6 +126,24 @@ class DiagnosisEngine:
             res = more
         res.continued = continued
         return res
+
+    def fit_with(self, instrument: Instrument, model: ActuatorModel, free: list[str], label: str):
+        """:meth:`fit` with another instrument (the engine's is left as it was)."""
+        keep = self.instrument
+        self.instrument = instrument
+        try:
+            return self.fit(model, free, label)
+        finally:
+            self.instrument = keep
+
+    def at_with(self, instrument: Instrument, model: ActuatorModel):
+        """:meth:`at` with another instrument (the engine's is left as it was)."""
+        keep = self.instrument
+        self.instrument = instrument
+        try:
+            return self.at(model)
+        finally:
+            self.instrument = keep
 
     def at(self, model: ActuatorModel):
         """``model`` evaluated (no physics fitted; offsets profiled, delays at the baseline's)."""
@@ -368,8 +389,13 @@ def _run_candidates(engine: DiagnosisEngine, base_fit, base_model: ActuatorModel
         engine.nfev += sum(done[n][1] for n in names)
     else:
         out = [_candidate(engine, name, *args) for name in names]
-    out.sort(key=lambda c: (not math.isfinite(c.delta_bic), c.delta_bic if math.isfinite(c.delta_bic) else 0.0))
+    out.sort(key=_by_evidence)
     return out
+
+
+def _by_evidence(c: CandidateResult) -> tuple:
+    """Sort key: finite delta BIC first, lowest (strongest evidence) first."""
+    return (not math.isfinite(c.delta_bic), c.delta_bic if math.isfinite(c.delta_bic) else 0.0)
 
 
 def _candidate_names(model: ActuatorModel, effects) -> tuple[list[str], list[str]]:
@@ -447,12 +473,13 @@ def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[st
     while True:
         if len(added) >= int(steps):
             break
-        t0 = time.perf_counter()
         cands = _run_candidates(engine, current_fit, current_model, current_free, remaining, s + 1) if remaining else []
-        drift = _drift_candidate(engine, current_fit, current_model, current_free, t0)
-        if drift is not None:
-            cands = sorted(cands + [drift[2]], key=lambda c: (not math.isfinite(c.delta_bic),
-                                                              c.delta_bic if math.isfinite(c.delta_bic) else 0.0))
+        offers = {}
+        for make in (drift_candidate, sensor_lag_candidate):
+            offer = make(engine, current_fit, current_model, current_free)
+            if offer is not None:
+                offers[offer[2].effect] = offer
+        cands = sorted(cands + [o[2] for o in offers.values()], key=_by_evidence)
         step_list[-1].candidates = cands
         first_round = cands if first_round is None else first_round
         best = next((c for c in cands if c.significant), None)
@@ -465,10 +492,11 @@ def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[st
                 c.reason = f"significant, but {best.effect} is stronger (delta BIC {best.delta_bic:.4g})"
                 c.notes.insert(0, c.reason)
         current_fit = best.fit
-        if best.effect == DRIFT_CANDIDATE:
-            engine.instrument = drift[0]
-            step_list.append(Step(s, list(current_fit.model.effect_names), None, current_fit,
-                                  instrument="zero drift"))
+        if best.effect in INSTRUMENT_CANDIDATES:
+            engine.instrument = offers[best.effect][0]
+            label = "zero drift" if best.effect == DRIFT_CANDIDATE else (
+                f"sensor lag {engine.instrument.sensor_time_s * 1e3:.3g} ms")
+            step_list.append(Step(s, list(current_fit.model.effect_names), None, current_fit, instrument=label))
             continue
         added.append(best.effect)
         remaining = [n for n in remaining if n != best.effect]
@@ -497,33 +525,6 @@ def _with_instrument_terms(engine: DiagnosisEngine, base, model: ActuatorModel, 
     refit = engine.fit(model, free, label="baseline with mains lines")
     engine.remember(refit)
     return refit
-
-
-def _drift_candidate(engine: DiagnosisEngine, fit, model: ActuatorModel, free: list[str], t0: float):
-    """(new instrument, fit with a zero drift on the channels whose residual holds one,
-    CandidateResult) or None (:func:`~.nuisance_search.search_drift`): an instrument term
-    weighed by the same BIC as the physical candidates."""
-    from pyactuator.inference.diagnose.nuisance_search import search_drift
-
-    terms, orders = search_drift(fit, engine.instrument.linear)
-    if not orders:
-        return None
-    keep = engine.instrument
-    engine.instrument = dataclasses.replace(keep, linear=terms)
-    try:
-        res = engine.fit(model, free, label="zero drift (instrument)")
-    finally:
-        engine.instrument = keep
-    delta = float(res.bic - fit.bic)
-    what = ", ".join(f"{c} order {d}" for c, d in orders.items())
-    taken = delta < DELTA_BIC_THRESHOLD
-    reason = (f"taken: delta BIC {delta:.4g} < {DELTA_BIC_THRESHOLD:g}: a drifting sensor zero ({what}), "
-              "instrument, not physics" if taken else f"left: delta BIC {delta:.4g} >= {DELTA_BIC_THRESHOLD:g}")
-    cand = CandidateResult(DRIFT_CANDIDATE, dict(res.values), dict(res.uncertainties), dict(res.nrmse),
-                           float(res.bic), delta, taken, True, res.status, [reason], res.nfev,
-                           time.perf_counter() - t0, "a slow trend of a channel's zero over the record", res,
-                           reason=reason)
-    return dataclasses.replace(keep, linear=terms), res, cand
 
 
 def _noise_without_terms(engine: DiagnosisEngine, fit) -> list[dict]:

@@ -156,6 +156,16 @@ def first_order_lag(t_s: np.ndarray, y: np.ndarray, tau_s: float) -> np.ndarray:
     b = 1.0 - tau_s / dt * (1.0 - a)          # weight of the new sample (first-order hold)
     out = np.empty_like(y)
     out[..., 0] = y[..., 0] if t[0] > 0 else 0.0 * y[..., 0]
+    if t.size > 2 and np.ptp(dt) <= 1e-9 * float(np.mean(dt)):
+        # uniform steps: the same recursion as one IIR filter (scipy.signal.lfilter), started
+        # from out[0] (its initial condition zi); same arithmetic up to round-off
+        from scipy.signal import lfilter
+
+        a0, b0 = float(a[0]), float(b[0])
+        c0 = 1.0 - a0 - b0
+        zi = a0 * out[..., :1] + c0 * y[..., :1]          # the state before y[1] (transposed form II)
+        out[..., 1:], _ = lfilter([b0, c0], [1.0, -a0], y[..., 1:], axis=-1, zi=zi)
+        return out
     for k in range(1, t.size):
         out[..., k] = a[k - 1] * out[..., k - 1] + (1 - a[k - 1] - b[k - 1]) * y[..., k - 1] + b[k - 1] * y[..., k]
     return out
