@@ -16,7 +16,8 @@ and strain time constants (>= tens of ms), the noise from one sample to the next
    (a transient the guard missed: an undetected step, a glitch) is left out.
 3. Only the band w >= :data:`BAND_START` pi is used (the signal's power, even
    differenced, sits below it), without the bins near mains frequencies (50, 60 Hz and
-   harmonics, folded into the sampled band: pick-up is a line, not noise).
+   harmonics, folded into the sampled band) where a line stands out: pick-up is a line,
+   not noise.
 4. When the differences' variance grows with the signal level (:func:`variance_profile`:
    noise that grows with the current), they are divided by the fitted profile first,
    and the noise model carries it (:attr:`~pyactuator.inference.noise.ARNoise.scale`).
@@ -56,6 +57,9 @@ MAX_SPECTRAL_ORDER = 4
 #: Mains frequencies whose harmonics (up to :data:`MAINS_HARMONICS`) are left out of the band.
 MAINS_HZ = (50.0, 60.0)
 MAINS_HARMONICS = 5
+#: A mains harmonic's bins are left out when their peak power exceeds this many times the
+#: median power of the bins beside them.
+LINE_FACTOR = 3.0
 #: A segment whose band power exceeds the median by this many of its standard deviations
 #: holds a transient, not noise, and is left out.
 OUTLIER_SDS = 6.0
@@ -89,9 +93,9 @@ def _usable_runs(y: np.ndarray, steps: np.ndarray, guard: int) -> list[tuple[int
 
 def _segment_length(runs: list[tuple[int, int]], usable: int) -> int:
     """The longest of SEGMENT, SEGMENT / 2, ... (>= 32, <= usable / 8) whose segments cover
-    at least 80 % of the usable samples (steps and kinks cut the record into runs)."""
+    at least 60 % of the usable samples (steps and kinks cut the record into runs)."""
     length = int(min(SEGMENT, max(32, 2 ** int(math.log2(max(usable // 8, 1))))))
-    while length > 32 and sum((b - a) // length * length for a, b in runs) < 0.8 * usable:
+    while length > 32 and sum((b - a) // length * length for a, b in runs) < 0.6 * usable:
         length //= 2
     return length
 
@@ -177,6 +181,33 @@ def mains_bins(freqs_norm: np.ndarray, sample_rate_Hz: float, width: float) -> n
             f = min(f, sample_rate_Hz - f)
             bad |= np.abs(freqs_norm - 2.0 * f / sample_rate_Hz) <= width
     return bad
+
+
+def _mains_lines_present(P: np.ndarray, f: np.ndarray, sample_rate_Hz: float, m: int) -> np.ndarray:
+    """Mask of the bins near each mains harmonic (:func:`mains_bins`, +/- 2.5 bins) whose
+    power stands above the median of the bins 3-8 bins away (a line is there); a harmonic
+    without a line keeps its bins (short segments would otherwise lose the whole band)."""
+    out = np.zeros(P.shape, dtype=bool)
+    if not (sample_rate_Hz > 0 and math.isfinite(sample_rate_Hz)):
+        return out
+    width = 2.5 * 2.0 / m
+    for f0 in MAINS_HZ:
+        for h in range(1, MAINS_HARMONICS + 1):
+            near = mains_bins(f, sample_rate_Hz, width) & (np.abs(f - _folded(h * f0, sample_rate_Hz)) <= width)
+            if not near.any():
+                continue
+            d = np.abs(f - _folded(h * f0, sample_rate_Hz))
+            ring = (d > 3 * 2.0 / m) & (d <= 8 * 2.0 / m)
+            background = float(np.median(P[ring])) if ring.any() else float(np.median(P))
+            if float(np.max(P[near])) > LINE_FACTOR * background:
+                out |= near
+    return out
+
+
+def _folded(f: float, fs: float) -> float:
+    """Normalised frequency (w / pi) at which a line at f Hz appears when sampled at fs."""
+    a = f % fs
+    return 2.0 * min(a, fs - a) / fs
 
 
 def _ordinary_segments(Pband: np.ndarray) -> np.ndarray:
@@ -281,9 +312,12 @@ def spectral_noise(y: np.ndarray, steps: np.ndarray = (), sample_rate_Hz: float 
     win = np.hanning(m + 2)[1:-1]
     F = np.fft.rfft((D - D.mean(axis=1, keepdims=True)) * win, axis=1)
     w = np.arange(F.shape[1]) * 2.0 * math.pi / m
-    band = (w >= BAND_START * math.pi) & ~mains_bins(w / math.pi, sample_rate_Hz, 2.5 * 2.0 / m)
-    band[-1] = band[-1] and m % 2 == 1            # the Nyquist bin of an even segment is real: skip it
     Pk = np.abs(F) ** 2 / float(win @ win)
+    band = (w >= BAND_START * math.pi) & ~_mains_lines_present(np.mean(Pk, axis=0), w / math.pi, sample_rate_Hz, m)
+    band[-1] = band[-1] and m % 2 == 1            # the Nyquist bin of an even segment is real: skip it
+    if band.sum() < 8:
+        raise ValueError(f"{usable} usable samples: segments of {length} samples leave {int(band.sum())} "
+                         "frequency bins outside the mains lines: too few for a spectral noise estimate")
     kept = _ordinary_segments(Pk[:, band])
     if kept.sum() < 4:
         raise ValueError(f"{usable} usable samples: too few ordinary segments for a spectral noise estimate")

@@ -14,8 +14,10 @@ whitened residual, per channel (pooled over files):
   misfit is broad: it has power at every frequency).  A line that folds to within 3 / T of
   zero frequency is left to the offset and the drift; a harmonic that folds onto one
   already tried is not tried twice.
-* **drift**: Legendre polynomials P_1 .. P_d of the time, d up to :data:`MAX_DRIFT_ORDER`,
-  the order by the same BIC rule.
+* **drift** (displacement channels: a sensor's zero): Legendre polynomials P_1 .. P_d of
+  the time, d up to :data:`MAX_DRIFT_ORDER`, the order by the same BIC rule.  The
+  current's zero is not given a drift: a slow trend of the current is a physical change
+  (a through resistance or capacitance drifting), which the diagnosis must not absorb.
 
 The gain is computed at a fit's physics with the terms profiled (a linear projection: no
 refit per trial).  Lines are searched once, on the baseline (:func:`search_lines`); a
@@ -147,14 +149,15 @@ def search_lines(fit, base: LinearNuisances | None = None) -> tuple[LinearNuisan
 
 
 def search_drift(fit, base: LinearNuisances) -> tuple[LinearNuisances, dict[str, int]]:
-    """``base`` with a drift of the order ``fit``'s residual asks for on each channel that has
-    none yet, and those orders.  A slow trend can also be a physical misfit (an effect
+    """``base`` with a drift of the order ``fit``'s residual asks for on each displacement
+    channel that has none yet, and those orders.  A slow trend can also be a physical misfit (an effect
     missing from the start of the record on): the diagnosis offers the drift as a
     candidate beside the physical ones, judged by the same BIC (:mod:`~.engine`)."""
     terms, found = base, {}
     for c in _channels(fit):
-        if base.drift_order.get(c, 0):
-            continue
+        if c == "current_A" or base.drift_order.get(c, 0):
+            continue                  # a sensor zero drifts (the laser's mount); the current's zero is the
+            #                           potentiostat's, and a slow current trend is physics (a drifting R or C)
         parts = _channel_parts(fit, c)
         n = sum(p[1].size for p in parts)
         order, best = 0, 0.0

@@ -184,7 +184,10 @@ def _drive_transients(meas: Measurement, drive) -> np.ndarray:
     v = np.asarray(meas.voltage_V, dtype=float)
     if v.size < 3:
         return np.asarray(steps, dtype=int)
-    d2 = np.abs(np.diff(v, 2))
+    t = np.asarray(meas.t_s, dtype=float)
+    dt = np.diff(t)
+    h = float(np.median(dt))
+    d2 = np.abs(np.diff(np.diff(v) / dt)) * h        # slope change (divided differences: irregular clocks)
     floor = max(float(drive.noise_V), 1e-12 * float(np.max(np.abs(v))), 1e-15)
     kinks = np.flatnonzero(d2 > KINK_SIGMAS * math.sqrt(6.0) * floor) + 1
     return np.union1d(np.asarray(steps, dtype=int), kinks)
