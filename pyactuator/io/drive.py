@@ -182,6 +182,25 @@ def _without_ramps(steps: np.ndarray, v: np.ndarray) -> np.ndarray:
     return steps[~drop]
 
 
+def _without_spikes(steps: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, spike samples): a jump out at sample k and back at k + 1 to within a tenth of
+    it (v[k + 1] close to v[k - 1]) is a one-sample glitch of the drive (a DAC update gone
+    wrong, a spike on the read-back), not two switches: both jumps leave ``steps`` and
+    sample k is returned, to be read as the line through its neighbours."""
+    if steps.size < 2:
+        return steps, np.zeros(0, dtype=int)
+    keep = np.ones(steps.size, dtype=bool)
+    spikes = []
+    for i in range(steps.size - 1):
+        k = steps[i]
+        if keep[i] and steps[i + 1] == k + 1 and k + 1 < v.size:
+            out, back = v[k] - v[k - 1], v[k + 1] - v[k]
+            if out * back < 0 and abs(v[k + 1] - v[k - 1]) <= 0.1 * abs(out):
+                keep[i] = keep[i + 1] = False
+                spikes.append(int(k))
+    return steps[keep], np.asarray(spikes, dtype=int)
+
+
 def _flat_levels(v: np.ndarray, steps: np.ndarray, noise_V: float) -> np.ndarray:
     """Each run between steps that is one constant level within the noise becomes its median."""
     out = v.copy()
@@ -229,13 +248,15 @@ def reconstruct_drive(t_s: np.ndarray, voltage_V: np.ndarray, hold: str = "auto"
     if hold == "zoh":
         steps = np.flatnonzero(np.diff(v) != 0) + 1
         return SampledDrive(t, v, "zoh", steps, v, noise, source)
-    steps = _without_ramps(_detect_steps(v, noise), v)
+    steps, spikes = _without_spikes(_without_ramps(_detect_steps(v, noise), v), v)
+    read = v.copy()
+    read[spikes] = 0.5 * (v[spikes - 1] + v[spikes + 1])      # a one-sample glitch is not a drive
     if steps.size == 0:
-        _check_smooth(v, source)
-        return SampledDrive(t, v, "linear", steps, v, noise, source)
+        _check_smooth(read, source)
+        return SampledDrive(t, v, "linear", steps, read, noise, source)
     if steps.size > 1 and int(np.min(np.diff(steps))) < 3:
         raise MeasurementError(
             f"{source or 'measurement'}: the voltage switches within {int(np.min(np.diff(steps)))} sample(s) "
             "of the previous switch: sampled too slowly to place the switches; record faster, or give "
             "--drive-hold zoh (steps at the sample instants) or --drive-hold linear")
-    return SampledDrive(t, v, "auto", steps, _flat_levels(v, steps, noise), noise, source)
+    return SampledDrive(t, v, "auto", steps, _flat_levels(read, steps, noise), noise, source)
