@@ -49,7 +49,7 @@ DIFFERENCE_ORDER = 2
 #: Samples per Welch segment (fewer when the record is short: at least 32).
 SEGMENT = 256
 #: Lowest normalised frequency w / pi of the band used.
-BAND_START = 0.1
+BAND_START = 0.05
 #: Samples left out on each side of a drive step.
 STEP_GUARD = 4
 #: Largest AR order fitted to the spectrum.
@@ -89,27 +89,6 @@ def _usable_runs(y: np.ndarray, steps: np.ndarray, guard: int) -> list[tuple[int
         ok[max(s - guard, 0): s + guard] = False
     edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
-
-
-def _segment_length(runs: list[tuple[int, int]], usable: int) -> int:
-    """The longest of SEGMENT, SEGMENT / 2, ... (>= 32, <= usable / 8) whose segments cover
-    at least 60 % of the usable samples (steps and kinks cut the record into runs)."""
-    length = int(min(SEGMENT, max(32, 2 ** int(math.log2(max(usable // 8, 1))))))
-    while length > 32 and sum((b - a) // length * length for a, b in runs) < 0.6 * usable:
-        length //= 2
-    return length
-
-
-def _segments(d: np.ndarray, runs: list[tuple[int, int]], length: int, k: int) -> np.ndarray:
-    """Stack of the k-th differences ``d`` (d[j] from samples j .. j+k) of consecutive
-    ``length``-sample pieces of every run of samples."""
-    m = length - k
-    pieces = []
-    for a, b in runs:
-        count = (b - a) // length
-        for i in range(count):
-            pieces.append(d[a + i * length: a + i * length + m])
-    return np.vstack(pieces) if pieces else np.zeros((0, m))
 
 
 def variance_profile(y: np.ndarray, d: np.ndarray, valid: np.ndarray) -> np.ndarray | None:
@@ -210,17 +189,6 @@ def _folded(f: float, fs: float) -> float:
     return 2.0 * min(a, fs - a) / fs
 
 
-def _ordinary_segments(Pband: np.ndarray) -> np.ndarray:
-    """Mask of the segments whose band power is not an outlier: a transient the guard missed
-    (a step not read from the voltage column, a glitch, a kink) puts broadband power into one
-    segment.  Each segment's band power has a relative sd of about sqrt(ENBW / bins); a
-    segment more than :data:`OUTLIER_SDS` of those above the median is left out."""
-    power = Pband.sum(axis=1)
-    med = float(np.median(power))
-    rel_sd = math.sqrt(_HANN_ENBW / max(Pband.shape[1], 1))
-    return power <= med * (1.0 + OUTLIER_SDS * rel_sd)
-
-
 def _windowed_difference_gain(w: np.ndarray, win: np.ndarray, k: int) -> np.ndarray:
     """Expected tapered periodogram of the k-th difference of unit white noise at ``w``:
     sum over lags tau of c(tau) r(tau) cos(w tau) / sum win^2, with c(tau) = (-1)^tau
@@ -286,17 +254,91 @@ def _fit_order(u0: np.ndarray, P: np.ndarray, E: np.ndarray) -> tuple[np.ndarray
     return u, phi, s2, obj
 
 
+def _pieces(runs: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """(first sample, length) of the pieces: each run of usable samples split into equal
+    pieces of at most :data:`SEGMENT` samples (runs shorter than 32 are dropped)."""
+    out = []
+    for a, b in runs:
+        n = b - a
+        if n < 32:
+            continue
+        count = -(-n // SEGMENT)
+        size = n // count
+        out += [(a + i * size, size) for i in range(count)]
+    return out
+
+
+def _piece_spectra(d: np.ndarray, pieces: list[tuple[int, int]], k: int):
+    """Per group of pieces of one length: (frequencies w [rad/sample], tapered periodograms
+    (pieces x bins), Hann window) of the k-th differences."""
+    groups: dict[int, list[int]] = {}
+    for a, size in pieces:
+        groups.setdefault(size, []).append(a)
+    out = []
+    for size, starts in groups.items():
+        m = size - k
+        D = np.vstack([d[a: a + m] for a in starts])
+        win = np.hanning(m + 2)[1:-1]
+        F = np.fft.rfft((D - D.mean(axis=1, keepdims=True)) * win, axis=1)
+        out.append((np.arange(F.shape[1]) * 2.0 * math.pi / m, np.abs(F) ** 2 / float(win @ win), win))
+    return out
+
+
+def _lines_present(spectra, sample_rate_Hz: float) -> list[float]:
+    """Normalised frequencies (w / pi) of the mains harmonics that stand out in the mean
+    spectrum of the most numerous group of pieces (:func:`_mains_lines_present`)."""
+    w, P, win = max(spectra, key=lambda g: g[1].shape[0])
+    mask = _mains_lines_present(np.mean(P, axis=0), w / math.pi, sample_rate_Hz, win.size)
+    f = w / math.pi
+    found = []
+    for f0 in MAINS_HZ:
+        for h in range(1, MAINS_HARMONICS + 1):
+            c = _folded(h * f0, sample_rate_Hz) if sample_rate_Hz > 0 and math.isfinite(sample_rate_Hz) else None
+            if c is not None and np.any(mask & (np.abs(f - c) <= 2.5 * 2.0 / win.size)):
+                found.append(c)
+    return found
+
+
+def _band_bins(spectra, lines: list[float], k: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per piece: (frequencies in the band, P / differencing gain there), outlier pieces
+    (a transient the guard missed) left out (:func:`_ordinary_segments`)."""
+    freqs, values, power, bins = [], [], [], []
+    for w, P, win in spectra:
+        m = win.size
+        band = w >= BAND_START * math.pi
+        for c in lines:
+            band &= np.abs(w / math.pi - c) > 2.5 * 2.0 / m
+        if m % 2 == 0:
+            band[-1] = False                          # the Nyquist bin of an even piece is real
+        if band.sum() < 4:
+            continue
+        gain = _windowed_difference_gain(w[band], win, k)
+        for row in P:
+            v = row[band] / gain
+            freqs.append(w[band])
+            values.append(v)
+            power.append(float(np.mean(v)))
+            bins.append(v.size)
+    if not values:
+        return [], []
+    power, bins = np.asarray(power), np.asarray(bins)
+    med = float(np.median(power))
+    keep = power <= med * (1.0 + OUTLIER_SDS * np.sqrt(_HANN_ENBW / bins))
+    return [f for f, ok in zip(freqs, keep) if ok], [v for v, ok in zip(values, keep) if ok]
+
+
 def spectral_noise(y: np.ndarray, steps: np.ndarray = (), sample_rate_Hz: float = math.nan,
                    max_order: int = MAX_SPECTRAL_ORDER) -> SpectralNoise:
     """AR noise of one channel's samples ``y`` from the spectrum of their k-th differences
-    (module docstring).  ``steps`` are sample indices of drive steps (left out with a guard),
-    ``sample_rate_Hz`` places the mains lines.  Raises ValueError with fewer than 4 usable
-    segments of 32 samples.  Noise-free data give white noise at :func:`noise_floor`."""
+    (module docstring).  ``steps`` are sample indices of drive steps and kinks (left out with
+    a guard), ``sample_rate_Hz`` places the mains lines.  The runs between them are cut into
+    pieces of at most :data:`SEGMENT` samples, each with its own periodogram, and Whittle's
+    likelihood sums over every piece's band bins.  Raises ValueError with fewer than 4
+    ordinary pieces.  Noise-free data give white noise at :func:`noise_floor`."""
     y = np.asarray(y, dtype=float)
     k = DIFFERENCE_ORDER
     runs = _usable_runs(y, np.asarray(steps, dtype=int), STEP_GUARD)
     usable = sum(b - a for a, b in runs)
-    length = _segment_length(runs, usable)
     d = np.diff(y, n=k)
     valid = np.zeros(d.size, dtype=bool)
     for a, b in runs:
@@ -304,42 +346,28 @@ def spectral_noise(y: np.ndarray, steps: np.ndarray = (), sample_rate_Hz: float 
     scale = variance_profile(y, d, valid)
     if scale is not None:
         d = d / scale[k // 2: k // 2 + d.size]
-    D = _segments(d, runs, length, k)
-    if D.shape[0] < 4:
+    pieces = _pieces(runs)
+    if len(pieces) < 4:
         raise ValueError(f"{usable} usable samples: too few for a spectral noise estimate "
-                         f"(at least 4 runs of {length} samples away from the drive steps)")
-    m = D.shape[1]
-    win = np.hanning(m + 2)[1:-1]
-    F = np.fft.rfft((D - D.mean(axis=1, keepdims=True)) * win, axis=1)
-    w = np.arange(F.shape[1]) * 2.0 * math.pi / m
-    Pk = np.abs(F) ** 2 / float(win @ win)
-    band = (w >= BAND_START * math.pi) & ~_mains_lines_present(np.mean(Pk, axis=0), w / math.pi, sample_rate_Hz, m)
-    band[-1] = band[-1] and m % 2 == 1            # the Nyquist bin of an even segment is real: skip it
-    if band.sum() < 8:
-        raise ValueError(f"{usable} usable samples: segments of {length} samples leave {int(band.sum())} "
-                         "frequency bins outside the mains lines: too few for a spectral noise estimate")
-    kept = _ordinary_segments(Pk[:, band])
-    if kept.sum() < 4:
-        raise ValueError(f"{usable} usable samples: too few ordinary segments for a spectral noise estimate")
-    D = D[kept]
-    P = np.mean(Pk[kept], axis=0)
-    gain = _windowed_difference_gain(w[band], win, k)
-    Pb = P[band] / gain
-    E = np.exp(-1j * np.outer(w[band], np.arange(1, max_order + 1)))
-    floor = noise_floor(y)
-    best = None
-    n_eff = D.shape[0] * band.sum() / _HANN_ENBW
-    u = np.zeros(0)
+                         "(at least 4 runs of 32 samples away from the drive's steps and kinks)")
+    spectra = _piece_spectra(d, pieces, k)
+    freqs, values = _band_bins(spectra, _lines_present(spectra, sample_rate_Hz), k)
+    if len(values) < 4:
+        raise ValueError(f"{usable} usable samples: too few ordinary pieces for a spectral noise estimate")
+    wb, Pb = np.concatenate(freqs), np.concatenate(values)
+    E = np.exp(-1j * np.outer(wb, np.arange(1, max_order + 1)))
+    M = Pb.size
+    best, u = None, np.zeros(0)
     for p in range(max_order + 1):
         u, phi, s2, obj = _fit_order(np.r_[u, 0.0][:p], Pb, E)
-        bic = 2.0 * D.shape[0] / _HANN_ENBW * obj + p * math.log(max(n_eff, 2.0))
+        bic = 2.0 / _HANN_ENBW * obj + p * math.log(max(M / _HANN_ENBW, 2.0))
         if best is None or bic < best[0] - 1e-9:
             best = (bic, phi, s2)
     _, phi, s2 = best
-    rel_sd = math.sqrt(_HANN_ENBW / max(D.shape[0] * band.sum(), 1))
+    rel_sd = math.sqrt(_HANN_ENBW / max(M, 1))
     finite_scale = None if scale is None else scale[np.isfinite(y)]
     noise = ARNoise(tuple(float(v) for v in phi), float(math.sqrt(s2)), int(usable),
                     SPECTRAL_SOURCE + (", heteroscedastic" if scale is not None else ""), rel_sd, finite_scale)
-    if not (math.isfinite(noise.sigma_w) and noise.sigma >= floor):
-        noise = ARNoise((), floor, int(usable), SPECTRAL_SOURCE + " at the noise floor")
-    return SpectralNoise(noise, rel_sd, int(D.shape[0]), int(band.sum()))
+    if not (math.isfinite(noise.sigma_w) and noise.sigma >= noise_floor(y)):
+        noise = ARNoise((), noise_floor(y), int(usable), SPECTRAL_SOURCE + " at the noise floor")
+    return SpectralNoise(noise, rel_sd, len(values), int(M))
