@@ -49,15 +49,10 @@ PROFILES = {
     "1kHz": (1000.0, 25001, 3e-3),     # 25 s, 3 ms first-order laser filter
 }
 
-#: Uniform ranges of the effect values, drawn in this order.
+#: Uniform ranges of the effect values, drawn in this order: generator.py's, then the two
+#: outside effects of this corpus.
 EFFECT_RANGES = {
-    "leakage": {"leakage_resistance_ohm": (2000.0, 4000.0)},
-    "surface_resistance": {"sheet_resistance_ohm_sq": (25.0, 45.0)},
-    "ion_diffusion": {"diffusion_fraction": (0.3, 0.5), "diffusion_time_s": (3.0, 8.0)},
-    "strain_lag": {"strain_lag_time_s": (0.2, 0.5)},
-    "nonlinear_capacitance": {"beta_1_V2": (0.25, 0.4)},
-    "back_relaxation": {"fraction": (0.2, 0.3), "time_s": (3.0, 6.0)},
-    "capacitance_drift": {"relative_rise": (0.10, 0.20)},
+    **gen.EFFECT_RANGES,
     "resistance_drift": {"relative_rise": (0.15, 0.30)},
     "voltage_leakage": {"leakage_resistance_ohm": (8000.0, 12000.0), "voltage_scale_V": (2.0, 2.5)},
 }
