@@ -185,8 +185,9 @@ def _without_ramps(steps: np.ndarray, v: np.ndarray) -> np.ndarray:
 def _without_spikes(steps: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(steps, spike samples): a jump out at sample k and back at k + 1 to within a tenth of
     it (v[k + 1] close to v[k - 1]) is a one-sample glitch of the drive (a DAC update gone
-    wrong, a spike on the read-back), not two switches: both jumps leave ``steps`` and
-    sample k is returned, to be read as the line through its neighbours."""
+    wrong), not two switches: both jumps leave ``steps``, and the drive is read linearly
+    through sample k (the response at that instant sees the glitch as the sample does; a
+    glitch shorter than the sampling interval then lasts a little longer in the model)."""
     if steps.size < 2:
         return steps, np.zeros(0, dtype=int)
     keep = np.ones(steps.size, dtype=bool)
@@ -248,9 +249,8 @@ def reconstruct_drive(t_s: np.ndarray, voltage_V: np.ndarray, hold: str = "auto"
     if hold == "zoh":
         steps = np.flatnonzero(np.diff(v) != 0) + 1
         return SampledDrive(t, v, "zoh", steps, v, noise, source)
-    steps, spikes = _without_spikes(_without_ramps(_detect_steps(v, noise), v), v)
-    read = v.copy()
-    read[spikes] = 0.5 * (v[spikes - 1] + v[spikes + 1])      # a one-sample glitch is not a drive
+    steps, _ = _without_spikes(_without_ramps(_detect_steps(v, noise), v), v)
+    read = v
     if steps.size == 0:
         _check_smooth(read, source)
         return SampledDrive(t, v, "linear", steps, read, noise, source)

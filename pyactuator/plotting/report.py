@@ -137,31 +137,53 @@ def _section_comparison_plots(d, chosen: str, srcs: list[str]) -> list[str]:
     return parts
 
 
-def _section_ranking(d, chosen: str, srcs: list[str]) -> list[str]:
-    """The report's ranking section (HTML fragments)."""
-    parts: list[str] = []
-    parts.append("<h2>Candidate effects, best first</h2>"
-                 "<p class='small'>delta BIC = BIC(baseline + effect) - BIC(baseline), with the same data-estimated "
-                 "noise for every fit; significant when below -10 (very strong evidence, Kass-Raftery), the fit "
-                 "converged and the effect's parameters are identifiable (not at a bound, uncertainty below half "
-                 "the value). &ldquo;largest contribution&rdquo;: the largest change of any sample when the effect "
-                 "is switched off at the fitted values, in noise sigmas.</p>")
-    parts.append("<div class='scroll'><table><tr><th>#</th><th>effect</th><th>delta BIC</th><th>significant</th>"
-                 "<th>NRMSE</th>"
-                 "<th>effect parameters</th><th>largest contribution</th><th>notes</th><th>looks like</th></tr>")
-    for k, c in enumerate(d.candidates, start=1):
+def _candidate_table(cands, best_name: str | None) -> list[str]:
+    """One step's candidates as an HTML table (best first), with the reason of the rule that
+    decided and whether a budget was hit."""
+    parts = ["<div class='scroll'><table><tr><th>#</th><th>candidate</th><th>delta BIC</th><th>taken</th>"
+             "<th>NRMSE</th><th>effect parameters</th><th>largest contribution</th><th>reason</th>"
+             "<th>budget hit</th><th>notes</th><th>looks like</th></tr>"]
+    for k, c in enumerate(cands, start=1):
         effp = "<br>".join(f"{_e(n.split('.', 1)[1])} = {_vu(v, c.uncertainties.get(n, math.nan))}"
                            for n, v in c.fitted.items() if "." in n) or "&ndash;"
-        cls = "sig" + (" best" if c.effect == d.missing_effect else "") if c.significant else ""
+        cls = "sig" + (" best" if c.effect == best_name else "") if c.significant else ""
+        notes = [c.status] + [n for n in c.notes if not n.startswith("fit ") and n != c.reason]
         parts.append(f"<tr class='{cls}'><td class='num'>{k}</td><td>{_e(c.effect)}</td>"
                      f"<td class='num'>{_num(c.delta_bic, 5)}</td><td>{'yes' if c.significant else 'no'}</td>"
                      f"<td class='num'>{_nrmse(c.nrmse)}</td><td class='params'>{effp}</td>"
                      f"<td class='num'>{_num(c.contribution_sigma, 3)} &sigma;</td>"
-                     f"<td class='small text'>"
-                     f"{_e('; '.join([c.status] + [n for n in c.notes if not n.startswith('fit ')]))}</td>"
+                     f"<td class='small text'>{_e(c.reason)}</td><td>{'yes' if c.budget_hit else 'no'}</td>"
+                     f"<td class='small text'>{_e('; '.join(notes))}</td>"
                      f"<td class='small text'>{_e(c.signature)}</td></tr>")
     parts.append("</table></div>")
     return parts
+
+
+def _section_ranking(d, chosen: str, srcs: list[str]) -> list[str]:
+    """The report's ranking sections, one per step (HTML fragments)."""
+    parts: list[str] = []
+    parts.append("<h2>Candidates at each step, best first</h2>"
+                 "<p class='small'>delta BIC = BIC(current model + candidate) - BIC(current model), with the same "
+                 "data-estimated noise for every fit; taken when below -10 (very strong evidence, Kass-Raftery) "
+                 "with determined parameters (not at a bound, uncertainty below half the value), or when below 0 "
+                 "and it moves R, C or alpha by 5 sigma or more; the reason column is the rule's own. Instrument "
+                 "candidates (zero drift, sensor lag) join the instrument, never the physics. &ldquo;largest "
+                 "contribution&rdquo;: the largest change of any sample when the effect is switched off at the "
+                 "fitted values, in noise sigmas.</p>")
+    for s in d.steps:
+        if not s.candidates:
+            continue
+        nxt = next((t for t in d.steps if t.index == s.index + 1), None)
+        taken = (nxt.added or (nxt.instrument and next((c.effect for c in s.candidates if c.significant), None))
+                 if nxt is not None else None)
+        parts.append(f"<h3>on top of step {s.index} ({_e(_step_name(d, s))})</h3>")
+        parts += _candidate_table(s.candidates, taken)
+    return parts
+
+
+def _step_name(d, s) -> str:
+    name = " + ".join(["baseline"] + [e for e in s.effects if e not in d.model.effect_names])
+    return name + (f" + {s.instrument} (instrument)" if s.instrument else "")
 
 
 def _section_features(d, chosen: str, srcs: list[str]) -> list[str]:
@@ -189,9 +211,7 @@ def _section_steps(d, chosen: str, srcs: list[str]) -> list[str]:
                  "<th>reduced chi<sup>2</sup></th></tr>")
     prev = None
     for s in d.steps:
-        parts.append(f"<tr><td class='num'>{s.index}</td>"
-                     f"<td>{_e(' + '.join(['baseline'] + [e for e in s.effects if e not in d.model.effect_names]))}"
-                     "</td>"
+        parts.append(f"<tr><td class='num'>{s.index}</td><td>{_e(_step_name(d, s))}</td>"
                      f"<td class='num'>{_nrmse(s.nrmse)}</td><td class='num'>{_num(s.bic, 7)}</td>"
                      f"<td class='num'>{_num(s.bic - prev, 5) if prev is not None else '&ndash;'}</td>"
                      f"<td class='num'>{_num(s.fit.chi2_reduced, 4)}</td></tr>")

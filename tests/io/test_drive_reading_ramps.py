@@ -23,9 +23,8 @@ def test_a_one_sample_glitch_is_not_a_drive():
     v = np.sin(2 * np.pi * 0.2 * t)
     v[120] += 0.8                             # out and back within one sample
     d = reconstruct_drive(t, v)
-    assert d.steps.size == 0
-    assert d.levels[120] == pytest.approx(0.5 * (v[119] + v[121]))
-    assert d.voltage_V[120] == v[120]         # the record itself is kept as it is
+    assert d.steps.size == 0 and d.hold == "linear"
+    assert d.levels[120] == v[120]            # read through the sample: the response there saw it
 
 
 def test_an_undersampled_switching_is_still_refused():

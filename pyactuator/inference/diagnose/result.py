@@ -255,6 +255,12 @@ class Diagnosis:
         else:
             lines.append("  missing effect: none (no candidate is significant at delta BIC < "
                          f"{DELTA_BIC_THRESHOLD:g})")
+        for st in self.steps[1:]:
+            if st.candidates:
+                lines.append(f"  on top of {_step_label(st)}: " + "; ".join(
+                    f"{c.effect} {c.delta_bic:.4g}" + (" (taken)" if c.significant and c.reason.startswith("taken")
+                                                       else "") + (" [budget hit]" if c.budget_hit else "")
+                    for c in st.candidates if c.status != "not visible"))
         if len(self.steps) > 1:
             lines.append("  steps: " + " -> ".join(
                 f"{_step_label(s)} (NRMSE {_fmt_nrmse(s.nrmse)}, BIC {s.bic:.6g})"
