@@ -77,6 +77,10 @@ class ARNoise:
     #: Heteroscedastic noise: sigma multiplied by ``scale[t]`` at each (finite) sample t,
     #: the process being scale x (stationary AR); None: the same sigma everywhere.
     scale: np.ndarray | None = None
+    #: Sample positions (among the finite samples) that follow a gap in the time stamps
+    #: (dropped samples, NaN): the recursion starts again there, as at the first sample
+    #: (the correlation across a gap is not used).  None: no gaps.
+    breaks: np.ndarray | None = None
 
     @property
     def variance_uncertainty(self) -> float:
@@ -145,6 +149,9 @@ class ARNoise:
         for k, ph in enumerate(self.phi, start=1):
             e -= ph * r[p - k: r.shape[0] - k]
         out[p:] = e / self.sigma_w
+        if self.breaks is not None and p:
+            for b in self.breaks:
+                out[b: b + p] = r[b: b + p] / self.sigma
         return out
 
     def log_det(self, n: int) -> float:
@@ -154,6 +161,9 @@ class ARNoise:
         out = p * math.log(2 * math.pi * self.sigma**2) + (n - p) * math.log(2 * math.pi * self.sigma_w**2)
         if self.scale is not None:
             out += 2.0 * float(np.sum(np.log(self.scale[:n])))
+        if self.breaks is not None and p:
+            restarted = sum(min(p, n - int(b)) for b in self.breaks if b < n)
+            out += restarted * (math.log(self.sigma**2) - math.log(self.sigma_w**2))
         return out
 
     def to_dict(self) -> dict:

@@ -78,6 +78,7 @@ How it works (each choice is documented where it is made):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any, Callable, Mapping, Sequence
@@ -144,8 +145,25 @@ def _white_noise_of(y: np.ndarray, given: float | None, channel: str) -> ARNoise
     return robust_white_noise(y)
 
 
+def _with_gaps(noise: ARNoise, meas: Measurement, y: np.ndarray) -> ARNoise:
+    """``noise`` restarting its recursion after each gap of the finite samples' time stamps
+    (an interval > 1.5 times the median: dropped samples, NaN)."""
+    t = np.asarray(meas.t_s, dtype=float)[np.isfinite(y)]
+    if t.size < 3 or not noise.order:
+        return noise
+    dt = np.diff(t)
+    breaks = np.flatnonzero(dt > 1.5 * float(np.median(dt))) + 1
+    return dataclasses.replace(noise, breaks=breaks) if breaks.size else noise
+
+
 def _noise_of(meas: Measurement, drive, y: np.ndarray, given, channel: str, mode: str,
               notes: list[str]) -> ARNoise:
+    """:func:`_noise_from_data` with the record's gaps (:func:`_with_gaps`)."""
+    return _with_gaps(_noise_from_data(meas, drive, y, given, channel, mode, notes), meas, y)
+
+
+def _noise_from_data(meas: Measurement, drive, y: np.ndarray, given, channel: str, mode: str,
+                     notes: list[str]) -> ARNoise:
     """Given sigma (white); else, with ``auto``, the noise from the data alone: for a drive
     with detected steps, the AR(p) noise between the switches (:func:`estimate_noise`);
     for any other drive (or when that fails), the AR(p) noise of the spectrum of the data's
