@@ -49,7 +49,7 @@ DIFFERENCE_ORDER = 2
 #: Samples per Welch segment (fewer when the record is short: at least 32).
 SEGMENT = 256
 #: Lowest normalised frequency w / pi of the band used.
-BAND_START = 0.05
+BAND_START = 0.1
 #: Samples left out on each side of a drive step.
 STEP_GUARD = 4
 #: Largest AR order fitted to the spectrum.
