@@ -149,9 +149,11 @@ class ARNoise:
         for k, ph in enumerate(self.phi, start=1):
             e -= ph * r[p - k: r.shape[0] - k]
         out[p:] = e / self.sigma_w
-        if self.breaks is not None and p:
-            for b in self.breaks:
-                out[b: b + p] = r[b: b + p] / self.sigma
+        if self.breaks is not None and p:      # the recursion restarts after each gap
+            b = np.asarray(self.breaks, dtype=np.int64)
+            idx = (b[:, None] + np.arange(p)[None, :]).ravel()
+            idx = idx[idx < r.shape[0]]
+            out[idx] = r[idx] / self.sigma
         return out
 
     def log_det(self, n: int) -> float:
@@ -162,7 +164,8 @@ class ARNoise:
         if self.scale is not None:
             out += 2.0 * float(np.sum(np.log(self.scale[:n])))
         if self.breaks is not None and p:
-            restarted = sum(min(p, n - int(b)) for b in self.breaks if b < n)
+            b = np.asarray(self.breaks, dtype=np.int64)
+            restarted = int(np.minimum(p, n - b[b < n]).sum())
             out += restarted * (math.log(self.sigma**2) - math.log(self.sigma_w**2))
         return out
 

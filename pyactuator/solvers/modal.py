@@ -632,12 +632,18 @@ class ModalSystem:
     def _simulate_recursive(self, t: np.ndarray, u: np.ndarray, C: np.ndarray, chunk: int) -> np.ndarray:
         """:meth:`simulate` by the exact step over every grid interval.
 
-        Step coefficients once per class of equal steps (relative 1e-9).  Runs of at least
+        A grid with dropped samples is first filled (:func:`uniform_fill`).  Step
+        coefficients once per class of equal steps (relative 1e-9).  Runs of at least
         LFILTER_MIN_RUN equal steps are filtered per mode with :func:`scipy.signal.lfilter`
         (imported only then); stretches of shorter runs (irregular grids such as ngspice's
         points) go through :func:`_affine_scan` for a block of modes at once.  Blocks keep
         modes x samples near SCAN_ELEMENTS (``chunk`` caps the modes per block).
         """
+        filled = uniform_fill(t)
+        if filled is not None:      # dropped samples: one run on the full grid, read back
+            t_full, idx = filled
+            u_full = np.vstack([np.interp(t_full, t, row) for row in u])
+            return self._simulate_recursive(t_full, u_full, C, chunk)[:, idx]
         n_t = t.size
         out = np.zeros((C.shape[0], n_t))
         h = np.diff(t)
@@ -678,8 +684,34 @@ class ModalSystem:
         return out
 
 
-#: Runs of at least this many equal steps are filtered with lfilter (recursive evaluation).
-LFILTER_MIN_RUN = 24
+#: A grid is filled to its uniform superset when that adds at most this fraction of samples.
+FILL_MAX_ADDED = 0.5
+
+
+def uniform_fill(t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(uniform grid, indices of ``t`` in it) when ``t`` is a uniform grid with samples
+    dropped (every step an integer multiple of the shortest, relative 1e-9), else None.
+
+    The drive is linear between the samples of ``t``, so its value at a dropped instant is
+    the linear interpolation: the response on the filled grid, read at ``idx``, is the same
+    exact recursion, but as one run of equal steps (one lfilter per mode) instead of
+    hundreds of short runs.  None also when filling would add more than FILL_MAX_ADDED of
+    the samples, or no sample is missing.
+    """
+    h = np.diff(t)
+    h0 = h.min()
+    k = np.rint(h / h0)
+    if k.max() < 2 or np.any(np.abs(h - k * h0) > 1e-9 * h0) or k.sum() + 1 > (1 + FILL_MAX_ADDED) * t.size:
+        return None
+    idx = np.r_[0, np.cumsum(k)].astype(np.int64)
+    return np.interp(np.arange(idx[-1] + 1), idx, t), idx
+
+
+#: Runs of at least this many equal steps are filtered with lfilter (recursive evaluation);
+#: shorter runs join the scanned stretches.  lfilter costs a call per mode and run, so a grid
+#: whose equal-step runs are short (a few per cent of dropped samples: runs of ~20-50) is
+#: far cheaper scanned whole (benchmarks/bench_modal_grid.py).
+LFILTER_MIN_RUN = 256
 
 
 def _pieces(starts: np.ndarray, stops: np.ndarray) -> list[tuple[int, int, bool]]:

@@ -16,7 +16,7 @@ import pytest
 
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.model.waveforms import PiecewiseLinear, SineWave, SquareWave
-from pyactuator.solvers.modal import ModalSystem, diagonalise_cascade, linear_knots
+from pyactuator.solvers.modal import ModalSystem, diagonalise_cascade, linear_knots, uniform_fill
 from pyactuator.solvers.native import (
     NativeSolver,
     deflection_readout_plan,
@@ -220,6 +220,37 @@ def test_measured_record_equals_previous_recursion():
         solver = NativeSolver(ActuatorModel(p, list(effects)).discretise(10))
         errors = peak_errors(solver.response(wave, m.t_s, NAMES), reference_response(solver, wave, m.t_s, NAMES))
         assert max(errors.values()) < TOL, (effects, errors)
+
+
+def test_dropped_samples_equal_previous_recursion():
+    """The stored record with 3 % of its samples dropped at random (a DAQ that loses samples):
+    the recursion runs on the grid filled to its uniform superset (modal.uniform_fill) and
+    must give the previous recursion's values at the kept samples (measured 2.5e-15 of the
+    peak on a 25 000-sample grid, benchmarks/bench_modal_grid.py)."""
+    from pyactuator.io.measurement import read_measurement
+    from pyactuator.model.parameters import load_parameters
+
+    root = Path(__file__).parents[1] / "independent" / "records" / "control"
+    m = read_measurement(f"{root}/seed0.csv")
+    keep = np.random.default_rng(3).random(m.t_s.size) > 0.03
+    keep[[0, -1]] = True
+    t = m.t_s[keep]
+    wave = PiecewiseLinear(t, m.voltage_V[keep])
+    assert uniform_fill(t) is not None and uniform_fill(t)[1].size == t.size
+    for effects in EFFECTS[:4]:
+        solver = NativeSolver(ActuatorModel(load_parameters(f"{root}/params.toml"), list(effects)).discretise(10))
+        errors = peak_errors(solver.response(wave, t, NAMES), reference_response(solver, wave, t, NAMES))
+        assert max(errors.values()) < TOL, (effects, errors)
+
+
+def test_uniform_fill_only_fills_dropped_samples():
+    t = time_grid(10.0, 1e-2)
+    assert uniform_fill(t) is None                            # nothing dropped
+    assert uniform_fill(grid_of("jittered")) is None          # steps not multiples of one
+    assert uniform_fill(grid_of("mixed")) is None             # filling would add far more samples
+    full, idx = uniform_fill(np.delete(t, [5, 6, 400]))
+    np.testing.assert_allclose(full, t, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(idx, np.delete(np.arange(t.size), [5, 6, 400]))
 
 
 @pytest.mark.parametrize("wave", [SquareWave(1.5, 0.1), SquareWave(1.0, 3.0, rise_time_s=0.02),

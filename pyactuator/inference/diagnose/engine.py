@@ -24,6 +24,7 @@ from pyactuator.inference.diagnose.features import residual_features
 from pyactuator.inference.diagnose.instrument_candidates import (
     DRIFT_CANDIDATE,
     INSTRUMENT_CANDIDATES,
+    SENSOR_CANDIDATE,
     drift_candidate,
     sensor_lag_candidate,
 )
@@ -329,16 +330,39 @@ def _candidate(engine, name, base_fit, base_model, free, base_r, dt) -> Candidat
 _JOB: tuple | None = None
 
 
-def _candidate_in_process(name: str) -> tuple[CandidateResult, int]:
-    """One candidate in a forked worker, and the model evaluations it took (progress goes
-    through the parent)."""
+#: The instrument candidates offered at every step, by their name in the candidate list.
+INSTRUMENT_OFFERS = {DRIFT_CANDIDATE: drift_candidate, SENSOR_CANDIDATE: sensor_lag_candidate}
+
+
+#: Prefix of a backward-step job: the fit refitted without the effect named after it.
+WITHOUT = "without:"
+
+
+def _job(engine, name: str, args):
+    """One job of a step: a physical candidate's :class:`CandidateResult`, an instrument
+    candidate's offer (:mod:`~.instrument_candidates`; None when it offers nothing), or
+    (``WITHOUT`` + effect) the fit ``args[0]`` without that effect (None if it fails)."""
+    base_fit, base_model, free = args[:3]
+    if name in INSTRUMENT_OFFERS:
+        return INSTRUMENT_OFFERS[name](engine, base_fit, base_model, free)
+    if name.startswith(WITHOUT):
+        try:
+            return _without(engine, base_fit, name[len(WITHOUT):], list(base_fit.free))
+        except _FIT_ERRORS:
+            return None
+    return _candidate(engine, name, *args)
+
+
+def _candidate_in_process(name: str) -> tuple[Any, int]:
+    """One job (:func:`_job`) in a forked worker, and the model evaluations it took
+    (progress goes through the parent)."""
     from pyactuator.solvers.threads import single_blas_thread
 
     engine, args = _JOB
     engine.progress = None
     nfev0 = engine.nfev
     with single_blas_thread():            # the processes share the cores: no BLAS threads on top
-        return _candidate(engine, name, *args), engine.nfev - nfev0
+        return _job(engine, name, args), engine.nfev - nfev0
 
 
 def candidate_workers(workers: int | str, count: int) -> int:
@@ -361,36 +385,45 @@ def _expected_cost(name: str) -> int:
     evaluation) first, so that the other processes fill up with the cheap ones."""
     from pyactuator.model.effects import get_effect
 
+    if name in INSTRUMENT_OFFERS or name.startswith(WITHOUT):   # a search and a fit; a refit
+        return 0
     return 0 if not get_effect(name).has_linear_dynamics else 1
 
 
-def _run_candidates(engine: DiagnosisEngine, base_fit, base_model: ActuatorModel, free: list[str],
-                    names: list[str], step: int) -> list[CandidateResult]:
-    """Every candidate of one step; in ``engine.workers`` forked processes when that pays
+def _run_jobs(engine: DiagnosisEngine, args: tuple, jobs: list[str]) -> dict:
+    """{job: :func:`_job` result}, in ``engine.workers`` forked processes when that pays
     (:func:`candidate_workers`).  The results do not depend on where they ran."""
     global _JOB
+    workers = candidate_workers(engine.workers, len(jobs))
+    if workers <= 1:
+        return {name: _job(engine, name, args) for name in jobs}
+    from concurrent.futures import ProcessPoolExecutor
+
+    _JOB = (engine, args)
+    try:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            order = sorted(jobs, key=_expected_cost)
+            done = dict(zip(order, pool.map(_candidate_in_process, order)))
+    finally:
+        _JOB = None
+    engine.nfev += sum(n for _, n in done.values())
+    return {k: r for k, (r, _) in done.items()}
+
+
+def _run_candidates(engine: DiagnosisEngine, base_fit, base_model: ActuatorModel, free: list[str],
+                    names: list[str], step: int) -> tuple[list[CandidateResult], dict]:
+    """Every candidate of one step, physical (``names``) and instrument
+    (:data:`INSTRUMENT_OFFERS`).  Returns (candidate results sorted by evidence, the
+    instrument offers by name)."""
     base_r = whitened_vector(base_fit)
     dt = min(m.sample_step_s for m in engine.meas)
-    args = (base_fit, base_model, free, base_r, dt)
-    workers = candidate_workers(engine.workers, len(names))
     for i, name in enumerate(names):
         engine.report(stage="candidate", effect=name, index=i + 1, total=len(names), step=step)
-    if workers > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
-        _JOB = (engine, args)
-        try:
-            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-                order = sorted(names, key=_expected_cost)
-                done = dict(zip(order, pool.map(_candidate_in_process, order)))
-        finally:
-            _JOB = None
-        out = [done[n][0] for n in names]
-        engine.nfev += sum(done[n][1] for n in names)
-    else:
-        out = [_candidate(engine, name, *args) for name in names]
+    done = _run_jobs(engine, (base_fit, base_model, free, base_r, dt), list(names) + list(INSTRUMENT_OFFERS))
+    offers = {k: done[k] for k in INSTRUMENT_OFFERS if done[k] is not None}
+    out = [done[n] for n in names] + [o[2] for o in offers.values()]
     out.sort(key=_by_evidence)
-    return out
+    return out, offers
 
 
 def _by_evidence(c: CandidateResult) -> tuple:
@@ -449,13 +482,13 @@ def _without(engine: DiagnosisEngine, fit, effect_name: str, free: list[str]):
 
 def _drop_redundant(engine: DiagnosisEngine, fit, added: list[str], base_effects: int):
     """Backward step: an effect added earlier that the later ones make unnecessary (removing it
-    worsens the BIC by less than ``-DELTA_BIC_THRESHOLD``) is dropped.  Returns (fit, dropped)."""
-    for name in list(added[:-1]):
-        try:
-            reduced = _without(engine, fit, name, list(fit.free))
-        except _FIT_ERRORS:
-            continue
-        if reduced.status == "converged" and reduced.bic - fit.bic < -DELTA_BIC_THRESHOLD:
+    worsens the BIC by less than ``-DELTA_BIC_THRESHOLD``) is dropped, the first such in the
+    order they were added (the refits run at once, :func:`_run_jobs`).  Returns (fit, dropped)."""
+    names = list(added[:-1])
+    done = _run_jobs(engine, (fit, fit.model, list(fit.free)), [WITHOUT + n for n in names]) if names else {}
+    for name in names:
+        reduced = done[WITHOUT + name]
+        if reduced is not None and reduced.status == "converged" and reduced.bic - fit.bic < -DELTA_BIC_THRESHOLD:
             return reduced, name
     return fit, None
 
@@ -473,13 +506,7 @@ def _stepwise(engine: DiagnosisEngine, base, model: ActuatorModel, free: list[st
     while True:
         if len(added) >= int(steps):
             break
-        cands = _run_candidates(engine, current_fit, current_model, current_free, remaining, s + 1) if remaining else []
-        offers = {}
-        for make in (drift_candidate, sensor_lag_candidate):
-            offer = make(engine, current_fit, current_model, current_free)
-            if offer is not None:
-                offers[offer[2].effect] = offer
-        cands = sorted(cands + [o[2] for o in offers.values()], key=_by_evidence)
+        cands, offers = _run_candidates(engine, current_fit, current_model, current_free, remaining, s + 1)
         step_list[-1].candidates = cands
         first_round = cands if first_round is None else first_round
         best = next((c for c in cands if c.significant), None)

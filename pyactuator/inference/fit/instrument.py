@@ -146,11 +146,23 @@ class InstrumentFit:
 
 def first_order_lag(t_s: np.ndarray, y: np.ndarray, tau_s: float) -> np.ndarray:
     """Output of a first-order sensor tau dy_s/dt = y - y_s from rest, for y linear between
-    the samples (exact for piecewise-linear y; along axis -1)."""
+    the samples (exact for piecewise-linear y; along axis -1).
+
+    Uniform steps: one IIR filter (scipy.signal.lfilter).  A uniform grid with dropped
+    samples is filled first (y interpolated linearly, as the hold assumes, and read back at
+    the kept samples); any other grid is stepped by the blocked scan of the modal solver.
+    """
+    from pyactuator.solvers.modal import _affine_scan, uniform_fill
+
     if tau_s <= 0:
         return y
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(y, dtype=float)
+    if t.size > 2 and (filled := uniform_fill(t)) is not None:
+        full, idx = filled
+        rows = y.reshape(-1, t.size)
+        y_full = np.stack([np.interp(full, t, r) for r in rows]).reshape(y.shape[:-1] + (full.size,))
+        return first_order_lag(full, y_full, tau_s)[..., idx]
     dt = np.diff(t)
     a = np.exp(-dt / tau_s)
     b = 1.0 - tau_s / dt * (1.0 - a)          # weight of the new sample (first-order hold)
@@ -166,6 +178,14 @@ def first_order_lag(t_s: np.ndarray, y: np.ndarray, tau_s: float) -> np.ndarray:
         zi = a0 * out[..., :1] + c0 * y[..., :1]          # the state before y[1] (transposed form II)
         out[..., 1:], _ = lfilter([b0, c0], [1.0, -a0], y[..., 1:], axis=-1, zi=zi)
         return out
+    if t.size < 2:
+        return out
+    rows, first = y.reshape(-1, t.size), out.reshape(-1, t.size)[:, 0]
+    f = (1 - a - b)[None, :] * rows[:, :-1] + b[None, :] * rows[:, 1:]
+    f[:, 0] += a[0] * first
+    scanned = _affine_scan(np.broadcast_to(a, f.shape), f)
+    out[..., 1:] = scanned.reshape(y.shape[:-1] + (t.size - 1,))
+    return out
     for k in range(1, t.size):
         out[..., k] = a[k - 1] * out[..., k - 1] + (1 - a[k - 1] - b[k - 1]) * y[..., k - 1] + b[k - 1] * y[..., k]
     return out

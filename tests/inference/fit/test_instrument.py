@@ -68,3 +68,25 @@ def test_sensor_lag_is_applied_to_the_displacement_only(control_fit):
     assert np.allclose(lagged.model_outputs[0]["current_A"], plain.model_outputs[0]["current_A"], rtol=0, atol=1e-12)
     assert not np.allclose(lagged.model_outputs[0]["tip_displacement_m"], plain.model_outputs[0]["tip_displacement_m"])
     assert lagged.instrument[0].sensor_time_s == 0.005
+
+
+@pytest.mark.parametrize("grid", ["uniform", "dropped", "jittered"])
+def test_first_order_lag_of_a_ramp_equals_its_closed_form(grid):
+    """tau dy_s/dt = y - y_s from rest with y = t: y_s = t - tau (1 - exp(-t/tau)), exactly
+    for the first-order hold on any grid: lfilter (uniform), the filled grid (3 % of the
+    samples dropped) and the blocked scan (jittered); two rows at once (axis -1)."""
+    from pyactuator.inference.fit.instrument import first_order_lag
+
+    rng = np.random.default_rng(0)
+    t = np.arange(0, 20001) * 1e-3
+    if grid == "dropped":
+        t = t[np.r_[True, rng.random(t.size - 2) > 0.03, True]]
+    elif grid == "jittered":
+        t = np.r_[0.0, np.sort(t[1:] + rng.uniform(-0.3e-3, 0.3e-3, t.size - 1))]
+    tau = 3e-3
+    y = np.vstack([t, -2.0 * t])
+    closed = t - tau * (-np.expm1(-t / tau))
+    out = first_order_lag(t, y, tau)
+    # measured 3.6e-16 of the peak on every grid (about one ulp of the peak)
+    assert np.max(np.abs(out[0] - closed)) < 4e-15 * t[-1]
+    assert np.max(np.abs(out[1] + 2.0 * closed)) < 8e-15 * t[-1]
