@@ -63,9 +63,10 @@ LINE_FACTOR = 3.0
 #: A segment whose band power exceeds the median by this many of its standard deviations
 #: holds a transient, not noise, and is left out.
 OUTLIER_SDS = 6.0
-#: Bins of the signal level for the heteroscedasticity test, and its threshold [standard errors].
+#: Bins of the signal level for the heteroscedasticity test, and its one-sided threshold on the
+#: slope [standard errors: 3 is p 0.0013 for a normal slope estimate].
 PROFILE_BINS = 5
-PROFILE_Z = 5.0
+PROFILE_Z = 3.0
 #: ``source`` of a spectral estimate.
 SPECTRAL_SOURCE = "high-difference spectrum (model-free)"
 #: Hann window's equivalent noise bandwidth in bins.
@@ -98,10 +99,11 @@ def variance_profile(y: np.ndarray, d: np.ndarray, valid: np.ndarray) -> np.ndar
     The squared k-th differences ``d`` (``valid`` where no step or NaN touches them) are
     averaged in :data:`PROFILE_BINS` bins of (level - median)^2 at their central sample
     (the level from the samples beside it, :func:`_level_beside`), and
-    a + b x fitted to the bin means by weighted least squares; heteroscedastic when the
-    top bin's mean exceeds the bottom bin's by :data:`PROFILE_Z` standard errors (each
-    bin mean's relative sd taken as sqrt(6 / count): the differences are correlated over
-    k + 1 samples)."""
+    a + b x fitted to the bin means by weighted least squares (each bin mean's relative
+    sd taken as sqrt(6 / count): the differences are correlated over k + 1 samples);
+    heteroscedastic when the slope b exceeds :data:`PROFILE_Z` of its standard error
+    (one-sided; a test of the slope over all bins, stronger than the top bin against the
+    bottom one)."""
     k = y.size - d.size
     level = _level_beside(y)
     x = (level[k // 2: k // 2 + d.size] - np.nanmedian(y)) ** 2
@@ -116,13 +118,14 @@ def variance_profile(y: np.ndarray, d: np.ndarray, valid: np.ndarray) -> np.ndar
         return None
     qm = np.bincount(idx, q, PROFILE_BINS) / counts
     xm = np.bincount(idx, x, PROFILE_BINS) / counts
-    se = qm * np.sqrt(6.0 / counts)
-    if not qm[-1] - qm[0] > PROFILE_Z * math.hypot(se[-1], se[0]):
+    W = counts / (6.0 * qm**2)
+    Aw = np.column_stack([np.ones_like(xm), xm]) * np.sqrt(W)[:, None]
+    (a, b), *_ = np.linalg.lstsq(Aw, qm * np.sqrt(W), rcond=None)
+    try:
+        b_sd = math.sqrt(float(np.linalg.inv(Aw.T @ Aw)[1, 1]))
+    except (np.linalg.LinAlgError, ValueError):
         return None
-    W = counts / qm**2
-    A = np.column_stack([np.ones_like(xm), xm])
-    a, b = np.linalg.lstsq(A * np.sqrt(W)[:, None], qm * np.sqrt(W), rcond=None)[0]
-    if not (a > 0 and b > 0):
+    if not (a > 0 and b > PROFILE_Z * b_sd):
         return None
     return np.sqrt(1.0 + (b / a) * (np.where(np.isfinite(level), level, y) - np.nanmedian(y)) ** 2)
 
@@ -212,6 +215,26 @@ def _whittle(phi: np.ndarray, P: np.ndarray, E: np.ndarray) -> tuple[float, np.n
     obj = P.size * math.log(max(Pg / P.size, 1e-300)) - float(np.sum(np.log(g)))
     grad = P.size * (P @ dg) / Pg - np.sum(dg / g[:, None], axis=0)
     return obj, grad, Pg / P.size
+
+
+def _phi_covariance(phi: np.ndarray, P: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """Covariance of the Whittle estimate ``phi``: ENBW times the inverse Hessian of the
+    profiled objective (:func:`_whittle`, which is -ln L with the band's bins taken as
+    independent; a Hann-tapered periodogram has M / ENBW independent bins), the Hessian
+    by central differences of the analytic gradient."""
+    p = phi.size
+    if p == 0:
+        return np.zeros((0, 0))
+    H = np.empty((p, p))
+    for i in range(p):
+        d = np.zeros(p)
+        d[i] = 1e-5
+        H[:, i] = (_whittle(phi + d, P, E)[1] - _whittle(phi - d, P, E)[1]) / 2e-5
+    H = 0.5 * (H + H.T)
+    try:
+        return _HANN_ENBW * np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return np.full((p, p), np.inf)
 
 
 def _ar_from_pacf(kappa: np.ndarray) -> np.ndarray:
@@ -364,10 +387,12 @@ def spectral_noise(y: np.ndarray, steps: np.ndarray = (), sample_rate_Hz: float 
         if best is None or bic < best[0] - 1e-9:
             best = (bic, phi, s2)
     _, phi, s2 = best
+    phi_cov = _phi_covariance(phi, Pb, E[:, :phi.size])
     rel_sd = math.sqrt(_HANN_ENBW / max(M, 1))
     finite_scale = None if scale is None else scale[np.isfinite(y)]
     noise = ARNoise(tuple(float(v) for v in phi), float(math.sqrt(s2)), int(usable),
-                    SPECTRAL_SOURCE + (", heteroscedastic" if scale is not None else ""), rel_sd, finite_scale)
+                    SPECTRAL_SOURCE + (", heteroscedastic" if scale is not None else ""), rel_sd, finite_scale,
+                    phi_cov=phi_cov)
     if not (math.isfinite(noise.sigma_w) and noise.sigma >= noise_floor(y)):
         noise = ARNoise((), noise_floor(y), int(usable), SPECTRAL_SOURCE + " at the noise floor")
     return SpectralNoise(noise, rel_sd, len(values), int(M))

@@ -81,6 +81,23 @@ class ARNoise:
     #: (dropped samples, NaN): the recursion starts again there, as at the first sample
     #: (the correlation across a gap is not used).  None: no gaps.
     breaks: np.ndarray | None = None
+    #: Covariance (p x p) of the estimated ``phi``; None: the large-sample covariance of a
+    #: time-domain estimate from ``n`` samples (:attr:`phi_covariance`).
+    phi_cov: np.ndarray | None = None
+
+    @property
+    def phi_covariance(self) -> np.ndarray:
+        """Covariance (p x p) of ``phi``: the stated one, else sigma_w^2 Gamma_p^-1 / n (the
+        large-sample covariance of Yule-Walker or least squares on n samples, Gamma_p the
+        p x p autocovariance matrix); zero for given noise."""
+        p = self.order
+        if self.phi_cov is not None:
+            return np.asarray(self.phi_cov, dtype=float)
+        if p == 0 or self.source == "given" or self.n <= p:
+            return np.zeros((p, p))
+        g = self.autocovariance(p)
+        gamma = g[np.abs(np.subtract.outer(np.arange(p), np.arange(p)))]
+        return self.sigma_w**2 * np.linalg.inv(gamma) / self.n
 
     @property
     def variance_uncertainty(self) -> float:
@@ -255,6 +272,41 @@ def fit_ar(x: np.ndarray, max_order: int = MAX_ORDER, source: str = "residual",
     if phi.size and np.max(np.abs(np.roots(np.r_[1.0, -phi]))) >= 0.999:
         phi, s2, _ = _ar_least_squares(x, 0)          # non-stationary estimate: fall back to white
     return ARNoise(tuple(float(v) for v in phi), float(math.sqrt(s2)), int(x.size), source)
+
+
+def whiteness_q(z: np.ndarray, noise: "ARNoise | None" = None, lags: int = LJUNG_BOX_LAGS) -> float:
+    """Ljung-Box Q of the whitened residual ``z`` that allows for the estimated noise model:
+    ``rho' (D + J S J')^-1 rho`` over lags 1 .. ``lags``, chi-square with ``lags`` degrees
+    of freedom when the residual is noise.
+
+    ``D = diag((n - k) / (n (n + 2)))`` is Ljung-Box's variance of the sample
+    autocorrelations ``rho_k`` of white noise; whitening with an estimate phi + delta of the
+    AR coefficients adds ``rho_j = -sum_k psi_(j-k) delta_k`` (psi the MA weights of
+    1 / phi(B); Box and Pierce, 1970), so with ``delta ~ N(0, S)`` (``S`` =
+    ``noise.phi_covariance``) the autocorrelations have covariance ``D + J S J'``,
+    ``J_jk = -psi_(j-k)``.  Without a noise model or for white noise this is
+    :func:`ljung_box`."""
+    q = ljung_box(z, lags)
+    p = 0 if noise is None else noise.order
+    if p == 0 or not math.isfinite(q):
+        return q
+    S = noise.phi_covariance
+    if not np.all(np.isfinite(S)):
+        S = np.zeros((p, p))
+    n = z.size
+    d = float(z @ z)
+    if d == 0:
+        return 0.0
+    k = np.arange(1, lags + 1)
+    rho = np.array([float(z[j:] @ z[:-j]) / d for j in k])
+    psi = np.zeros(lags)
+    psi[0] = 1.0
+    for m in range(1, lags):
+        psi[m] = sum(noise.phi[i] * psi[m - 1 - i] for i in range(min(p, m)))
+    lag_diff = k[:, None] - np.arange(1, p + 1)[None, :]
+    J = -np.where(lag_diff >= 0, psi[np.clip(lag_diff, 0, lags - 1)], 0.0)
+    C = np.diag((n - k) / (n * (n + 2.0))) + J @ S @ J.T
+    return float(rho @ np.linalg.solve(C, rho))
 
 
 def ljung_box(z: np.ndarray, lags: int = LJUNG_BOX_LAGS) -> float:

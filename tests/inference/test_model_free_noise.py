@@ -67,3 +67,70 @@ def test_mains_lines_fold_into_the_sampled_band():
     """60 Hz at 100 Hz sampling appears at 40 Hz (w/pi = 0.8), 50 Hz at Nyquist."""
     f = np.array([0.8, 1.0, 0.5])
     assert mains_bins(f, 100.0, 1e-9).tolist() == [True, True, False]
+
+
+def _sine_current(n, fs=100.0):
+    t = np.arange(n) / fs
+    return 1.5e-3 * np.sin(2 * np.pi * 0.2 * t)
+
+
+def test_noise_that_grows_with_the_current_is_found_and_its_profile_measured():
+    """AR(1) noise of sigma 10 uA x sqrt(1 + (i / 1 mA)^2) on a 1.5 mA sine current (3000
+    samples, 20 seeds): the variance profile is found in every record (the slope test,
+    PROFILE_Z = 3); its scale at the median sample within 10 % of the truth (measured:
+    ratios 0.956 .. 1.088 over the seeds, median 0.989)."""
+    i = _sine_current(3000)
+    truth = np.sqrt(1 + (i / 1e-3) ** 2)
+    ratios = []
+    for seed in range(20):
+        y = i + truth * _ar1(np.random.default_rng(seed), i.size, 0.5, 10e-6)
+        est = spectral_noise(y, sample_rate_Hz=100.0).noise
+        assert est.scale is not None, seed
+        ratios.append(float(np.median(est.scale / truth)))
+    assert 0.9 < np.median(ratios) < 1.1, ratios
+
+
+def test_constant_noise_is_not_taken_for_a_profile():
+    """The same records with a constant sigma: a profile in at most 2 of 40 (the slope test is
+    one-sided at 3 standard errors, p 0.0013 each if its standard error is right; measured
+    0 of 40)."""
+    i = _sine_current(3000)
+    found = sum(spectral_noise(i + _ar1(np.random.default_rng(100 + s), i.size, 0.5, 10e-6),
+                               sample_rate_Hz=100.0).noise.scale is not None for s in range(40))
+    assert found <= 2, found
+
+
+def test_stated_phi_uncertainty_matches_the_scatter_over_seeds():
+    """The Whittle covariance of phi (ENBW x inverse Hessian) against the scatter of the
+    estimate over 40 seeds of AR(1) phi 0.567 at 3000 samples: measured stated 0.031, scatter
+    0.033 here (0.040 over seeds 0-39; at 20 000 samples 0.0118 and 0.0125); asserted within
+    a factor 1.6 either way."""
+    est, sds = [], []
+    for s in range(40):
+        r = spectral_noise(_ar1(np.random.default_rng(200 + s), 3000, 0.567, 1.0)).noise
+        if r.order == 1:
+            est.append(r.phi[0])
+            sds.append(math.sqrt(r.phi_covariance[0, 0]))
+    assert len(est) >= 36
+    ratio = float(np.std(est) / np.median(sds))
+    assert 1 / 1.6 < ratio < 1.6, ratio
+
+
+def test_whiteness_q_allows_for_the_estimated_phi():
+    """AR(1) phi 0.567, 3000 samples, whitened by its own spectral estimate, 60 seeds: the
+    plain Ljung-Box Q over 20 lags averages 24.9 (a phi 0.03 off leaves a lag-1 correlation
+    that 3000 samples see) and rejects at 5 % in 18 % of the records; whiteness_q, with the
+    phi covariance in the autocorrelations' covariance, averages 20.6 (chi-square 20: 20)
+    and rejects in 6.7 %."""
+    from pyactuator.inference.noise import chi2_dist, ljung_box, whiteness_q
+
+    plain, allowed = [], []
+    for s in range(60):
+        x = _ar1(np.random.default_rng(300 + s), 3000, 0.567, 1.0)
+        nz = spectral_noise(x).noise
+        w = nz.whiten(x)
+        plain.append(ljung_box(w))
+        allowed.append(whiteness_q(w, nz))
+    reject = np.mean([chi2_dist.sf(q, 20) < 0.05 for q in allowed])
+    assert np.mean(allowed) < 22.5 and reject <= 0.13, (np.mean(allowed), reject)
+    assert np.mean(plain) > np.mean(allowed) + 2

@@ -10,7 +10,11 @@ channel, pooled over files:
    excess scaled down by sqrt(1 + u^2 dof / 2) for a noise variance estimated with relative
    uncertainty u (:attr:`~pyactuator.inference.noise.ARNoise.variance_uncertainty`);
 2. **whiteness**: the Ljung-Box Q over :data:`~pyactuator.inference.noise.LJUNG_BOX_LAGS`
-   lags, summed over files, against a chi-square;
+   lags, summed over files, against a chi-square, with the autocorrelations' covariance
+   widened by the uncertainty of the noise model's AR coefficients
+   (:func:`~pyactuator.inference.noise.whiteness_q`: an AR coefficient estimated 0.05 off
+   leaves a lag-1 correlation of 0.05, which a plain Ljung-Box test on 3000 samples calls
+   structure);
 3. **drive-synchronous structure** (drives with steps): the residual of each half period
    (between two switches of the same size), multiplied by the sign of its switch, is
    averaged over the half periods; for white unit noise, T = M sum_tau mean_tau^2 over the
@@ -32,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pyactuator.inference.noise import LJUNG_BOX_LAGS, VERDICT_ALPHA, ljung_box
+from pyactuator.inference.noise import LJUNG_BOX_LAGS, VERDICT_ALPHA, whiteness_q
 
 __all__ = ["ChannelTests", "Verdict", "residual_verdict", "fold_statistic"]
 
@@ -122,7 +126,7 @@ def fold_statistic(w: np.ndarray, steps: np.ndarray, levels: np.ndarray) -> tupl
 
 
 def _channel_tests(channel: str, parts: list[np.ndarray], folds: list[tuple[float, int]], fitted_share: float,
-                   level: float, noise_rel_sd: float = 0.0) -> ChannelTests:
+                   level: float, noise_rel_sd: float = 0.0, noises: list | None = None) -> ChannelTests:
     from pyactuator.inference.noise import chi2_dist
 
     n = sum(p.size for p in parts)
@@ -132,8 +136,9 @@ def _channel_tests(channel: str, parts: list[np.ndarray], folds: list[tuple[floa
     # is judged against sqrt(2 dof + (dof noise_rel_sd)^2), not sqrt(2 dof)
     widen = math.sqrt(1.0 + noise_rel_sd**2 * dof / 2.0)
     p_var = float(chi2_dist.sf(dof + (chi2 - dof) / widen, dof))
-    usable = [p for p in parts if p.size > LJUNG_BOX_LAGS + 1]
-    q = float(sum(ljung_box(p) for p in usable))
+    noises = noises if noises is not None else [None] * len(parts)
+    usable = [(p, nz) for p, nz in zip(parts, noises) if p.size > LJUNG_BOX_LAGS + 1]
+    q = float(sum(whiteness_q(p, nz) for p, nz in usable))
     q_dof = LJUNG_BOX_LAGS * len(usable)
     p_white = float(chi2_dist.sf(q, q_dof)) if q_dof else 1.0
     t = float(sum(f[0] for f in folds))
@@ -153,17 +158,18 @@ def residual_verdict(fit, alpha: float = VERDICT_ALPHA) -> Verdict:
     n_all = sum(p.size for w in fit.whitened_residuals for p in w.values()) or 1
     out = []
     for c in channels:
-        parts, folds, rel = [], [], []
+        parts, folds, rel, noises = [], [], [], []
         for k, w in enumerate(fit.whitened_residuals):
             if c not in w:
                 continue
             parts.append(np.asarray(w[c], dtype=float))
             folds.append(_file_fold(fit, k, c, parts[-1]))
-            rel.append(fit.noise[k][c].variance_uncertainty if k < len(fit.noise) and c in fit.noise[k] else 0.0)
+            noises.append(fit.noise[k][c] if k < len(fit.noise) and c in fit.noise[k] else None)
+            rel.append(noises[-1].variance_uncertainty if noises[-1] is not None else 0.0)
         share = fit.n_fitted * sum(p.size for p in parts) / n_all
         sizes = np.array([p.size for p in parts], dtype=float)
         pooled_rel = float(np.sqrt(np.sum((sizes / sizes.sum()) ** 2 * np.asarray(rel) ** 2)))
-        out.append(_channel_tests(c, parts, folds, share, level, pooled_rel))
+        out.append(_channel_tests(c, parts, folds, share, level, pooled_rel, noises))
     return Verdict(out, alpha)
 
 
