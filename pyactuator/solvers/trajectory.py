@@ -11,7 +11,8 @@ Here the whole trajectory is one Newton problem, solved in compiled code:
 * Newton's method on all x_1 .. x_N at once: the Jacobian is block lower bidiagonal
   (blocks I - h_k/2 J_{k+1} and -(I + h_k/2 J_k)), factorised as a banded matrix by
   LAPACK (``dgbtrf``, O(N n^3)) and kept while the iterations contract by 4 or more
-  (chord iterations: ``dgbtrs`` only);
+  (chord iterations: ``dgbtrs`` only); the next call on the same grid and drive (a fit's
+  next evaluation) starts from the last states and factors;
 * one Richardson step: the grid with every interval halved, and
   x = x_{h/2} + (x_{h/2} - x_h) / 3 on the knots, which cancels the rule's h^2 error term
   (error O(h^4)); |x_{h/2} - x_h| / 3 estimates the error of x_{h/2}, and the result is
@@ -106,16 +107,18 @@ def _banded_newton(steps: int, n: int) -> _BandedNewton:
 
 
 def _trapezoid(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, guess: np.ndarray,
-               scale: np.ndarray, rtol: float, stats: dict) -> np.ndarray | None:
-    """States (n, N+1) on the grid t by the trapezoidal rule: Newton from ``guess``, the
-    matrix factorised again only when an iteration contracts by less than 4 (chord
-    iterations otherwise)."""
+               scale: np.ndarray, rtol: float, stats: dict, factors=None):
+    """(states (n, N+1) on the grid t by the trapezoidal rule, the factors last used), or
+    None: Newton from ``guess``, the matrix factorised again only when an iteration
+    contracts by less than 4 (chord iterations otherwise); ``factors`` of an earlier,
+    nearby system may start the chord iterations (they are replaced as soon as they
+    contract slowly; the converged states satisfy the same rule either way)."""
     h = np.diff(t)
     n = x0.size
     X = guess.copy()
     X[:, 0] = x0
     newton = _banded_newton(h.size, n)
-    factors, last = None, math.inf
+    last = math.inf
     for _ in range(MAX_NEWTON):
         F = system.rhs_many(X, V)
         R = X[:, 1:] - X[:, :-1] - 0.5 * h[None, :] * (F[:, 1:] + F[:, :-1])
@@ -131,11 +134,26 @@ def _trapezoid(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, guess: np.n
             return None
         size = float(np.max(np.abs(dx) / scale[:, None]))
         if size <= 1e-3 * rtol:
-            return X
+            return X, factors
         if size > 0.25 * last:
             factors = None                     # slow contraction: a fresh Jacobian
         last = size
     return None
+
+
+#: The last trajectory's grids, states and factors, keyed by the grid and drive: a fit's
+#: next evaluation (a Jacobian column: the same system with one parameter moved by 1e-6)
+#: starts from them and usually needs one or two chord iterations and no factorisation.
+_LAST: dict = {}
+
+
+def _warm_start(key: tuple):
+    """(coarse guess, coarse factors, fine guess, fine factors) of the last trajectory on
+    this grid and drive, or Nones."""
+    last = _LAST.get("entry")
+    if last is None or last[0] != key:
+        return None, None, None, None
+    return last[1:]
 
 
 def integrate_trajectory(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, rtol: float,
@@ -151,18 +169,25 @@ def integrate_trajectory(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, r
     Vmax = max(float(np.max(np.abs(V))), 1e-12)
     scale = np.maximum(np.full(n, Vmax), np.asarray(atol, dtype=float) / max(rtol, 1e-300))
     stats: dict = {"trajectory_grids": 2}
-    coarse = _trapezoid(system, t, V, x0, np.zeros((n, t.size)), scale, rtol, stats)
+    key = (n, t.size, float(t[0]), float(t[-1]), float(np.sum(t)), float(np.sum(V)), float(V[0]), float(V[-1]))
+    g_coarse, f_coarse, g_fine, f_fine = _warm_start(key)
+    coarse = _trapezoid(system, t, V, x0, np.zeros((n, t.size)) if g_coarse is None else g_coarse, scale, rtol,
+                        stats, f_coarse)
     if coarse is None:
         return None
+    coarse, f_coarse = coarse
     tf = np.empty(2 * t.size - 1)
     tf[0::2], tf[1::2] = t, 0.5 * (t[:-1] + t[1:])
     Vf = np.empty_like(tf)
     Vf[0::2], Vf[1::2] = V, 0.5 * (V[:-1] + V[1:])
-    guess = np.empty((n, tf.size))
-    guess[:, 0::2], guess[:, 1::2] = coarse, 0.5 * (coarse[:, :-1] + coarse[:, 1:])
-    fine = _trapezoid(system, tf, Vf, x0, guess, scale, rtol, stats)
+    if g_fine is None:
+        g_fine = np.empty((n, tf.size))
+        g_fine[:, 0::2], g_fine[:, 1::2] = coarse, 0.5 * (coarse[:, :-1] + coarse[:, 1:])
+    fine = _trapezoid(system, tf, Vf, x0, g_fine, scale, rtol, stats, f_fine)
     if fine is None:
         return None
+    fine, f_fine = fine
+    _LAST["entry"] = (key, coarse, f_coarse, fine, f_fine)
     err = np.abs(fine[:, 0::2] - coarse) / 3.0
     stats["trapezoid_error"] = float(np.max(err / scale[:, None]))
     if stats["trapezoid_error"] > MAX_TRAPEZOID_ERROR:

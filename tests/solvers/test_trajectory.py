@@ -86,3 +86,25 @@ def test_fourth_order_in_the_knot_spacing():
     orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     print("errors", errs, "observed orders", orders)
     assert np.all(orders > 3.5), (errs, orders)
+
+
+@pytest.mark.parametrize("start_beta", [0.3 * (1 + 1e-6), 0.0], ids=["nearby", "far"])
+def test_a_warm_start_gives_the_cold_result(start_beta):
+    """The trajectory starts from the last one on the same grid and drive (its states and
+    factors: a fit's Jacobian columns).  From a nearby system (beta 1e-6 away) and from a
+    far one (beta 0), the result equals the cold start's to the Newton tolerance (measured
+    4.1e-14 / 9.8e-14 of the peak from the nearby start, 1.1e-16 / 3.4e-16 from the far
+    one): the converged states satisfy the same rule."""
+    from pyactuator.solvers import trajectory
+
+    wave, t = sampled_sine(100.0)
+    trajectory._LAST.clear()
+    cold_solver = NonlinearSolver(_model(0.3, 20.0), rtol=1e-8)
+    cold = cold_solver.response(wave, t, NAMES)
+    assert cold_solver.last_stats.get("factorisations", 0) >= 2
+    NonlinearSolver(_model(start_beta, 20.0), rtol=1e-8).response(wave, t, NAMES)
+    warm_solver = NonlinearSolver(_model(0.3, 20.0), rtol=1e-8)
+    warm = warm_solver.response(wave, t, NAMES)
+    assert "newton_iterations" in warm_solver.last_stats
+    err = peak_errors(warm, cold)
+    assert max(err.values()) < 1e-12, err
