@@ -251,11 +251,13 @@ def _section_residual_tests_noise(d, chosen: str, srcs: list[str]) -> list[str]:
     parts: list[str] = []
     parts.append("<h2>Is the rest noise?</h2><p class='small'>Per channel, pooled over files, on the residual "
                  "whitened by each channel's AR(p) noise model (estimated from the data between the switches): "
-                 "variance (chi<sup>2</sup> against its chi-square law), Ljung-Box whiteness over 20 lags, and the "
-                 "switch-synchronous structure (the half periods' sign-weighted mean); family-wise false-alarm "
-                 "rate 1 % over all channels and tests (Bonferroni).</p>")
+                 "variance (chi<sup>2</sup> against its chi-square law), Ljung-Box whiteness over 20 lags (allowing for "
+                 "the noise model's uncertainty), the switch-synchronous structure (the half periods' sign-weighted "
+                 "mean) and the drive powers (the residual regressed on v, v<sup>2</sup>, v<sup>3</sup>); "
+                 "family-wise false-alarm rate 1 % over all channels and tests (Bonferroni).</p>")
     parts.append("<table><tr><th>channel</th><th>model</th><th>samples</th><th>chi<sup>2</sup>/n</th><th>p</th>"
-                 "<th>Ljung-Box Q</th><th>p</th><th>synchronous T / L</th><th>p</th><th>verdict</th></tr>")
+                 "<th>Ljung-Box Q</th><th>p</th><th>synchronous T / L</th><th>p</th><th>drive powers P / k</th><th>p</th>"
+                 "<th>verdict</th></tr>")
     rows = [("baseline", t) for t in d.baseline_residual_test]
     if d.chosen is not d.baseline:
         rows += [(chosen, t) for t in d.residual_test]
@@ -264,6 +266,7 @@ def _section_residual_tests_noise(d, chosen: str, srcs: list[str]) -> list[str]:
                      f"<td class='num'>{_num(t.chi2_per_sample, 4)}</td><td class='num'>{_num(t.p_variance, 2)}</td>"
                      f"<td class='num'>{_num(t.ljung_box_q, 4)}</td><td class='num'>{_num(t.p_whiteness, 2)}</td>"
                      f"<td class='num'>{_num(t.fold_t, 4)} / {t.fold_dof}</td><td class='num'>{_num(t.p_fold, 2)}</td>"
+                     f"<td class='num'>{_num(t.power_chi2, 4)} / {t.power_dof}</td><td class='num'>{_num(t.p_power, 2)}</td>"
                      f"<td>{'noise' if t.consistent else '<b>structure left</b>'}</td></tr>")
     parts.append("</table>")
     parts.append("<p class='small'>noise models: " + _e("; ".join(

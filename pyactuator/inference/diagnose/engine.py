@@ -45,7 +45,7 @@ from pyactuator.inference.diagnose.thresholds import (
     NONLINEAR_FTOL,
     SCREEN_MIN_CHI2,
 )
-from pyactuator.inference.diagnose.verdict import residual_verdict
+from pyactuator.inference.diagnose.verdict import residual_verdict, where_structure_is
 from pyactuator.inference.fit import Instrument, fit_model
 from pyactuator.model.actuator import ActuatorModel
 from pyactuator.solvers import FIT_NONLINEAR_OPTIONS
@@ -655,7 +655,7 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
     missing = added[0] if added else None
     verdict = residual_verdict(chosen)
     shift = base_shift(step_list[-2].fit, chosen, list(free)) if len(step_list) > 1 else {}
-    notes += _path_notes(step_list, shift, exhausted, int(steps))
+    notes += _path_notes(step_list, shift, exhausted, int(steps)) + where_structure_is(verdict)
     base_verdict = residual_verdict(base) if chosen is not base else verdict
     feats = residual_features(meas, base, chosen, outside=not verdict.explained)
     if len(meas) > 1 and not verdict.explained:

@@ -96,10 +96,15 @@ def nuisance_columns(terms: LinearNuisances, channel: str, t_s: np.ndarray) -> n
 
 def describe_terms(terms: LinearNuisances, channel: str, beta: np.ndarray, t_s: np.ndarray,
                    unit_scale: float, unit: str) -> list[str]:
-    """Phrases for the fitted terms: each line's amplitude, the drift's change over the record."""
+    """Phrases for the fitted terms: each line's amplitude as the samples see it (the peak of
+    the fitted sinusoid at the time stamps: near the Nyquist frequency, or at an alias of
+    zero, one of the two columns nearly vanishes on the samples and its coefficient alone
+    says nothing), the drift's change over the record."""
     out, k = [], 0
+    t = np.asarray(t_s, dtype=float)
     for f in terms.lines_Hz.get(channel, ()):
-        amp = math.hypot(float(beta[k]), float(beta[k + 1]))
+        ph = 2.0 * math.pi * f * t
+        amp = float(np.max(np.abs(float(beta[k]) * np.sin(ph) + float(beta[k + 1]) * np.cos(ph)))) if t.size else 0.0
         out.append(f"{f:.4g} Hz line {amp * unit_scale:.3g} {unit}")
         k += 2
     order = int(terms.drift_order.get(channel, 0))
