@@ -250,14 +250,14 @@ def _section_residual_tests_noise(d, chosen: str, srcs: list[str]) -> list[str]:
     """The report's residual tests and noise section (HTML fragments)."""
     parts: list[str] = []
     parts.append("<h2>Is the rest noise?</h2><p class='small'>Per channel, pooled over files, on the residual "
-                 "whitened by each channel's AR(p) noise model (estimated from the data between the switches): "
-                 "variance (chi<sup>2</sup> against its chi-square law), Ljung-Box whiteness over 20 lags (allowing for "
-                 "the noise model's uncertainty), the switch-synchronous structure (the half periods' sign-weighted "
+                 "whitened by each channel's AR(p) noise model (estimated from the data alone): variance "
+                 "(chi<sup>2</sup> against its chi-square law), Ljung-Box whiteness over 20 lags (allowing for the "
+                 "noise model's uncertainty), the switch-synchronous structure (the half periods' sign-weighted "
                  "mean) and the drive powers (the residual regressed on v, v<sup>2</sup>, v<sup>3</sup>); "
                  "family-wise false-alarm rate 1 % over all channels and tests (Bonferroni).</p>")
     parts.append("<table><tr><th>channel</th><th>model</th><th>samples</th><th>chi<sup>2</sup>/n</th><th>p</th>"
-                 "<th>Ljung-Box Q</th><th>p</th><th>synchronous T / L</th><th>p</th><th>drive powers P / k</th><th>p</th>"
-                 "<th>verdict</th></tr>")
+                 "<th>Ljung-Box Q</th><th>p</th><th>synchronous T / L</th><th>p</th>"
+                 "<th>drive powers P / k</th><th>p</th><th>verdict</th></tr>")
     rows = [("baseline", t) for t in d.baseline_residual_test]
     if d.chosen is not d.baseline:
         rows += [(chosen, t) for t in d.residual_test]

@@ -9,10 +9,11 @@ Here the whole trajectory is one Newton problem, solved in compiled code:
   between them), x_{k+1} - x_k - h_k/2 (f_k + f_{k+1}) = 0 for k = 0 .. N-1, with f the
   circuit's right-hand side (:class:`~pyactuator.solvers.nonlinear.ElectricalSystem`);
 * Newton's method on all x_1 .. x_N at once: the Jacobian is block lower bidiagonal
-  (blocks I - h_k/2 J_{k+1} and -(I + h_k/2 J_k)), factorised as a banded matrix by
-  LAPACK (``dgbtrf``, O(N n^3)) and kept while the iterations contract by 4 or more
-  (chord iterations: ``dgbtrs`` only); the next call on the same grid and drive (a fit's
-  next evaluation) starts from the last states and factors;
+  (blocks I - h_k/2 J_{k+1} and -(I + h_k/2 J_k)), solved as the linear recurrence it is
+  (:class:`_BlockNewton`: every diagonal block inverted at once, O(N n^3), then a blocked
+  scan, O(N n^2) per solve) and kept while the iterations contract by 4 or more (chord
+  iterations: solves only); the next call on the same grid and drive (a fit's next
+  evaluation) starts from the last states and factors;
 * one Richardson step: the grid with every interval halved, and
   x = x_{h/2} + (x_{h/2} - x_h) / 3 on the knots, which cancels the rule's h^2 error term
   (error O(h^4)); |x_{h/2} - x_h| / 3 estimates the error of x_{h/2}, and the result is
@@ -60,50 +61,71 @@ def _jacobians(system, X: np.ndarray, V: np.ndarray) -> np.ndarray:
     return J
 
 
-class _BandedNewton:
-    """The block lower-bidiagonal Newton matrix of one grid in LAPACK's factorisation storage
-    (AB[kl + ku + i - j, j] = A[i, j], kl = 2n - 1, ku = n - 1), with the flat positions of
-    its blocks computed once; factorised by ``dgbtrf``, solved by ``dgbtrs``."""
+class _BlockNewton:
+    """The block lower-bidiagonal Newton matrix of one grid, solved block by block.
+
+    Row k of the Newton system is D_k dx_(k+1) + S_k dx_k = R_k with D_k = I - h_k/2 J_(k+1)
+    and S_k = -(I + h_k/2 J_k), dx_0 = 0.  So dx_(k+1) = M_k dx_k + c_k, M_k = -D_k^-1 S_k
+    (the trapezoidal rule's own step matrix, spectral radius <= 1 for a stable J),
+    c_k = D_k^-1 R_k: a linear recurrence.  :meth:`factor` inverts every D_k at once
+    (batched LAPACK) and forms M_k and, in blocks of ~sqrt(N) steps, the running products
+    of M within each block; :meth:`solve` steps every block from zero at once, carries the
+    block-end states across the blocks, and adds (running product) x (carry): the same
+    recursion reordered, 2 sqrt(N) batched products instead of N small ones, and no
+    banded LU (whose pivoting fills 5n - 2 diagonals and makes each solve memory-bound).
+    """
 
     def __init__(self, steps: int, n: int):
         self.N1, self.n = steps, n
-        self.kl, self.ku = 2 * n - 1, n - 1
-        rows = 2 * self.kl + self.ku + 1
-        a, b = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-        k = np.arange(steps)[:, None, None]
-        r, c = k * n + a, k * n + b
-        self.diag_at = ((self.kl + self.ku + r - c) * (steps * n) + c).ravel()
-        k = np.arange(1, steps)[:, None, None]
-        r, c = k * n + a, (k - 1) * n + b
-        self.sub_at = ((self.kl + self.ku + r - c) * (steps * n) + c).ravel()
-        self.shape = (rows, steps * n)
+        self.L = max(1, int(math.sqrt(steps)))
+        self.nb = -(-steps // self.L)
+        self.pad = self.nb * self.L - steps
 
     def factor(self, J: np.ndarray, h: np.ndarray):
-        """(lu, piv) of the matrix at the Jacobians ``J`` (N+1, n, n) and steps ``h``, or None."""
-        from scipy.linalg import lapack
-
+        """(D^-1, M by block, running products by block) at the Jacobians ``J`` (N+1, n, n)
+        and steps ``h``, or None when a D_k is singular."""
         eye = np.eye(self.n)
-        ab = np.zeros(self.shape)
-        flat = ab.reshape(-1)
-        flat[self.diag_at] = (eye[None] - 0.5 * h[:, None, None] * J[1:]).ravel()
-        if self.N1 > 1:
-            flat[self.sub_at] = (-(eye[None] + 0.5 * h[1:, None, None] * J[1:-1])).ravel()
-        lu, piv, info = lapack.dgbtrf(ab, self.kl, self.ku, overwrite_ab=1)
-        return (lu, piv) if info == 0 else None
+        D = eye[None] - 0.5 * h[:, None, None] * J[1:]
+        try:
+            Dinv = np.linalg.inv(D)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(Dinv)):
+            return None
+        M = Dinv @ (eye[None] + 0.5 * h[:, None, None] * J[:-1])
+        if self.pad:
+            M = np.concatenate([M, np.broadcast_to(eye, (self.pad, self.n, self.n))])
+        Mb = M.reshape(self.nb, self.L, self.n, self.n)
+        P = np.empty_like(Mb)
+        P[:, 0] = Mb[:, 0]
+        for j in range(1, self.L):
+            P[:, j] = Mb[:, j] @ P[:, j - 1]
+        return Dinv, Mb, P
 
     def solve(self, factors, rhs: np.ndarray) -> np.ndarray:
         """The Newton step for the residual ``rhs`` (flat, time-major)."""
-        from scipy.linalg import lapack
-
-        x, _ = lapack.dgbtrs(factors[0], self.kl, self.ku, rhs[:, None], factors[1])
-        return x[:, 0]
+        Dinv, Mb, P = factors
+        n, L, nb = self.n, self.L, self.nb
+        c = (Dinv @ rhs.reshape(self.N1, n, 1))[:, :, 0]
+        if self.pad:
+            c = np.concatenate([c, np.zeros((self.pad, n))])
+        cb = c.reshape(nb, L, n)
+        F = np.empty_like(cb)
+        F[:, 0] = cb[:, 0]
+        for j in range(1, L):                 # every block from zero at its start
+            F[:, j] = (Mb[:, j] @ F[:, j - 1, :, None])[:, :, 0] + cb[:, j]
+        carry = np.zeros((nb, n))
+        for b in range(1, nb):                # the state entering each block
+            carry[b] = F[b - 1, -1] + P[b - 1, -1] @ carry[b - 1]
+        y = F + (P @ carry[:, None, :, None])[..., 0]
+        return y.reshape(-1, n)[: self.N1].reshape(-1)
 
 
 @functools.lru_cache(maxsize=16)
-def _banded_newton(steps: int, n: int) -> _BandedNewton:
-    """The storage plan of a grid of ``steps`` intervals and ``n`` states (cached: every
+def _newton_plan(steps: int, n: int) -> _BlockNewton:
+    """The block plan of a grid of ``steps`` intervals and ``n`` states (cached: every
     evaluation of a fit integrates on the same grids)."""
-    return _BandedNewton(steps, n)
+    return _BlockNewton(steps, n)
 
 
 def _trapezoid(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, guess: np.ndarray,
@@ -117,7 +139,7 @@ def _trapezoid(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, guess: np.n
     n = x0.size
     X = guess.copy()
     X[:, 0] = x0
-    newton = _banded_newton(h.size, n)
+    newton = _newton_plan(h.size, n)
     last = math.inf
     for _ in range(MAX_NEWTON):
         F = system.rhs_many(X, V)

@@ -108,3 +108,29 @@ def test_a_warm_start_gives_the_cold_result(start_beta):
     assert "newton_iterations" in warm_solver.last_stats
     err = peak_errors(warm, cold)
     assert max(err.values()) < 1e-12, err
+
+
+@pytest.mark.parametrize("steps", [1, 7, 50, 203])
+def test_block_newton_solves_the_assembled_matrix(steps):
+    """The block recurrence (trajectory._BlockNewton) against numpy's dense solve of the same
+    block lower-bidiagonal matrix, random stable Jacobians (n = 5), steps not a multiple of
+    the block length: measured 1.7e-16 .. 3.6e-16 relative to the largest entry of the
+    solution."""
+    from pyactuator.solvers.trajectory import _BlockNewton
+
+    rng = np.random.default_rng(steps)
+    n = 5
+    A = rng.standard_normal((steps + 1, n, n))
+    J = A - 3.0 * np.eye(n)[None] * (1.0 + np.abs(A).sum(axis=2, keepdims=True))     # diagonally dominant, stable
+    h = rng.uniform(0.5e-3, 2e-3, steps) * 100.0
+    eye = np.eye(n)
+    big = np.zeros((steps * n, steps * n))
+    for k in range(steps):
+        big[k * n:(k + 1) * n, k * n:(k + 1) * n] = eye - 0.5 * h[k] * J[k + 1]
+        if k:
+            big[k * n:(k + 1) * n, (k - 1) * n:k * n] = -(eye + 0.5 * h[k] * J[k])
+    rhs = rng.standard_normal(steps * n)
+    plan = _BlockNewton(steps, n)
+    x = plan.solve(plan.factor(J, h), rhs)
+    ref = np.linalg.solve(big, rhs)
+    assert np.max(np.abs(x - ref)) < 4e-15 * np.max(np.abs(ref))
