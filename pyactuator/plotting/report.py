@@ -266,7 +266,8 @@ def _section_residual_tests_noise(d, chosen: str, srcs: list[str]) -> list[str]:
                      f"<td class='num'>{_num(t.chi2_per_sample, 4)}</td><td class='num'>{_num(t.p_variance, 2)}</td>"
                      f"<td class='num'>{_num(t.ljung_box_q, 4)}</td><td class='num'>{_num(t.p_whiteness, 2)}</td>"
                      f"<td class='num'>{_num(t.fold_t, 4)} / {t.fold_dof}</td><td class='num'>{_num(t.p_fold, 2)}</td>"
-                     f"<td class='num'>{_num(t.power_chi2, 4)} / {t.power_dof}</td><td class='num'>{_num(t.p_power, 2)}</td>"
+                     f"<td class='num'>{_num(t.power_chi2, 4)} / {t.power_dof}</td>"
+                     f"<td class='num'>{_num(t.p_power, 2)}</td>"
                      f"<td>{'noise' if t.consistent else '<b>structure left</b>'}</td></tr>")
     parts.append("</table>")
     parts.append("<p class='small'>noise models: " + _e("; ".join(
