@@ -286,19 +286,17 @@ def whiteness_q(z: np.ndarray, noise: "ARNoise | None" = None, lags: int = LJUNG
     ``noise.phi_covariance``) the autocorrelations have covariance ``D + J S J'``,
     ``J_jk = -psi_(j-k)``.  Without a noise model or for white noise this is
     :func:`ljung_box`."""
-    q = ljung_box(z, lags)
     p = 0 if noise is None else noise.order
-    if p == 0 or not math.isfinite(q):
-        return q
+    if p == 0:
+        return ljung_box(z, lags)
+    rho = _autocorrelations(z, lags)
+    if rho is None or not rho.any():
+        return math.nan if rho is None else 0.0
     S = noise.phi_covariance
     if not np.all(np.isfinite(S)):
         S = np.zeros((p, p))
     n = z.size
-    d = float(z @ z)
-    if d == 0:
-        return 0.0
     k = np.arange(1, lags + 1)
-    rho = np.array([float(z[j:] @ z[:-j]) / d for j in k])
     psi = np.zeros(lags)
     psi[0] = 1.0
     for m in range(1, lags):
@@ -312,15 +310,23 @@ def whiteness_q(z: np.ndarray, noise: "ARNoise | None" = None, lags: int = LJUNG
 def ljung_box(z: np.ndarray, lags: int = LJUNG_BOX_LAGS) -> float:
     """Ljung-Box Q = n (n + 2) sum_k rho_k^2 / (n - k) of ``z`` over lags 1 .. ``lags``
     (rho without mean removal: an offset left in a whitened residual counts as structure)."""
-    z = np.asarray(z, dtype=float)
-    n = z.size
-    if n <= lags + 1:
+    rho = _autocorrelations(z, lags)
+    if rho is None:
         return math.nan
+    n = np.asarray(z).size
+    return float(n * (n + 2) * np.sum(rho**2 / (n - np.arange(1, lags + 1))))
+
+
+def _autocorrelations(z: np.ndarray, lags: int) -> np.ndarray | None:
+    """rho_1 .. rho_lags of ``z`` without mean removal (zeros for an all-zero ``z``), None when
+    ``z`` has no more than lags + 1 samples."""
+    z = np.asarray(z, dtype=float)
+    if z.size <= lags + 1:
+        return None
     d = float(z @ z)
     if d == 0:
-        return 0.0
-    rho = np.array([float(z[k:] @ z[:-k]) / d for k in range(1, lags + 1)])
-    return float(n * (n + 2) * np.sum(rho**2 / (n - np.arange(1, lags + 1))))
+        return np.zeros(lags)
+    return np.array([float(z[k:] @ z[:-k]) / d for k in range(1, lags + 1)])
 
 
 

@@ -642,8 +642,7 @@ class ModalSystem:
         filled = uniform_fill(t)
         if filled is not None:      # dropped samples: one run on the full grid, read back
             t_full, idx = filled
-            u_full = np.vstack([np.interp(t_full, t, row) for row in u])
-            return self._simulate_recursive(t_full, u_full, C, chunk)[:, idx]
+            return self._simulate_recursive(t_full, on_filled_grid(t, t_full, u), C, chunk)[:, idx]
         n_t = t.size
         out = np.zeros((C.shape[0], n_t))
         h = np.diff(t)
@@ -705,6 +704,13 @@ def uniform_fill(t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     idx = np.r_[0, np.cumsum(k)].astype(np.int64)
     return np.interp(np.arange(idx[-1] + 1), idx, t), idx
+
+
+def on_filled_grid(t: np.ndarray, full: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``y`` (samples along the last axis, at ``t``) read linearly at the times ``full`` of
+    :func:`uniform_fill`: the first-order hold's values at the dropped instants."""
+    rows = np.asarray(y, dtype=float).reshape(-1, t.size)
+    return np.stack([np.interp(full, t, r) for r in rows]).reshape(np.shape(y)[:-1] + (full.size,))
 
 
 #: Runs of at least this many equal steps are filtered with lfilter (recursive evaluation);

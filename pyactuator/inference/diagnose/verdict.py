@@ -52,6 +52,12 @@ __all__ = ["ChannelTests", "Verdict", "residual_verdict", "fold_statistic", "dri
 TESTS_PER_CHANNEL = 4
 
 
+def per_test_level(alpha: float, channels: int) -> float:
+    """Level of each test for a family-wise false-alarm rate ``alpha`` (Bonferroni over
+    TESTS_PER_CHANNEL tests of each of ``channels`` channels)."""
+    return alpha / max(TESTS_PER_CHANNEL * channels, 1)
+
+
 @dataclass
 class ChannelTests:
     """The three tests of one channel's whitened residual (pooled over files)."""
@@ -74,7 +80,7 @@ class ChannelTests:
 
     @property
     def structure(self) -> float:
-        """Excess of the three statistics over their degrees of freedom (>= 0)."""
+        """Excess of the four statistics over their degrees of freedom (>= 0)."""
         chi2 = self.chi2_per_sample * self.samples
         return (max(chi2 - self.variance_dof, 0.0) + max(self.ljung_box_q - self.ljung_box_dof, 0.0)
                 + max(self.fold_t - self.fold_dof, 0.0) + max(self.power_chi2 - self.power_dof, 0.0))
@@ -107,6 +113,11 @@ class Verdict:
     def explained(self) -> bool:
         """True when every test of every channel passes."""
         return bool(self.channels) and all(c.consistent for c in self.channels)
+
+    @property
+    def level(self) -> float:
+        """Significance level of each test: :func:`per_test_level` of these channels."""
+        return per_test_level(self.alpha, len(self.channels))
 
     @property
     def structure(self) -> float:
@@ -174,7 +185,7 @@ def residual_verdict(fit, alpha: float = VERDICT_ALPHA) -> Verdict:
     channels: list[str] = []
     for w in fit.whitened_residuals:
         channels += [c for c in w if c not in channels]
-    level = alpha / max(TESTS_PER_CHANNEL * len(channels), 1)
+    level = per_test_level(alpha, len(channels))
     n_all = sum(p.size for w in fit.whitened_residuals for p in w.values()) or 1
     out = []
     for c in channels:
@@ -209,11 +220,10 @@ def _file_fold(fit, k: int, channel: str, w: np.ndarray) -> tuple[float, int]:
 def where_structure_is(verdict: Verdict) -> list[str]:
     """One sentence per channel whose tests fail: which test, and what it means about where
     the residual remains (in amplitude, over time, after each switch, or with the drive)."""
-    out = []
+    out, level = [], verdict.level
     for c in verdict.channels:
         if c.consistent:
             continue
-        level = verdict.alpha / max(TESTS_PER_CHANNEL * len(verdict.channels), 1)
         what = []
         if c.p_variance < level:
             what.append(f"its variance is {c.chi2_per_sample:.3g} times the noise's (p {c.p_variance:.2g})")

@@ -152,7 +152,7 @@ def first_order_lag(t_s: np.ndarray, y: np.ndarray, tau_s: float) -> np.ndarray:
     samples is filled first (y interpolated linearly, as the hold assumes, and read back at
     the kept samples); any other grid is stepped by the blocked scan of the modal solver.
     """
-    from pyactuator.solvers.modal import _affine_scan, uniform_fill
+    from pyactuator.solvers.modal import _affine_scan, on_filled_grid, uniform_fill
 
     if tau_s <= 0:
         return y
@@ -160,9 +160,7 @@ def first_order_lag(t_s: np.ndarray, y: np.ndarray, tau_s: float) -> np.ndarray:
     y = np.asarray(y, dtype=float)
     if t.size > 2 and (filled := uniform_fill(t)) is not None:
         full, idx = filled
-        rows = y.reshape(-1, t.size)
-        y_full = np.stack([np.interp(full, t, r) for r in rows]).reshape(y.shape[:-1] + (full.size,))
-        return first_order_lag(full, y_full, tau_s)[..., idx]
+        return first_order_lag(full, on_filled_grid(t, full, y), tau_s)[..., idx]
     dt = np.diff(t)
     a = np.exp(-dt / tau_s)
     b = 1.0 - tau_s / dt * (1.0 - a)          # weight of the new sample (first-order hold)
@@ -185,7 +183,4 @@ def first_order_lag(t_s: np.ndarray, y: np.ndarray, tau_s: float) -> np.ndarray:
     f[:, 0] += a[0] * first
     scanned = _affine_scan(np.broadcast_to(a, f.shape), f)
     out[..., 1:] = scanned.reshape(y.shape[:-1] + (t.size - 1,))
-    return out
-    for k in range(1, t.size):
-        out[..., k] = a[k - 1] * out[..., k - 1] + (1 - a[k - 1] - b[k - 1]) * y[..., k - 1] + b[k - 1] * y[..., k]
     return out
