@@ -335,10 +335,20 @@ def test_every_case_is_well_formed():
         assert profile in bc.PROFILES and kind in ("sine", "triangle", "multisine", "square", "steps")
 
 
+#: Regenerated vs stored bench record, per channel, relative to the channel's peak: the CSV
+#: holds %.9g (rounding of at most 5e-9 of the peak), so text equality is not a property of
+#: the generator (with OPENBLAS_CORETYPE=Prescott one value's 9th digit flipped); the physics
+#: reproduces far below that.  Worst measured: see the test.
+BENCH_RECORD_TOL = 1e-8
+
+
 @pytest.mark.skipif(not (STORED / "manifest.json").exists(), reason="no stored bench records")
-def test_stored_bench_records_regenerate_identically():
+def test_stored_bench_records_regenerate():
     """Three of the six stored records (one per code path: linear with diffusion and
-    heteroscedastic noise; glitch and dropped samples; the RK4 path), to keep this fast."""
+    heteroscedastic noise; glitch and dropped samples; the RK4 path), to keep this fast:
+    the metadata and header lines as text, the numbers within BENCH_RECORD_TOL of each
+    channel's peak (measured 5.0e-9 with the default and the Prescott kernels: the print
+    rounding), the manifest entry exactly (draws and scalar arithmetic, no BLAS)."""
     manifest = json.loads((STORED / "manifest.json").read_text())
     assert len([r for e in manifest.values() for r in e["records"]]) <= 6
     for case in ("multisine-surface_resistance+ion_diffusion", "steps-control", "sine-nonlinear_capacitance"):
@@ -346,5 +356,10 @@ def test_stored_bench_records_regenerate_identically():
         for name, meta in entry["records"].items():
             seed = int(name[4:-4])
             cols, fresh = bc.generate_bench_record(case, seed)
-            assert bc.csv_text(cols, fresh["drive"]) == (STORED / case / name).read_text()
+            path = STORED / case / name
+            assert bc.csv_text(cols, fresh["drive"]).splitlines()[:3] == path.read_text().splitlines()[:3]
+            stored = np.loadtxt(path, delimiter=",", comments="#", skiprows=3)
+            for j, col in enumerate(("time_s", "voltage_V", "current_A", "tip_displacement_m")):
+                err = np.max(np.abs(cols[col] - stored[:, j])) / np.max(np.abs(stored[:, j]))
+                assert err <= BENCH_RECORD_TOL, (case, name, col, err)
             assert json.loads(json.dumps(fresh)) == meta
