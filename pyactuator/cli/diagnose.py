@@ -59,7 +59,8 @@ def register(sub) -> None:
 
 
 class _Progress:
-    """One line on stderr per stage (baseline, each candidate), with the evaluations so far."""
+    """One line on stderr per stage (baseline, each candidate as it ends with its own
+    evaluations and time), with the evaluations and time of the whole diagnosis so far."""
 
     def __init__(self, stream=None):
         self.stream = stream if stream is not None else sys.stderr
@@ -70,7 +71,8 @@ class _Progress:
         if stage == "baseline":
             msg = f"baseline fit ({', '.join(info.get('free', []))})"
         elif stage == "candidate":
-            msg = (f"step {info['step']}: candidate {info['index']}/{info['total']} {info['effect']}")
+            msg = (f"step {info['step']}: candidate {info['index']}/{info['total']} {info['effect']} done "
+                   f"({info['candidate_nfev']} evaluations, {info['candidate_s']:.1f} s); total")
         elif stage == "done":
             msg = "done"
         else:

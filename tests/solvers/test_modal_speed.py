@@ -192,12 +192,15 @@ def peak_errors(a: dict, b: dict, names=NAMES) -> dict:
     return {n: float(np.max(np.abs(np.asarray(a[n]) - np.asarray(b[n]))) / np.max(np.abs(b[n]))) for n in names}
 
 
-@pytest.mark.parametrize("effects", EFFECTS, ids=lambda e: "+".join(e) or "none")
-@pytest.mark.parametrize("cells", [1, 3, 10, 40])
-@pytest.mark.parametrize("grid", ["uniform", "jittered", "mixed"])
+#: (grid, cells, effects) compared: every combination, except N = 40 on non-uniform grids,
+#: where the first two effect sets suffice.
+RECURSION_CASES = [(grid, cells, effects) for grid in ("uniform", "jittered", "mixed") for cells in (1, 3, 10, 40)
+                   for effects in EFFECTS if not (cells == 40 and grid != "uniform" and effects not in EFFECTS[:2])]
+
+
+@pytest.mark.parametrize("grid, cells, effects", RECURSION_CASES,
+                         ids=[f"{g}-{c}-{'+'.join(e) or 'none'}" for g, c, e in RECURSION_CASES])
 def test_response_equals_previous_recursion(paper_sheet, effects, cells, grid):
-    if cells == 40 and grid != "uniform" and effects not in EFFECTS[:2]:
-        pytest.skip("N = 40 on non-uniform grids: two effect sets suffice")
     solver = NativeSolver(ActuatorModel(paper_sheet, list(effects)).discretise(cells))
     wave, t = square_drive(), grid_of(grid)
     out = solver.response(wave, t, NAMES)

@@ -20,6 +20,7 @@ import numpy as np
 
 from pyactuator.errors import FitError, ParameterError, SimulationError
 from pyactuator.inference.compare import _as_list, _as_model
+from pyactuator.inference.diagnose.candidate_start import BaseProfile, best_start
 from pyactuator.inference.diagnose.features import residual_features
 from pyactuator.inference.diagnose.instrument_candidates import (
     DRIFT_CANDIDATE,
@@ -35,6 +36,7 @@ from pyactuator.inference.diagnose.thresholds import (
     _C,
     _R,
     BUDGET_CONTINUATIONS,
+    CONTINUE_MIN_BIC_GAIN,
     DEFAULT_MAX_NFEV,
     DEFAULT_STEP_CAP,
     DELTA_BIC_THRESHOLD,
@@ -110,19 +112,22 @@ class DiagnosisEngine:
         """Fit ``free`` (and the instrument nuisances) of ``model``; delays start at the baseline's.
 
         Without a hard budget, a fit that stops at its evaluation budget while its BIC still
-        falls goes on from where it stopped, up to :data:`BUDGET_CONTINUATIONS` times; the
+        falls goes on from where it stopped, up to :data:`BUDGET_CONTINUATIONS` times and while
+        the budget before lowered the BIC by :data:`CONTINUE_MIN_BIC_GAIN` or more; the
         number of continuations is ``res.continued`` (``res.status`` stays "max_nfev" when
         the last one hit the budget too)."""
         inst = dataclasses.replace(self.instrument, start_delays=self.delays)
         res = _not_interrupted(fit_model(self.meas, model, free, instrument=inst, **self._options(model, label)))
         self.nfev += res.nfev
-        continued = 0
-        while res.status == "max_nfev" and not self.hard_budget and continued < BUDGET_CONTINUATIONS:
+        continued, gain = 0, math.inf         # the first budget's gain is not known: it goes on
+        while (res.status == "max_nfev" and not self.hard_budget and continued < BUDGET_CONTINUATIONS
+               and gain >= CONTINUE_MIN_BIC_GAIN):
             more = _not_interrupted(fit_model(self.meas, res.model, free, instrument=inst,
                                               **self._options(res.model, f"{label} (continued)")))
             self.nfev += more.nfev
             continued += 1
-            if not more.bic < res.bic:
+            gain = res.bic - more.bic
+            if not gain > 0:
                 break
             res = more
         res.continued = continued
@@ -307,7 +312,7 @@ def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, nfev: int, t0
                            contribution, share, bool(budget), reason)
 
 
-def _candidate(engine, name, base_fit, base_model, free, base_r, dt) -> CandidateResult:
+def _candidate(engine, name, base_fit, base_model, free, base_r, dt, profile=None) -> CandidateResult:
     from pyactuator.model.effects import get_effect
 
     eff = get_effect(name)
@@ -317,7 +322,7 @@ def _candidate(engine, name, base_fit, base_model, free, base_r, dt) -> Candidat
         visible, on, note, peak = _screen(engine, plain, base_r, eff)
         if not visible:
             return _invisible(name, eff, base_fit, on, note, peak, engine.nfev - nfev0, t0)
-        model_c = ActuatorModel(base_fit.params, base_model.effects + (eff,), base_model.coupling)
+        model_c, _ = best_start(engine, plain.with_effects(eff), eff, on, profile)
         res = engine.fit(model_c, free + _effect_free(eff), label=name)
     except _FIT_ERRORS as exc:
         return CandidateResult(name, {}, {}, {}, math.nan, math.nan, False, False, "error",
@@ -353,16 +358,17 @@ def _job(engine, name: str, args):
     return _candidate(engine, name, *args)
 
 
-def _candidate_in_process(name: str) -> tuple[Any, int]:
-    """One job (:func:`_job`) in a forked worker, and the model evaluations it took
+def _candidate_in_process(name: str) -> tuple[Any, int, float]:
+    """One job (:func:`_job`) in a forked worker, the model evaluations and seconds it took
     (progress goes through the parent)."""
     from pyactuator.solvers.threads import single_blas_thread
 
     engine, args = _JOB
     engine.progress = None
-    nfev0 = engine.nfev
+    t0, nfev0 = time.perf_counter(), engine.nfev
     with single_blas_thread():            # the processes share the cores: no BLAS threads on top
-        return _job(engine, name, args), engine.nfev - nfev0
+        result = _job(engine, name, args)
+    return result, engine.nfev - nfev0, time.perf_counter() - t0
 
 
 def candidate_workers(workers: int | str, count: int) -> int:
@@ -390,24 +396,37 @@ def _expected_cost(name: str) -> int:
     return 0 if not get_effect(name).has_linear_dynamics else 1
 
 
-def _run_jobs(engine: DiagnosisEngine, args: tuple, jobs: list[str]) -> dict:
+def _run_jobs(engine: DiagnosisEngine, args: tuple, jobs: list[str],
+              on_done: Callable[[str, int, float], None] | None = None) -> dict:
     """{job: :func:`_job` result}, in ``engine.workers`` forked processes when that pays
-    (:func:`candidate_workers`).  The results do not depend on where they ran."""
+    (:func:`candidate_workers`).  The results do not depend on where they ran.  ``on_done(job,
+    evaluations, seconds)`` is called in the parent as each job ends (the job's own counts)."""
     global _JOB
     workers = candidate_workers(engine.workers, len(jobs))
+    done = {}
     if workers <= 1:
-        return {name: _job(engine, name, args) for name in jobs}
-    from concurrent.futures import ProcessPoolExecutor
+        for name in jobs:
+            t0, nfev0 = time.perf_counter(), engine.nfev
+            done[name] = _job(engine, name, args)
+            if on_done is not None:
+                on_done(name, engine.nfev - nfev0, time.perf_counter() - t0)
+        return done
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     _JOB = (engine, args)
     try:
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-            order = sorted(jobs, key=_expected_cost)
-            done = dict(zip(order, pool.map(_candidate_in_process, order)))
+            futures = {pool.submit(_candidate_in_process, name): name for name in sorted(jobs, key=_expected_cost)}
+            for future in as_completed(futures):
+                name = futures[future]
+                result, nfev, seconds = future.result()
+                engine.nfev += nfev
+                done[name] = result
+                if on_done is not None:
+                    on_done(name, nfev, seconds)
     finally:
         _JOB = None
-    engine.nfev += sum(n for _, n in done.values())
-    return {k: r for k, (r, _) in done.items()}
+    return {name: done[name] for name in jobs}
 
 
 def _run_candidates(engine: DiagnosisEngine, base_fit, base_model: ActuatorModel, free: list[str],
@@ -417,9 +436,18 @@ def _run_candidates(engine: DiagnosisEngine, base_fit, base_model: ActuatorModel
     instrument offers by name)."""
     base_r = whitened_vector(base_fit)
     dt = min(m.sample_step_s for m in engine.meas)
-    for i, name in enumerate(names):
-        engine.report(stage="candidate", effect=name, index=i + 1, total=len(names), step=step)
-    done = _run_jobs(engine, (base_fit, base_model, free, base_r, dt), list(names) + list(INSTRUMENT_OFFERS))
+    profile = BaseProfile(engine, base_fit, ActuatorModel(base_fit.params, base_model.effects, base_model.coupling),
+                          free, whitened_vector)
+    finished = []
+
+    def report(name: str, nfev: int, seconds: float) -> None:
+        if name in names:
+            finished.append(name)
+            engine.report(stage="candidate", effect=name, index=len(finished), total=len(names), step=step,
+                          candidate_nfev=nfev, candidate_s=seconds)
+
+    done = _run_jobs(engine, (base_fit, base_model, free, base_r, dt, profile), list(names) + list(INSTRUMENT_OFFERS),
+                     report)
     offers = {k: done[k] for k in INSTRUMENT_OFFERS if done[k] is not None}
     out = [done[n] for n in names] + [o[2] for o in offers.values()]
     out.sort(key=_by_evidence)
@@ -605,9 +633,10 @@ def diagnose(measurements, model, effects: str | Sequence[str] = "all", cells: i
     steps : at most this many effects are added stepwise (>= 1; default
         :data:`~.thresholds.DEFAULT_STEP_CAP`): the path goes on while a candidate is taken
         (:mod:`~.selection`); ``steps=1`` is a single step.
-    progress : called with a dict at each stage (``stage`` "baseline", "candidate" with
-        ``effect``, ``index``, ``total``, ``step``; "fit" with ``label`` and ``fit_nfev``;
-        "done"), plus ``nfev`` and ``elapsed_s``.
+    progress : called with a dict at each stage (``stage`` "baseline"; "candidate" as each
+        candidate ends, with ``effect``, ``index`` (order of ending), ``total``, ``step``,
+        and its own ``candidate_nfev`` and ``candidate_s``; "fit" with ``label`` and
+        ``fit_nfev``; "done"), plus the diagnosis's ``nfev`` and ``elapsed_s`` so far.
     layout : ladder layout.
     channels : channels to use (default every one present).
     max_nfev : model-evaluation budget of each linear fit (a fifth of it, at least 20, for a

@@ -19,6 +19,10 @@ DEFAULT_STEP_CAP = 3
 DEFAULT_MAX_NFEV = 300
 #: Continuations of a fit that hit that default budget while its BIC still fell.
 BUDGET_CONTINUATIONS = 3
+#: A continuation follows only when the budget before it lowered the BIC by at least this
+#: much: a tenth of the decision threshold, so three more budgets at that pace could not
+#: change a decision by more than a third of it.
+CONTINUE_MIN_BIC_GAIN = 1.0
 #: Largest relative standard uncertainty of an identifiable effect parameter.
 MAX_RELATIVE_UNCERTAINTY = 0.5
 #: A residual feature is reported when its statistic exceeds this many standard errors.
