@@ -3,7 +3,8 @@
 An effect's default parameters (its example values) can sit far from what a record holds:
 a strain lag of 0.5 s where the data want none moves chi^2 from 1.03e4 to 1.45e5, and the
 optimiser then spends most of its evaluations walking back.  Before the fit of an effect
-with at most :data:`MAX_SWEPT_PARAMETERS` parameters, each effect parameter in turn
+with at most :data:`MAX_SWEPT_PARAMETERS` parameters on a model with linear dynamics,
+each effect parameter in turn
 (coordinate sweep, the others at the best values found so far) is tried
 at its current value times :data:`LOG_SCALE_FACTORS` (log-scale parameters) or
 :data:`LINEAR_SCALE_FACTORS` (signed ones), clipped inside the bounds, with the base
@@ -46,11 +47,16 @@ def _inside(spec, value: float) -> float:
     return min(max(value, spec.lower + margin), spec.upper - margin)
 
 
-def _trial_values(spec, current: float) -> list[float]:
+def _trial_values(spec, current: float, sample_interval_s: float = 0.0) -> list[float]:
+    """The sweep's values of one parameter; a time constant (``*_time_s``) is not tried
+    below the sampling interval (the data cannot resolve it, and a stiff non-linear model
+    then leaves the whole-record integration for step-by-step Radau)."""
     factors = LOG_SCALE_FACTORS if spec.log_scale else LINEAR_SCALE_FACTORS
     out = []
     for f in factors:
         v = _inside(spec, current * f)
+        if spec.name.endswith("_time_s") and v < sample_interval_s:
+            continue
         if v != current and v not in out:
             out.append(v)
     return out
@@ -62,6 +68,10 @@ def _trial_values(spec, current: float) -> list[float]:
 #: third to a half of the truth, residual still explained) on 6 of the bench corpus's 50
 #: records with ion diffusion or a drifting resistance, against none from its default.
 MAX_SWEPT_PARAMETERS = 1
+#: A candidate on a model with non-linear state equations starts at its current values too:
+#: on one resistance-drift record of the bench corpus, swept starts on a non-linear base
+#: took the diagnosis from 14 s to 150-180 s (starts where the whole-record integration is
+#: slow); not yet understood.
 #: Relative step of the base parameters for the profile's Jacobian.
 PROFILE_STEP = 1e-4
 #: Largest relative move of a base parameter by the compensating step of a start.
@@ -131,18 +141,19 @@ def _moved(params, name: str, value: float):
     return params.replace(**{name: value})
 
 
-def best_start(engine, model_on, effect, on, profile: BaseProfile | None = None):
+def best_start(engine, model_on, effect, on, profile: BaseProfile | None = None,
+               sample_interval_s: float = 0.0):
     """(model, fit) of the lowest (profiled, with ``profile``) chi^2 the sweep of the module
     docstring finds, starting from ``model_on`` (the candidate at its current values) and
     its evaluation ``on`` (``engine.at(model_on)``).  Every trial is one counted
     evaluation of ``engine``."""
-    if len(effect.parameters) > MAX_SWEPT_PARAMETERS:
+    if len(effect.parameters) > MAX_SWEPT_PARAMETERS or not (model_on.is_linear and model_on.has_linear_dynamics):
         return model_on, on
     score = profile.chi2 if profile is not None else (lambda fit: 2.0 * fit.cost)
     best_model, best, best_score = model_on, on, score(on)
     for spec in effect.parameters:
         current = effect.values(best_model.params)[spec.name]
-        for value in _trial_values(spec, current):
+        for value in _trial_values(spec, current, sample_interval_s):
             params = best_model.params.with_effect_parameters(effect.name, **{spec.name: value})
             trial_model = best_model.with_params(params)
             try:

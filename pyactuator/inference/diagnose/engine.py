@@ -284,7 +284,7 @@ def _invisible(name, eff, base_fit, on, note, peak, nfev, t0) -> CandidateResult
                            "not visible", [note], nfev, time.perf_counter() - t0, eff.signature, None, peak)
 
 
-def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, nfev: int, t0: float,
+def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, nfev0: int, t0: float,
            sample_interval_s: float) -> CandidateResult:
     """Significance of a fitted candidate (:func:`~.selection.decide`): BIC, fit status,
     identifiability, resolution; the share of the baseline's excess chi^2 it removes is reported."""
@@ -307,6 +307,7 @@ def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, nfev: int, t0
     significant, reason = decide(delta, res.status, ident, artefact, largest)
     status = "not resolvable" if artefact and delta < DELTA_BIC_THRESHOLD else res.status
     notes = [reason] + notes + ([budget] if budget else [])
+    nfev = engine.nfev - nfev0                 # the contribution's evaluation included
     return CandidateResult(name, dict(res.values), dict(res.uncertainties), dict(res.nrmse), float(res.bic), delta,
                            significant, ident, status, notes, nfev, time.perf_counter() - t0, eff.signature, res,
                            contribution, share, bool(budget), reason)
@@ -322,13 +323,13 @@ def _candidate(engine, name, base_fit, base_model, free, base_r, dt, profile=Non
         visible, on, note, peak = _screen(engine, plain, base_r, eff)
         if not visible:
             return _invisible(name, eff, base_fit, on, note, peak, engine.nfev - nfev0, t0)
-        model_c, _ = best_start(engine, plain.with_effects(eff), eff, on, profile)
+        model_c, _ = best_start(engine, plain.with_effects(eff), eff, on, profile, dt)
         res = engine.fit(model_c, free + _effect_free(eff), label=name)
     except _FIT_ERRORS as exc:
         return CandidateResult(name, {}, {}, {}, math.nan, math.nan, False, False, "error",
                                [f"{type(exc).__name__}: {exc}"], engine.nfev - nfev0, time.perf_counter() - t0,
                                eff.signature, None)
-    return _judge(engine, name, eff, res, base_fit, engine.nfev - nfev0, t0, dt)
+    return _judge(engine, name, eff, res, base_fit, nfev0, t0, dt)
 
 
 #: What a forked candidate process needs (set in the parent right before the pool forks).

@@ -36,9 +36,18 @@ def test_parallel_candidates_equal_serial():
     assert candidate_workers(2, 3) == 2
     m = make_measurement(PAPER, "strain_lag", seed=5, duration_s=8.0, sample_rate_Hz=25.0)
     effects = "leakage,strain_lag,contact_resistance"
-    serial = diagnose(m, ActuatorModel(PAPER), effects=effects, steps=2, workers=1)
-    parallel = diagnose(m, ActuatorModel(PAPER), effects=effects, steps=2, workers=2)
+    seen = {1: [], 2: []}
+    serial = diagnose(m, ActuatorModel(PAPER), effects=effects, steps=2, workers=1, progress=seen[1].append)
+    parallel = diagnose(m, ActuatorModel(PAPER), effects=effects, steps=2, workers=2, progress=seen[2].append)
     assert parallel.nfev == serial.nfev
+    for workers, infos in seen.items():      # one line per candidate as it ends, with its own counts
+        ends = [i for i in infos if i["stage"] == "candidate"]
+        assert sorted(i["effect"] for i in ends if i["step"] == 1) == sorted(effects.split(","))
+        assert [i["index"] for i in ends if i["step"] == 1] == [1, 2, 3]
+        first = {i["effect"]: i["candidate_nfev"] for i in ends if i["step"] == 1}
+        assert first == {c.effect: c.nfev for c in serial.steps[0].candidates if c.effect in first}, workers
+        totals = [i["nfev"] for i in ends]
+        assert totals == sorted(totals) and len(set(totals)) == len(totals), workers
     assert parallel.added_effects == serial.added_effects
     assert parallel.chosen.values == serial.chosen.values
     for a, b in zip(serial.candidates, parallel.candidates):
