@@ -2,9 +2,9 @@
 
 An effect's default parameters (its example values) can sit far from what a record holds:
 a strain lag of 0.5 s where the data want none moves chi^2 from 1.03e4 to 1.45e5, and the
-optimiser then spends most of its evaluations walking back.  Before the fit of an effect
-with at most :data:`MAX_SWEPT_PARAMETERS` parameters on a model with linear dynamics,
-each effect parameter in turn
+optimiser then spends most of its evaluations walking back.  Before the fit of a
+candidate on a model with linear dynamics (of a larger effect: only toward less of it,
+:func:`_swept`), each effect parameter in turn
 (coordinate sweep, the others at the best values found so far) is tried
 at its current value times :data:`LOG_SCALE_FACTORS` (log-scale parameters) or
 :data:`LINEAR_SCALE_FACTORS` (signed ones), clipped inside the bounds, with the base
@@ -47,11 +47,22 @@ def _inside(spec, value: float) -> float:
     return min(max(value, spec.lower + margin), spec.upper - margin)
 
 
-def _trial_values(spec, current: float, sample_interval_s: float = 0.0) -> list[float]:
-    """The sweep's values of one parameter; a time constant (``*_time_s``) is not tried
-    below the sampling interval (the data cannot resolve it, and a stiff non-linear model
-    then leaves the whole-record integration for step-by-step Radau)."""
-    factors = LOG_SCALE_FACTORS if spec.log_scale else LINEAR_SCALE_FACTORS
+def _swept(effect) -> list[tuple]:
+    """(parameter, factors) the sweep tries: every parameter of a one-parameter effect with
+    the full factors; of a larger effect only its ``size_parameter``, with
+    :data:`SHRINK_FACTORS` (less of the effect: its other basins are not entered); none
+    when it declares no size."""
+    if len(effect.parameters) <= MAX_SWEPT_PARAMETERS:
+        return [(spec, LOG_SCALE_FACTORS if spec.log_scale else LINEAR_SCALE_FACTORS) for spec in effect.parameters]
+    return [(spec, SHRINK_FACTORS) for spec in effect.parameters if spec.name == effect.size_parameter]
+
+
+def _trial_values(spec, current: float, sample_interval_s: float = 0.0, factors=None) -> list[float]:
+    """The sweep's values of one parameter (``factors`` of ``current``; default by its
+    scale); a time constant (``*_time_s``) is not tried below the sampling interval (the
+    data cannot resolve it)."""
+    if factors is None:
+        factors = LOG_SCALE_FACTORS if spec.log_scale else LINEAR_SCALE_FACTORS
     out = []
     for f in factors:
         v = _inside(spec, current * f)
@@ -62,12 +73,15 @@ def _trial_values(spec, current: float, sample_interval_s: float = 0.0) -> list[
     return out
 
 
-#: Effects with more parameters start at their current values: a two-parameter effect
-#: (ion diffusion: a capacitance and a time) has basins in which the base R and C trade
-#: roles with its own; swept starts led its fits into the wrong one (R 5-13 times, C a
-#: third to a half of the truth, residual still explained) on 6 of the bench corpus's 50
-#: records with ion diffusion or a drifting resistance, against none from its default.
+#: Effects with more parameters are swept only toward less of the effect (their
+#: ``size_parameter`` times :data:`SHRINK_FACTORS`): a two-parameter effect (ion diffusion:
+#: a capacitance and a time) has basins in which the base R and C trade roles with its own;
+#: full sweeps of both parameters led its fits into the wrong one (R 5-13 times, C a third
+#: to a half of the truth, residual still explained) on 6 of the bench corpus's 50 records
+#: with ion diffusion or a drifting resistance, against none from its default.
 MAX_SWEPT_PARAMETERS = 1
+#: Multipliers of a larger effect's size parameter tried (less of the effect only).
+SHRINK_FACTORS = (1e-3, 1e-2, 1e-1)
 #: A candidate on a model with non-linear state equations starts at its current values too:
 #: on one resistance-drift record of the bench corpus, swept starts on a non-linear base
 #: took the diagnosis from 14 s to 150-180 s (starts where the whole-record integration is
@@ -147,13 +161,14 @@ def best_start(engine, model_on, effect, on, profile: BaseProfile | None = None,
     docstring finds, starting from ``model_on`` (the candidate at its current values) and
     its evaluation ``on`` (``engine.at(model_on)``).  Every trial is one counted
     evaluation of ``engine``."""
-    if len(effect.parameters) > MAX_SWEPT_PARAMETERS or not (model_on.is_linear and model_on.has_linear_dynamics):
+    if not (model_on.is_linear and model_on.has_linear_dynamics):
         return model_on, on
+    swept = _swept(effect)
     score = profile.chi2 if profile is not None else (lambda fit: 2.0 * fit.cost)
     best_model, best, best_score = model_on, on, score(on)
-    for spec in effect.parameters:
+    for spec, factors in swept:
         current = effect.values(best_model.params)[spec.name]
-        for value in _trial_values(spec, current, sample_interval_s):
+        for value in _trial_values(spec, current, sample_interval_s, factors):
             params = best_model.params.with_effect_parameters(effect.name, **{spec.name: value})
             trial_model = best_model.with_params(params)
             try:

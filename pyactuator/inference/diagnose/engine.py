@@ -45,6 +45,7 @@ from pyactuator.inference.diagnose.thresholds import (
     MIN_CONTRIBUTION_SIGMA,
     NONLINEAR_DIFF_STEP,
     NONLINEAR_FTOL,
+    REACH_FACTOR,
     SCREEN_MIN_CHI2,
 )
 from pyactuator.inference.diagnose.verdict import residual_verdict, where_structure_is
@@ -94,13 +95,13 @@ class DiagnosisEngine:
             info.setdefault("nfev", self.nfev)
             self.progress(info)
 
-    def _options(self, model: ActuatorModel, label: str) -> dict:
+    def _options(self, model: ActuatorModel, label: str, reach: tuple[float, float] | None = None) -> dict:
         def progress(info):
             self.report(stage="fit", label=label, fit_nfev=info["nfev"], nfev=self.nfev + info["nfev"])
 
         opts = dict(cells=self.cells, layout=self.layout, channels=self.channels, drive_hold=self.drive_hold,
                     noise=self.noise if self.noise is not None else "auto",
-                    progress=progress if self.progress else None)
+                    progress=progress if self.progress else None, reach=reach)
         if not (model.is_linear and model.has_linear_dynamics):
             opts.update(diff_step=NONLINEAR_DIFF_STEP, ftol=NONLINEAR_FTOL, xtol=NONLINEAR_FTOL,
                         max_nfev=max(20, self.max_nfev // 5), solver_options=FIT_NONLINEAR_OPTIONS)
@@ -108,22 +109,23 @@ class DiagnosisEngine:
             opts.update(ftol=LINEAR_FTOL, xtol=LINEAR_FTOL, max_nfev=self.max_nfev)
         return opts
 
-    def fit(self, model: ActuatorModel, free: list[str], label: str):
+    def fit(self, model: ActuatorModel, free: list[str], label: str, reach: tuple[float, float] | None = None):
         """Fit ``free`` (and the instrument nuisances) of ``model``; delays start at the baseline's.
 
         Without a hard budget, a fit that stops at its evaluation budget while its BIC still
         falls goes on from where it stopped, up to :data:`BUDGET_CONTINUATIONS` times and while
         the budget before lowered the BIC by :data:`CONTINUE_MIN_BIC_GAIN` or more; the
         number of continuations is ``res.continued`` (``res.status`` stays "max_nfev" when
-        the last one hit the budget too)."""
+        the last one hit the budget too).  ``reach``: :func:`~pyactuator.inference.fit.fit_model`'s."""
         inst = dataclasses.replace(self.instrument, start_delays=self.delays)
-        res = _not_interrupted(fit_model(self.meas, model, free, instrument=inst, **self._options(model, label)))
+        res = _not_interrupted(fit_model(self.meas, model, free, instrument=inst,
+                                         **self._options(model, label, reach)))
         self.nfev += res.nfev
         continued, gain = 0, math.inf         # the first budget's gain is not known: it goes on
         while (res.status == "max_nfev" and not self.hard_budget and continued < BUDGET_CONTINUATIONS
                and gain >= CONTINUE_MIN_BIC_GAIN):
             more = _not_interrupted(fit_model(self.meas, res.model, free, instrument=inst,
-                                              **self._options(res.model, f"{label} (continued)")))
+                                              **self._options(res.model, f"{label} (continued)", reach)))
             self.nfev += more.nfev
             continued += 1
             gain = res.bic - more.bic
@@ -306,11 +308,18 @@ def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, nfev0: int, t
     largest = max((v for v in shift.values() if math.isfinite(v)), default=math.nan)
     significant, reason = decide(delta, res.status, ident, artefact, largest)
     status = "not resolvable" if artefact and delta < DELTA_BIC_THRESHOLD else res.status
-    notes = [reason] + notes + ([budget] if budget else [])
+    notes = [reason] + notes + ([budget] if budget else []) + ([res.message] if res.status == "out_of_reach" else [])
     nfev = engine.nfev - nfev0                 # the contribution's evaluation included
     return CandidateResult(name, dict(res.values), dict(res.uncertainties), dict(res.nrmse), float(res.bic), delta,
                            significant, ident, status, notes, nfev, time.perf_counter() - t0, eff.signature, res,
                            contribution, share, bool(budget), reason)
+
+
+def _reach(base_fit, eff) -> tuple[float, float]:
+    """(chi^2 at which the candidate's delta BIC is 0, :data:`REACH_FACTOR`): the goal of its
+    fit (the noise models are fixed, so delta BIC = delta chi^2 + (extra parameters) ln n)."""
+    goal = 2.0 * base_fit.cost - len(eff.parameters) * math.log(base_fit.n_residuals)
+    return goal, REACH_FACTOR
 
 
 def _candidate(engine, name, base_fit, base_model, free, base_r, dt, profile=None) -> CandidateResult:
@@ -324,7 +333,7 @@ def _candidate(engine, name, base_fit, base_model, free, base_r, dt, profile=Non
         if not visible:
             return _invisible(name, eff, base_fit, on, note, peak, engine.nfev - nfev0, t0)
         model_c, _ = best_start(engine, plain.with_effects(eff), eff, on, profile, dt)
-        res = engine.fit(model_c, free + _effect_free(eff), label=name)
+        res = engine.fit(model_c, free + _effect_free(eff), label=name, reach=_reach(base_fit, eff))
     except _FIT_ERRORS as exc:
         return CandidateResult(name, {}, {}, {}, math.nan, math.nan, False, False, "error",
                                [f"{type(exc).__name__}: {exc}"], engine.nfev - nfev0, time.perf_counter() - t0,

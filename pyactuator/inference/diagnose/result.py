@@ -33,7 +33,8 @@ def _jsonable(obj):
 class CandidateResult:
     """One candidate effect on top of the baseline.
 
-    ``status``: the fit's status ("converged", "max_nfev", "failed", "interrupted"),
+    ``status``: the fit's status ("converged", "max_nfev", "out_of_reach": stopped where
+    its delta BIC could not reach 0, "failed", "interrupted"),
     "not visible" (screened out: the data do not depend on it), "not resolvable" (its time
     constant is below the sampling interval: sensor or timing, not physics), or "error"
     (the model could not be evaluated; ``notes`` says why).

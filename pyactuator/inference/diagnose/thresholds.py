@@ -19,6 +19,11 @@ DEFAULT_STEP_CAP = 3
 DEFAULT_MAX_NFEV = 300
 #: Continuations of a fit that hit that default budget while its BIC still fell.
 BUDGET_CONTINUATIONS = 3
+#: A candidate's fit stops ("out_of_reach") when at two Jacobians in a row its chi^2 minus
+#: this many times the reduction a full Gauss-Newton step predicts stays above the chi^2 at
+#: which its delta BIC would be 0 (it could then be neither decisive nor taken for moving
+#: the base parameters).
+REACH_FACTOR = 3.0
 #: A continuation follows only when the budget before it lowered the BIC by at least this
 #: much: a tenth of the decision threshold, so three more budgets at that pace could not
 #: change a decision by more than a third of it.

@@ -72,8 +72,9 @@ How it works (each choice is documented where it is made):
   join the same least-squares problem (:mod:`pyactuator.inference.fit.impedance`); results in
   ``FitResult.impedance`` and ``nrmse["impedance"]`` / ``nrmse["tip_per_volt"]``.
 * Stopping: ``status`` is "converged", "max_nfev" (the budget of model evaluations ran
-  out), "interrupted" (KeyboardInterrupt in the objective or the progress callback:
-  Ctrl-C) or "failed"; the best point found is always returned, never garbage.
+  out), "out_of_reach" (the caller's chi^2 goal, ``reach``, cannot be met), "interrupted"
+  (KeyboardInterrupt in the objective or the progress callback: Ctrl-C) or "failed"; the
+  best point found is always returned, never garbage.
 """
 
 from __future__ import annotations
@@ -288,6 +289,7 @@ def _with_noise(files: list[FileData], noise: list[dict[str, ARNoise]]) -> list[
 
 def _run(problem: FitProblem, x0: np.ndarray, opts: dict, progress, t_start: float):
     run = Optimisation(problem, opts["max_nfev"], opts["diff_step"], progress, t_start)
+    run.reach = opts.get("reach")
     status, message = run.run(x0, opts["ftol"], opts["xtol"])
     return run, status, message
 
@@ -302,7 +304,8 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
               xtol: float = 1e-10, solver_options: Mapping[str, Any] | None = None,
               noise: str | Sequence[Mapping[str, ARNoise]] = "auto", drive_hold: str | None = None,
               instrument: Instrument | None = None,
-              impedance_noise: float | Mapping[str, float] | None = None) -> FitResult:
+              impedance_noise: float | Mapping[str, float] | None = None,
+              reach: tuple[float, float] | None = None) -> FitResult:
     """Fit ``free`` parameters of ``model`` to ``measurements`` jointly (see the module docstring).
 
     Parameters
@@ -329,6 +332,10 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
         Re and Im of point k has eps |data_k|), one number or ``{channel: eps}``; None: estimated
         from a first fit's residual.  ``weights``, ``noise`` and ``drive_hold`` concern the time
         records (in their order).
+    reach : (chi^2 goal, factor), for a caller that only needs to know whether the fit gets
+        below the goal (chi^2 = sum of squared weighted residuals): the fit stops with status
+        "out_of_reach" when at two Jacobians in a row its chi^2 minus ``factor`` times the
+        reduction a full Gauss-Newton step predicts stays above the goal.  None: never.
     """
     t_start = time.perf_counter()
     given = [measurements] if isinstance(measurements, (Measurement, ImpedanceRecord)) else list(measurements)
@@ -354,7 +361,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
     if problem.n_residuals <= problem.size + problem.n_offsets:
         raise FitError(f"{problem.n_residuals} data samples for {problem.size + problem.n_offsets} fitted "
                        "parameters: not enough to fit")
-    opts = dict(max_nfev=max_nfev, diff_step=diff_step, ftol=ftol, xtol=xtol)
+    opts = dict(max_nfev=max_nfev, diff_step=diff_step, ftol=ftol, xtol=xtol, reach=reach)
     run, status, message = _run(problem, problem.start(), opts, progress, t_start)
     if run.best is None:
         raise FitError("the model cannot be evaluated at the start parameters "
@@ -386,6 +393,8 @@ def _check_noise(noise, count: int):
 
 
 def _status_warnings(status: str, message: str, max_nfev: int) -> list[str]:
+    if status == "out_of_reach":
+        return [f"{message}: the best point found is returned, its uncertainties are approximate"]
     if status == "max_nfev":
         return [f"not converged within {max_nfev} model evaluations: the best point found is returned"]
     if status == "interrupted":

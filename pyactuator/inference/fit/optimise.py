@@ -19,11 +19,15 @@ import numpy as np
 
 from pyactuator.inference.fit.problem import Evaluation, FitProblem
 
-__all__ = ["Optimisation", "BudgetSpent"]
+__all__ = ["Optimisation", "BudgetSpent", "OutOfReach"]
 
 
 class BudgetSpent(Exception):
     """Raised inside the objective when the evaluation budget is spent."""
+
+
+class OutOfReach(Exception):
+    """Raised in the Jacobian when the caller's chi^2 goal is out of the fit's reach."""
 
 
 class Optimisation:
@@ -44,6 +48,12 @@ class Optimisation:
         self.last_jacobian: tuple[np.ndarray, np.ndarray] | None = None
         self.invalid_residual = 1e6
         self.lower, self.upper = problem.bounds()
+        #: (chi^2 goal, factor): stop ("out_of_reach") when at two Jacobians in a row the
+        #: current chi^2 minus ``factor`` times the reduction a full Gauss-Newton step
+        #: predicts stays above the goal (None: never).
+        self.reach: tuple[float, float] | None = None
+        self.beyond_reach = 0
+        self.reach_note = ""
 
     # ------------------------------------------------------------------ evaluations
     def evaluate(self, x: np.ndarray, counted: bool = True, base: Evaluation | None = None) -> Evaluation | None:
@@ -92,7 +102,25 @@ class Optimisation:
                 continue
             J[:, i] = self._difference_column(x, i, base)
         self.last_jacobian = (x.copy(), J)
+        if self.reach is not None and self.budget != math.inf:
+            self._check_reach(J, base.residual)
         return J
+
+    def _check_reach(self, J: np.ndarray, r: np.ndarray) -> None:
+        """Raise :class:`OutOfReach` by the rule of ``self.reach`` (unconstrained
+        Gauss-Newton: the least-squares remainder of r on the columns of J)."""
+        goal, factor = self.reach
+        chi2 = float(r @ r)
+        coef = np.linalg.lstsq(J, r, rcond=None)[0] if J.size else np.zeros(0)
+        predicted = chi2 - float(np.sum((r - J @ coef) ** 2))
+        if chi2 - factor * predicted > goal:
+            self.beyond_reach += 1
+        else:
+            self.beyond_reach = 0
+        if self.beyond_reach >= 2:
+            self.reach_note = (f"chi^2 {chi2:.6g}; a full Gauss-Newton step would lower it by {predicted:.3g}, and "
+                               f"{factor:g} times that leaves it above {goal:.6g}")
+            raise OutOfReach()
 
     def _difference_column(self, x: np.ndarray, i: int, base: Evaluation) -> np.ndarray:
         # a drive delay (in sample intervals) moves breakpoints: steps of 1e-3 dt keep them
@@ -125,6 +153,8 @@ class Optimisation:
                                 x_scale=1.0, ftol=ftol, xtol=xtol, gtol=1e-12, max_nfev=self.max_nfev)
         except BudgetSpent:
             return "max_nfev", f"the budget of {self.max_nfev} model evaluations is spent"
+        except OutOfReach:
+            return "out_of_reach", f"stopped: the chi^2 goal is out of reach ({self.reach_note})"
         except KeyboardInterrupt:
             return "interrupted", "interrupted (KeyboardInterrupt): best point so far returned"
         status = "converged" if res.status > 0 else ("max_nfev" if res.status == 0 else "failed")

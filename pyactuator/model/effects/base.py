@@ -71,6 +71,11 @@ class Effect:
     replaces_beam: ClassVar[bool] = False
     #: True for effects that implement :meth:`transform_deflection` (at most one active).
     transforms_deflection: ClassVar[bool] = False
+    #: The parameter that sets how much of the effect there is (the effect vanishes as it goes
+    #: to its lower bound), for effects with more than one parameter; None when there is no
+    #: such parameter.  The diagnosis may start a candidate with less of it
+    #: (:mod:`pyactuator.inference.diagnose.candidate_start`).
+    size_parameter: ClassVar[str | None] = None
     #: Names of effects that cannot be active together with this one (checked in both
     #: directions by :func:`resolve_effects`; names not registered are ignored).
     incompatible_with: ClassVar[tuple[str, ...]] = ()

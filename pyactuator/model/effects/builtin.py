@@ -208,6 +208,7 @@ class IonDiffusion(Effect):
         EffectParameter("diffusion_time_s", 10.0, 1e-2, 1e4,
                         "tau_d = R_d C_d [s], the time constant of the slow tail"),
     )
+    size_parameter = "diffusion_capacitance_F"
     signature = ("a slow tail in the current after the RC decay (a second, longer time constant) "
                  "and a displacement that keeps creeping within each half period")
 
