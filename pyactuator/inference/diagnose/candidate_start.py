@@ -13,8 +13,9 @@ its chi^2 *after* the base parameters' linear compensation (:class:`BaseProfile`
 whitened residual's part outside the span of the base parameters' whitened Jacobian at
 the previous fit; a series sheet resistance is paid back by a lower R, which a raw chi^2
 at the old R would not see).  The fit starts from the point of lowest profiled chi^2, with
-the base parameters moved by that compensating step when this lowers the raw chi^2.
-The effect's current value is one of the points; the sweep costs ``len(factors)``
+the base parameters moved by that compensating step when this lowers the raw chi^2;
+and only when its raw chi^2 is below that of the effect's current value (else the fit
+starts there, as it would without the sweep).  The sweep costs ``len(factors)``
 evaluations per parameter, the profile one per base parameter and step.
 """
 
@@ -179,7 +180,9 @@ def best_start(engine, model_on, effect, on, profile: BaseProfile | None = None,
             if trial_score < best_score:
                 best_model, best, best_score = trial_model, trial, trial_score
     if profile is not None and best is not on:
-        return _compensated_start(engine, profile, best_model, best)
+        best_model, best = _compensated_start(engine, profile, best_model, best)
+    if best.cost > on.cost:                   # the profile's promise not kept: the start as it was
+        return model_on, on
     return best_model, best
 
 

@@ -46,6 +46,7 @@ from pyactuator.inference.diagnose.thresholds import (
     NONLINEAR_DIFF_STEP,
     NONLINEAR_FTOL,
     REACH_FACTOR,
+    REACH_WINDOW,
     SCREEN_MIN_CHI2,
 )
 from pyactuator.inference.diagnose.verdict import residual_verdict, where_structure_is
@@ -315,11 +316,12 @@ def _judge(engine: DiagnosisEngine, name: str, eff, res, base_fit, nfev0: int, t
                            contribution, share, bool(budget), reason)
 
 
-def _reach(base_fit, eff) -> tuple[float, float]:
-    """(chi^2 at which the candidate's delta BIC is 0, :data:`REACH_FACTOR`): the goal of its
-    fit (the noise models are fixed, so delta BIC = delta chi^2 + (extra parameters) ln n)."""
+def _reach(base_fit, eff) -> tuple[float, float, float]:
+    """(chi^2 at which the candidate's delta BIC is 0, :data:`REACH_FACTOR`,
+    :data:`REACH_WINDOW`): the goal of its fit (the noise models are fixed, so
+    delta BIC = delta chi^2 + (extra parameters) ln n)."""
     goal = 2.0 * base_fit.cost - len(eff.parameters) * math.log(base_fit.n_residuals)
-    return goal, REACH_FACTOR
+    return goal, REACH_FACTOR, REACH_WINDOW
 
 
 def _candidate(engine, name, base_fit, base_model, free, base_r, dt, profile=None) -> CandidateResult:

@@ -11,7 +11,9 @@ the evidence is their difference.  The rule:
   fail, its parameters are determined (none at a bound, relative uncertainty below
   :data:`~.thresholds.MAX_RELATIVE_UNCERTAINTY`) and its time constants are resolvable at
   the sampling rate.  A fit that stopped at its evaluation budget counts with the BIC it
-  reached (the optimum can only be lower): the result says the budget was hit.
+  reached (the optimum can only be lower): the result says the budget was hit.  A fit that
+  stopped because a delta BIC of 0 was out of its reach (status "out_of_reach",
+  :data:`~.thresholds.REACH_FACTOR`) counts the same way and says so.
 * Nothing else vetoes decisive evidence: neither a residual that already passes the
   whiteness tests (they are weaker than a likelihood ratio) nor the share of the excess
   chi^2 the candidate removes (reported, ``structure_share``, not a condition).

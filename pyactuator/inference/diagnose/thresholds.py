@@ -24,6 +24,9 @@ BUDGET_CONTINUATIONS = 3
 #: which its delta BIC would be 0 (it could then be neither decisive nor taken for moving
 #: the base parameters).
 REACH_FACTOR = 3.0
+#: ... and only while its chi^2 is at most this far above that chi^2 (farther, the fit is
+#: still finding its way from its start and the linear prediction is not trusted).
+REACH_WINDOW = 50.0
 #: A continuation follows only when the budget before it lowered the BIC by at least this
 #: much: a tenth of the decision threshold, so three more budgets at that pace could not
 #: change a decision by more than a third of it.

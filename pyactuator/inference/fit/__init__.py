@@ -305,7 +305,7 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
               noise: str | Sequence[Mapping[str, ARNoise]] = "auto", drive_hold: str | None = None,
               instrument: Instrument | None = None,
               impedance_noise: float | Mapping[str, float] | None = None,
-              reach: tuple[float, float] | None = None) -> FitResult:
+              reach: tuple[float, float, float] | None = None) -> FitResult:
     """Fit ``free`` parameters of ``model`` to ``measurements`` jointly (see the module docstring).
 
     Parameters
@@ -332,10 +332,11 @@ def fit_model(measurements: Measurement | Sequence[Measurement], model: Actuator
         Re and Im of point k has eps |data_k|), one number or ``{channel: eps}``; None: estimated
         from a first fit's residual.  ``weights``, ``noise`` and ``drive_hold`` concern the time
         records (in their order).
-    reach : (chi^2 goal, factor), for a caller that only needs to know whether the fit gets
-        below the goal (chi^2 = sum of squared weighted residuals): the fit stops with status
-        "out_of_reach" when at two Jacobians in a row its chi^2 minus ``factor`` times the
-        reduction a full Gauss-Newton step predicts stays above the goal.  None: never.
+    reach : (chi^2 goal, factor, window), for a caller that only needs to know whether the
+        fit gets below the goal (chi^2 = sum of squared weighted residuals): the fit stops
+        with status "out_of_reach" when at two Jacobians in a row its chi^2 is at most
+        ``window`` above the goal and, minus ``factor`` times the reduction a full
+        Gauss-Newton step predicts, still above it.  None: never.
     """
     t_start = time.perf_counter()
     given = [measurements] if isinstance(measurements, (Measurement, ImpedanceRecord)) else list(measurements)

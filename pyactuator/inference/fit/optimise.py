@@ -48,10 +48,11 @@ class Optimisation:
         self.last_jacobian: tuple[np.ndarray, np.ndarray] | None = None
         self.invalid_residual = 1e6
         self.lower, self.upper = problem.bounds()
-        #: (chi^2 goal, factor): stop ("out_of_reach") when at two Jacobians in a row the
-        #: current chi^2 minus ``factor`` times the reduction a full Gauss-Newton step
-        #: predicts stays above the goal (None: never).
-        self.reach: tuple[float, float] | None = None
+        #: (chi^2 goal, factor, window): stop ("out_of_reach") when at two Jacobians in a row
+        #: the current chi^2 is at most ``window`` above the goal and, minus ``factor`` times
+        #: the reduction a full Gauss-Newton step predicts, still above it (None: never).
+        #: Farther above the goal the linear prediction is not trusted.
+        self.reach: tuple[float, float, float] | None = None
         self.beyond_reach = 0
         self.reach_note = ""
 
@@ -109,11 +110,11 @@ class Optimisation:
     def _check_reach(self, J: np.ndarray, r: np.ndarray) -> None:
         """Raise :class:`OutOfReach` by the rule of ``self.reach`` (unconstrained
         Gauss-Newton: the least-squares remainder of r on the columns of J)."""
-        goal, factor = self.reach
+        goal, factor, window = self.reach
         chi2 = float(r @ r)
         coef = np.linalg.lstsq(J, r, rcond=None)[0] if J.size else np.zeros(0)
         predicted = chi2 - float(np.sum((r - J @ coef) ** 2))
-        if chi2 - factor * predicted > goal:
+        if goal < chi2 - factor * predicted and chi2 - goal <= window:
             self.beyond_reach += 1
         else:
             self.beyond_reach = 0

@@ -1,11 +1,14 @@
-"""Where a candidate's fit starts (inference/diagnose/candidate_start.py) and when a fit
-that hit its budget goes on (DiagnosisEngine.fit).
+"""Where a candidate's fit starts (inference/diagnose/candidate_start.py), when a fit
+that hit its budget goes on (DiagnosisEngine.fit) and when a fit is out of reach
+(Optimisation._check_reach).
 
 The engine is replaced by small stand-ins whose chi^2 is a known function of the
 parameters, so the tests check the rules themselves: the sweep returns the lowest score
-it saw, never a point worse than the effect's own start, stays inside the bounds, leaves
-two-parameter effects alone; the profile removes exactly what a linear change of the base
-parameters can absorb; a continuation follows only while the BIC still fell by >= 1.
+it saw, never a point worse than the effect's own start, stays inside the bounds, moves a
+two-parameter effect only toward less of it and nothing on a non-linear model; the profile
+removes exactly what a linear change of the base parameters can absorb; a continuation
+follows only while the BIC still fell by >= 1; the out-of-reach stop needs two Jacobians
+in a row beyond the goal.
 """
 
 from __future__ import annotations
@@ -61,6 +64,16 @@ def test_sweep_keeps_the_start_when_nothing_is_better():
     assert model is model_on and fit is on
 
 
+def test_sweep_never_starts_above_the_raw_chi2_of_the_start():
+    """A profile that promises the raw-worst point: the promise is checked on the raw chi^2."""
+    eff = get_effect("strain_lag")
+    model_on = ActuatorModel(preset("paper-9375x2000x200"), (eff,))
+    eng = _Engine(lambda m: 1e4 + (math.log(_lag(m)) - math.log(0.5)) ** 2)
+    liar = types.SimpleNamespace(chi2=lambda fit: -fit.cost, compensated=lambda fit, params: None)
+    on = eng.at(model_on)
+    assert best_start(eng, model_on, eff, on, liar) == (model_on, on)
+
+
 def test_trial_values_inside_the_bounds_and_new():
     for name in ("strain_lag", "leakage", "surface_resistance", "nonlinear_capacitance"):
         (spec,) = get_effect(name).parameters
@@ -70,11 +83,28 @@ def test_trial_values_inside_the_bounds_and_new():
             assert all(spec.lower < v < spec.upper for v in values), (name, current, values)
 
 
-def test_two_parameter_effects_start_at_their_values():
+def test_two_parameter_effects_swept_toward_less_of_them():
+    """ion_diffusion: only its size parameter, only smaller (its other basins are not entered)."""
     eff = get_effect("ion_diffusion")
     assert len(eff.parameters) > candidate_start.MAX_SWEPT_PARAMETERS
+    assert eff.size_parameter == "diffusion_capacitance_F"
     model_on = ActuatorModel(preset("paper-9375x2000x200"), (eff,))
-    eng = _Engine(lambda m: 1.0)
+    start = eff.values(model_on.params)
+
+    def chi2(m):                              # lowest with the least diffusion capacitance
+        return 1e4 + eff.values(m.params)["diffusion_capacitance_F"]
+    eng = _Engine(chi2)
+    model, _ = best_start(eng, model_on, eff, eng.at(model_on))
+    got = eff.values(model.params)
+    assert got["diffusion_capacitance_F"] == pytest.approx(1e-3 * start["diffusion_capacitance_F"], rel=1e-12)
+    assert got["diffusion_time_s"] == start["diffusion_time_s"]
+    assert eng.calls == 1 + len(candidate_start.SHRINK_FACTORS)
+
+
+def test_no_sweep_on_a_model_with_non_linear_dynamics():
+    eff = get_effect("strain_lag")
+    model_on = ActuatorModel(preset("paper-9375x2000x200"), ("nonlinear_capacitance", eff))
+    eng = _Engine(lambda m: 1e4 + _lag(m))
     on = eng.at(model_on)
     assert best_start(eng, model_on, eff, on) == (model_on, on) and eng.calls == 1
 
@@ -138,3 +168,37 @@ def test_continuation_only_while_the_bic_falls_by_one(monkeypatch, bics, continu
     res = eng.fit(ActuatorModel(preset("paper-9375x2000x200")), [], "test")
     assert res.continued == continued
     assert res.bic == min(bics[: continued + 1])
+
+
+def _reach_check(J, r, goal, factor=3.0, times=1, window=math.inf):
+    from pyactuator.inference.fit.optimise import Optimisation, OutOfReach
+
+    run = Optimisation.__new__(Optimisation)
+    run.reach, run.beyond_reach, run.reach_note = (goal, factor, window), 0, ""
+    try:
+        for _ in range(times):
+            run._check_reach(J, r)
+    except OutOfReach:
+        return True, run.reach_note
+    return False, run.beyond_reach
+
+
+def test_out_of_reach_rule():
+    """chi^2 = |r|^2 = 100; the Gauss-Newton step on J removes the part of r in J's span."""
+    rng = np.random.default_rng(1)
+    J = rng.standard_normal((200, 2))
+    inside = J @ np.array([0.3, -0.2])
+    outside = rng.standard_normal(200)
+    outside -= J @ np.linalg.lstsq(J, outside, rcond=None)[0]
+    r = inside + outside
+    chi2, predicted = float(r @ r), float(inside @ inside)
+    # out of reach only at the second Jacobian in a row
+    assert _reach_check(J, r, goal=chi2 - 3 * predicted - 1.0, times=1) == (False, 1)
+    stopped, note = _reach_check(J, r, goal=chi2 - 3 * predicted - 1.0, times=2)
+    assert stopped and "Gauss-Newton" in note
+    # within reach when 3x the predicted reduction gets below the goal
+    assert _reach_check(J, r, goal=chi2 - 3 * predicted + 1.0, times=5) == (False, 0)
+    # not judged while chi^2 is more than the window above the goal (still finding its way)
+    far = chi2 - 3 * predicted - 1.0
+    assert _reach_check(J, r, goal=far, times=5, window=chi2 - far - 1e-9) == (False, 0)
+    assert _reach_check(J, r, goal=far, times=2, window=chi2 - far + 1e-9)[0]
