@@ -373,7 +373,11 @@ def test_every_effect_on_the_control_and_on_leakage():
         assert d.missing_effect == expect
         _assert_residual_at_noise(d)
         nl = next(c for c in d.candidates if c.effect == "nonlinear_capacitance")
-        assert nl.status == "converged"
+        # the non-linear fit ran to its end: converged, or stopped by the out-of-reach rule
+        # (it could not reach delta BIC 0), never failed or cut by a budget
+        assert nl.status in ("converged", "out_of_reach"), nl.status
+        if nl.status == "out_of_reach":
+            assert nl.delta_bic > 0 and not nl.significant
         if hidden is None:
             assert not nl.significant
             assert abs(nl.fitted["nonlinear_capacitance.beta_1_V2"]) < 5 * nl.uncertainties[
