@@ -13,7 +13,9 @@ Here the whole trajectory is one Newton problem, solved in compiled code:
   (:class:`_BlockNewton`: every diagonal block inverted at once, O(N n^3), then a blocked
   scan, O(N n^2) per solve) and kept while the iterations contract by 4 or more (chord
   iterations: solves only); the next call on the same grid and drive (a fit's next
-  evaluation) starts from the last states and factors;
+  evaluation) starts from the last states and factors, and from zero states (the fine grid:
+  from the coarse solution) with fresh factors when Newton's method fails from there (the
+  last call's parameters were far from these);
 * one Richardson step: the grid with every interval halved, and
   x = x_{h/2} + (x_{h/2} - x_h) / 3 on the knots, which cancels the rule's h^2 error term
   (error O(h^4)); |x_{h/2} - x_h| / 3 estimates the error of x_{h/2}, and the result is
@@ -195,6 +197,10 @@ def integrate_trajectory(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, r
     g_coarse, f_coarse, g_fine, f_fine = _warm_start(key)
     coarse = _trapezoid(system, t, V, x0, np.zeros((n, t.size)) if g_coarse is None else g_coarse, scale, rtol,
                         stats, f_coarse)
+    if coarse is None and g_coarse is not None:      # the last states were too far: start cold
+        stats["cold_restarts"] = stats.get("cold_restarts", 0) + 1
+        coarse = _trapezoid(system, t, V, x0, np.zeros((n, t.size)), scale, rtol, stats)
+        g_fine = f_fine = None
     if coarse is None:
         return None
     coarse, f_coarse = coarse
@@ -202,10 +208,13 @@ def integrate_trajectory(system, t: np.ndarray, V: np.ndarray, x0: np.ndarray, r
     tf[0::2], tf[1::2] = t, 0.5 * (t[:-1] + t[1:])
     Vf = np.empty_like(tf)
     Vf[0::2], Vf[1::2] = V, 0.5 * (V[:-1] + V[1:])
-    if g_fine is None:
-        g_fine = np.empty((n, tf.size))
-        g_fine[:, 0::2], g_fine[:, 1::2] = coarse, 0.5 * (coarse[:, :-1] + coarse[:, 1:])
-    fine = _trapezoid(system, tf, Vf, x0, g_fine, scale, rtol, stats, f_fine)
+    fine = None if g_fine is None else _trapezoid(system, tf, Vf, x0, g_fine, scale, rtol, stats, f_fine)
+    if fine is None:
+        if g_fine is not None:
+            stats["cold_restarts"] = stats.get("cold_restarts", 0) + 1
+        guess = np.empty((n, tf.size))
+        guess[:, 0::2], guess[:, 1::2] = coarse, 0.5 * (coarse[:, :-1] + coarse[:, 1:])
+        fine = _trapezoid(system, tf, Vf, x0, guess, scale, rtol, stats)
     if fine is None:
         return None
     fine, f_fine = fine

@@ -110,6 +110,29 @@ def test_a_warm_start_gives_the_cold_result(start_beta):
     assert max(err.values()) < 1e-12, err
 
 
+def test_a_failing_warm_start_restarts_cold():
+    """Newton's method from states far off (the last call's parameters far from these; seen
+    in a diagnosis: a sheet resistance of 2000 ohm/sq before 2, every evaluation then fell
+    to step-by-step Radau) does not give up: the whole-record integration starts again from
+    zero with fresh factors and gives the cold result."""
+    from pyactuator.solvers import trajectory
+
+    wave, t = sampled_sine(100.0)
+    trajectory._LAST.clear()
+    cold = NonlinearSolver(_model(0.3, 20.0), rtol=1e-8).response(wave, t, NAMES)
+    assert trajectory._LAST
+    key, g_coarse, f_coarse, g_fine, f_fine = trajectory._LAST["entry"]
+    # states Newton's method cannot start from (NaN: the iteration fails at once, as it
+    # fails after many iterations from states far off)
+    trajectory._LAST["entry"] = (key, np.full_like(g_coarse, np.nan), f_coarse, np.full_like(g_fine, np.nan), f_fine)
+    solver = NonlinearSolver(_model(0.3, 20.0), rtol=1e-8)
+    warm = solver.response(wave, t, NAMES)
+    assert solver.last_stats.get("cold_restarts", 0) >= 1, solver.last_stats
+    assert "newton_iterations" in solver.last_stats and solver.last_stats.get("steps", 0) == 0
+    err = peak_errors(warm, cold)
+    assert max(err.values()) < 1e-12, err
+
+
 @pytest.mark.parametrize("steps", [1, 7, 50, 203])
 def test_block_newton_solves_the_assembled_matrix(steps):
     """The block recurrence (trajectory._BlockNewton) against numpy's dense solve of the same
