@@ -85,8 +85,11 @@ MAX_SWEPT_PARAMETERS = 1
 SHRINK_FACTORS = (1e-3, 1e-2, 1e-1)
 #: A candidate on a model with non-linear state equations starts at its current values too:
 #: on one resistance-drift record of the bench corpus, swept starts on a non-linear base
-#: took the diagnosis from 14 s to 150-180 s (starts where the whole-record integration is
-#: slow); not yet understood.
+#: took the diagnosis from 14 s to 150-180 s.  The cause was the whole-record integration's
+#: warm start (Newton's method from the states of a far trial point failed and every
+#: evaluation fell to step-by-step Radau), since fixed in
+#: :mod:`pyactuator.solvers.trajectory` (that diagnosis: 24 s); lifting this restriction
+#: waits for a corpus measurement.
 #: Relative step of the base parameters for the profile's Jacobian.
 PROFILE_STEP = 1e-4
 #: Largest relative move of a base parameter by the compensating step of a start.
