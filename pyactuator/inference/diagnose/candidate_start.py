@@ -54,8 +54,12 @@ def _swept(effect) -> list[tuple]:
     :data:`SHRINK_FACTORS` (less of the effect: its other basins are not entered); none
     when it declares no size."""
     if len(effect.parameters) <= MAX_SWEPT_PARAMETERS:
-        return [(spec, LOG_SCALE_FACTORS if spec.log_scale else LINEAR_SCALE_FACTORS) for spec in effect.parameters]
+        return [(spec, _full_factors(spec)) for spec in effect.parameters]
     return [(spec, SHRINK_FACTORS) for spec in effect.parameters if spec.name == effect.size_parameter]
+
+
+def _full_factors(spec) -> tuple[float, ...]:
+    return LOG_SCALE_FACTORS if spec.log_scale else LINEAR_SCALE_FACTORS
 
 
 def _trial_values(spec, current: float, sample_interval_s: float = 0.0, factors=None) -> list[float]:
@@ -63,7 +67,7 @@ def _trial_values(spec, current: float, sample_interval_s: float = 0.0, factors=
     scale); a time constant (``*_time_s``) is not tried below the sampling interval (the
     data cannot resolve it)."""
     if factors is None:
-        factors = LOG_SCALE_FACTORS if spec.log_scale else LINEAR_SCALE_FACTORS
+        factors = _full_factors(spec)
     out = []
     for f in factors:
         v = _inside(spec, current * f)
@@ -83,13 +87,6 @@ def _trial_values(spec, current: float, sample_interval_s: float = 0.0, factors=
 MAX_SWEPT_PARAMETERS = 1
 #: Multipliers of a larger effect's size parameter tried (less of the effect only).
 SHRINK_FACTORS = (1e-3, 1e-2, 1e-1)
-#: A candidate on a model with non-linear state equations starts at its current values too:
-#: on one resistance-drift record of the bench corpus, swept starts on a non-linear base
-#: took the diagnosis from 14 s to 150-180 s.  The cause was the whole-record integration's
-#: warm start (Newton's method from the states of a far trial point failed and every
-#: evaluation fell to step-by-step Radau), since fixed in
-#: :mod:`pyactuator.solvers.trajectory` (that diagnosis: 24 s); lifting this restriction
-#: waits for a corpus measurement.
 #: Relative step of the base parameters for the profile's Jacobian.
 PROFILE_STEP = 1e-4
 #: Largest relative move of a base parameter by the compensating step of a start.
@@ -164,7 +161,15 @@ def best_start(engine, model_on, effect, on, profile: BaseProfile | None = None,
     """(model, fit) of the lowest (profiled, with ``profile``) chi^2 the sweep of the module
     docstring finds, starting from ``model_on`` (the candidate at its current values) and
     its evaluation ``on`` (``engine.at(model_on)``).  Every trial is one counted
-    evaluation of ``engine``."""
+    evaluation of ``engine``.
+
+    A candidate on a model with non-linear state equations starts at its current values:
+    on one resistance-drift record of the bench corpus, swept starts on a non-linear base
+    took the diagnosis from 14 s to 150-180 s.  The cause was the whole-record
+    integration's warm start (Newton's method from the states of a far trial point failed
+    and every evaluation fell to step-by-step Radau), since fixed in
+    :mod:`pyactuator.solvers.trajectory` (that diagnosis: 24 s); lifting this restriction
+    waits for a corpus measurement."""
     if not (model_on.is_linear and model_on.has_linear_dynamics):
         return model_on, on
     swept = _swept(effect)

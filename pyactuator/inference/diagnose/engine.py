@@ -96,7 +96,7 @@ class DiagnosisEngine:
             info.setdefault("nfev", self.nfev)
             self.progress(info)
 
-    def _options(self, model: ActuatorModel, label: str, reach: tuple[float, float] | None = None) -> dict:
+    def _options(self, model: ActuatorModel, label: str, reach: tuple[float, float, float] | None = None) -> dict:
         def progress(info):
             self.report(stage="fit", label=label, fit_nfev=info["nfev"], nfev=self.nfev + info["nfev"])
 
@@ -110,7 +110,8 @@ class DiagnosisEngine:
             opts.update(ftol=LINEAR_FTOL, xtol=LINEAR_FTOL, max_nfev=self.max_nfev)
         return opts
 
-    def fit(self, model: ActuatorModel, free: list[str], label: str, reach: tuple[float, float] | None = None):
+    def fit(self, model: ActuatorModel, free: list[str], label: str,
+            reach: tuple[float, float, float] | None = None):
         """Fit ``free`` (and the instrument nuisances) of ``model``; delays start at the baseline's.
 
         Without a hard budget, a fit that stops at its evaluation budget while its BIC still
@@ -448,8 +449,10 @@ def _run_candidates(engine: DiagnosisEngine, base_fit, base_model: ActuatorModel
     instrument offers by name)."""
     base_r = whitened_vector(base_fit)
     dt = min(m.sample_step_s for m in engine.meas)
-    profile = BaseProfile(engine, base_fit, ActuatorModel(base_fit.params, base_model.effects, base_model.coupling),
-                          free, whitened_vector)
+    plain = ActuatorModel(base_fit.params, base_model.effects, base_model.coupling)
+    # the start sweep runs on models with linear dynamics only: no profile for a non-linear base
+    profile = (BaseProfile(engine, base_fit, plain, free, whitened_vector)
+               if plain.is_linear and plain.has_linear_dynamics else None)
     finished = []
 
     def report(name: str, nfev: int, seconds: float) -> None:
